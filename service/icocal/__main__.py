@@ -1,0 +1,3 @@
+from icocal.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,17 @@
+"""Fixture geometry: the regular icosahedron's faces, numbering and rotations."""
+
+from icocal.geometry.icosahedron import (
+    ADJACENT_FACE_ANGLE_DEG,
+    FACE_COUNT,
+    Icosahedron,
+    rotation_about,
+    rotation_between,
+)
+
+__all__ = [
+    "ADJACENT_FACE_ANGLE_DEG",
+    "FACE_COUNT",
+    "Icosahedron",
+    "rotation_about",
+    "rotation_between",
+]
