@@ -1,0 +1,81 @@
+"""The calibration registry: SQLite on the bench, PostgreSQL shared by many benches.
+
+    from icocal.store import Registry
+    with Registry.open("sqlite:///var/lib/icocal/registry.db") as registry:
+        registry.ensure_unit("SN-0001")
+        ...
+
+See docs/registry.md for the schema, URLs and guarantees.
+"""
+
+from icocal.store.backend import StartupCheck
+from icocal.store.errors import (
+    IdempotencyConflict,
+    InvalidRecord,
+    InvalidTransition,
+    NotFound,
+    RawArchiveTooLarge,
+    RegistryCorrupt,
+    RegistryError,
+    UnknownBench,
+    UnknownCalibration,
+    UnknownDevice,
+    UnknownRawArchive,
+    UnknownSession,
+    UnknownUnit,
+    UnsupportedDatabase,
+)
+from icocal.store.migrate import downgrade, head_revision, migrate
+from icocal.store.records import (
+    SENSORS,
+    SESSION_STATES,
+    Bench,
+    CalibrationRecord,
+    Device,
+    FaceCapture,
+    Provenance,
+    RawArchiveInfo,
+    Session,
+    StoredCalibration,
+    StoredFaceCapture,
+    Unit,
+    as_matrix3,
+    as_vector3,
+)
+from icocal.store.registry import Registry
+
+__all__ = [
+    "SENSORS",
+    "SESSION_STATES",
+    "Bench",
+    "CalibrationRecord",
+    "Device",
+    "FaceCapture",
+    "IdempotencyConflict",
+    "InvalidRecord",
+    "InvalidTransition",
+    "NotFound",
+    "Provenance",
+    "RawArchiveInfo",
+    "RawArchiveTooLarge",
+    "Registry",
+    "RegistryCorrupt",
+    "RegistryError",
+    "Session",
+    "StartupCheck",
+    "StoredCalibration",
+    "StoredFaceCapture",
+    "Unit",
+    "UnknownBench",
+    "UnknownCalibration",
+    "UnknownDevice",
+    "UnknownRawArchive",
+    "UnknownSession",
+    "UnknownUnit",
+    "UnsupportedDatabase",
+    "as_matrix3",
+    "as_vector3",
+    "downgrade",
+    "head_revision",
+    "migrate",
+]

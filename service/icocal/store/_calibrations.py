@@ -1,0 +1,182 @@
+"""Storing calibrations (idempotent, in one transaction) and the queries the line needs."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from datetime import datetime
+from typing import Any
+
+import sqlalchemy as sa
+
+from icocal.store._entities import get_bench, get_device, get_session, get_unit
+from icocal.store._sql import insert_or_ignore
+from icocal.store.errors import IdempotencyConflict, InvalidRecord, UnknownCalibration
+from icocal.store.records import (
+    SENSORS,
+    CalibrationRecord,
+    Provenance,
+    StoredCalibration,
+    require_utc,
+)
+from icocal.store.schema import calibrations, units
+
+_NEWEST_FIRST = (calibrations.c.calibrated_at.desc(), calibrations.c.calibration_id.desc())
+_OLDEST_FIRST = (calibrations.c.calibrated_at, calibrations.c.calibration_id)
+
+
+def content_digest(record: CalibrationRecord) -> str:
+    canonical = json.dumps(record.content(), sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(canonical.encode()).hexdigest()
+
+
+def store(c: sa.Connection, record: CalibrationRecord, now: datetime) -> int:
+    unit = get_unit(c, record.serial)
+    get_bench(c, record.provenance.bench_id)
+    if record.session_id is not None:
+        get_session(c, record.session_id)
+    if record.device_id is not None:
+        device = get_device(c, record.device_id)
+        if device.fingerprint != record.provenance.device_fingerprint:
+            raise InvalidRecord(
+                f"device {device.device_id} has fingerprint {device.fingerprint!r} but the "
+                f"record's provenance says {record.provenance.device_fingerprint!r}"
+            )
+    digest = content_digest(record)
+    p = record.provenance
+    values: dict[str, Any] = {
+        "idempotency_key": record.idempotency_key,
+        "content_digest": digest,
+        "unit_id": unit.unit_id,
+        "sensor": record.sensor,
+        "model": record.model,
+        "k_matrix": [list(row) for row in record.K],
+        "b_vector": list(record.b),
+        "gyro_bias": None if record.gyro_bias is None else list(record.gyro_bias),
+        "accepted": record.accepted,
+        "reasons": list(record.reasons),
+        "quality": record.quality,
+        "session_id": record.session_id,
+        "device_id": record.device_id,
+        "software_version": p.software_version,
+        "bench_id": p.bench_id,
+        "fixture_id": p.fixture_id,
+        "device_fingerprint": p.device_fingerprint,
+        "input_digest": p.input_digest,
+        "temp_min_c": p.temp_min_c,
+        "temp_max_c": p.temp_max_c,
+        "reference_magnitude": p.reference_magnitude,
+        "calibrated_at": record.calibrated_at,
+        "stored_at": now,
+    }
+    new_id = insert_or_ignore(
+        c, calibrations, values, ["idempotency_key"], returning=calibrations.c.calibration_id
+    )
+    if new_id is not None:
+        return int(new_id)
+    existing = _one(c, calibrations.c.idempotency_key == record.idempotency_key)
+    assert existing is not None  # ON CONFLICT fired, so the row is there
+    if existing.content_digest == digest:
+        return int(existing.calibration_id)  # the same result delivered again: stored once
+    previous = to_stored(existing)
+    raise IdempotencyConflict(
+        record.idempotency_key, previous.calibration_id, previous.record.differing_fields(record)
+    )
+
+
+def _select() -> sa.Select[Any]:
+    return sa.select(calibrations, units.c.serial).join(
+        units, units.c.unit_id == calibrations.c.unit_id
+    )
+
+
+def _one(c: sa.Connection, *where: Any) -> sa.Row[Any] | None:
+    return c.execute(_select().where(*where)).one_or_none()
+
+
+def to_stored(row: sa.Row[Any]) -> StoredCalibration:
+    record = CalibrationRecord(
+        idempotency_key=row.idempotency_key,
+        serial=row.serial,
+        sensor=row.sensor,
+        model=row.model,
+        K=row.k_matrix,
+        b=row.b_vector,
+        gyro_bias=row.gyro_bias,
+        accepted=bool(row.accepted),
+        reasons=tuple(row.reasons),
+        quality=dict(row.quality),
+        provenance=Provenance(
+            software_version=row.software_version,
+            bench_id=row.bench_id,
+            fixture_id=row.fixture_id,
+            device_fingerprint=row.device_fingerprint,
+            input_digest=row.input_digest,
+            temp_min_c=row.temp_min_c,
+            temp_max_c=row.temp_max_c,
+            reference_magnitude=row.reference_magnitude,
+        ),
+        calibrated_at=row.calibrated_at,
+        session_id=row.session_id,
+        device_id=row.device_id,
+    )
+    return StoredCalibration(row.calibration_id, record, row.stored_at)
+
+
+def _check_sensor(sensor: str) -> None:
+    if sensor not in SENSORS:
+        raise InvalidRecord(f"sensor must be one of {', '.join(SENSORS)}, got {sensor!r}")
+
+
+def get(c: sa.Connection, calibration_id: int) -> StoredCalibration:
+    row = _one(c, calibrations.c.calibration_id == calibration_id)
+    if row is None:
+        raise UnknownCalibration(f"no calibration with id {calibration_id}")
+    return to_stored(row)
+
+
+def latest_accepted(
+    c: sa.Connection, serial: str, sensor: str, before: datetime | None = None
+) -> StoredCalibration | None:
+    _check_sensor(sensor)
+    unit = get_unit(c, serial)
+    query = _select().where(
+        calibrations.c.unit_id == unit.unit_id,
+        calibrations.c.sensor == sensor,
+        calibrations.c.accepted.is_(True),
+    )
+    if before is not None:
+        query = query.where(calibrations.c.calibrated_at <= require_utc("when", before))
+    row = c.execute(query.order_by(*_NEWEST_FIRST).limit(1)).one_or_none()
+    return None if row is None else to_stored(row)
+
+
+def history(c: sa.Connection, serial: str, sensor: str | None) -> list[StoredCalibration]:
+    unit = get_unit(c, serial)
+    query = _select().where(calibrations.c.unit_id == unit.unit_id)
+    if sensor is not None:
+        _check_sensor(sensor)
+        query = query.where(calibrations.c.sensor == sensor)
+    return [to_stored(r) for r in c.execute(query.order_by(*_OLDEST_FIRST))]
+
+
+def by_session(c: sa.Connection, session_id: str) -> list[StoredCalibration]:
+    get_session(c, session_id)
+    query = _select().where(calibrations.c.session_id == session_id)
+    return [to_stored(r) for r in c.execute(query.order_by(calibrations.c.calibration_id))]
+
+
+def failed_latest(c: sa.Connection) -> list[StoredCalibration]:
+    """Newest calibration of each (unit, sensor), where that newest one was rejected."""
+    rank = (
+        sa.func.row_number()
+        .over(partition_by=(calibrations.c.unit_id, calibrations.c.sensor), order_by=_NEWEST_FIRST)
+        .label("rank")
+    )
+    ranked = sa.select(calibrations.c.calibration_id, calibrations.c.accepted, rank).subquery()
+    newest_failed = sa.select(ranked.c.calibration_id).where(
+        ranked.c.rank == 1, ranked.c.accepted.is_(False)
+    )
+    query = _select().where(calibrations.c.calibration_id.in_(newest_failed))
+    rows = c.execute(query.order_by(units.c.serial, calibrations.c.sensor))
+    return [to_stored(r) for r in rows]

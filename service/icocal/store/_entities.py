@@ -1,0 +1,261 @@
+"""Benches, devices, units, sessions and face captures: the records around a calibration."""
+
+from __future__ import annotations
+
+import uuid
+from datetime import datetime
+from typing import Any
+
+import sqlalchemy as sa
+
+from icocal.store._sql import insert_or_ignore
+from icocal.store.errors import (
+    IdempotencyConflict,
+    InvalidRecord,
+    InvalidTransition,
+    UnknownBench,
+    UnknownDevice,
+    UnknownSession,
+    UnknownUnit,
+)
+from icocal.store.records import (
+    ACTIVE_SESSION_STATES,
+    SESSION_STATES,
+    TERMINAL_SESSION_STATES,
+    Bench,
+    Device,
+    FaceCapture,
+    Session,
+    StoredFaceCapture,
+    Unit,
+    require_json_object,
+    require_text,
+)
+from icocal.store.schema import benches, devices, face_captures, sessions, units
+
+# Which state a session may move to from each state (same-state writes are no-ops).
+_NEXT_STATES = {
+    "pending": {"running", "failed", "cancelled", "interrupted"},
+    "running": {"completed", "failed", "cancelled", "interrupted"},
+}
+
+
+def ensure_bench(c: sa.Connection, bench_id: str, description: str, now: datetime) -> Bench:
+    require_text("bench_id", bench_id)
+    if not isinstance(description, str):
+        raise InvalidRecord(f"bench description must be a string, got {description!r}")
+    values = {"bench_id": bench_id, "description": description, "created_at": now}
+    insert_or_ignore(c, benches, values, ["bench_id"])
+    return get_bench(c, bench_id)
+
+
+def get_bench(c: sa.Connection, bench_id: str) -> Bench:
+    row = c.execute(sa.select(benches).where(benches.c.bench_id == bench_id)).one_or_none()
+    if row is None:
+        raise UnknownBench(f"no bench {bench_id!r} in the registry (call ensure_bench first)")
+    return Bench(row.bench_id, row.description, row.created_at)
+
+
+def ensure_device(
+    c: sa.Connection, bench_id: str, slot: str, fingerprint: str, now: datetime
+) -> Device:
+    require_text("slot", slot)
+    require_text("fingerprint", fingerprint)
+    get_bench(c, bench_id)
+    values = {"bench_id": bench_id, "slot": slot, "fingerprint": fingerprint, "created_at": now}
+    insert_or_ignore(c, devices, values, ["bench_id", "slot", "fingerprint"])
+    row = c.execute(
+        sa.select(devices).where(
+            devices.c.bench_id == bench_id,
+            devices.c.slot == slot,
+            devices.c.fingerprint == fingerprint,
+        )
+    ).one()
+    return _device(row)
+
+
+def get_device(c: sa.Connection, device_id: int) -> Device:
+    row = c.execute(sa.select(devices).where(devices.c.device_id == device_id)).one_or_none()
+    if row is None:
+        raise UnknownDevice(f"no device with id {device_id} in the registry")
+    return _device(row)
+
+
+def _device(row: sa.Row[Any]) -> Device:
+    return Device(row.device_id, row.bench_id, row.slot, row.fingerprint, row.created_at)
+
+
+def ensure_unit(c: sa.Connection, serial: str, now: datetime) -> Unit:
+    require_text("serial", serial)
+    insert_or_ignore(c, units, {"serial": serial, "created_at": now}, ["serial"])
+    return get_unit(c, serial)
+
+
+def get_unit(c: sa.Connection, serial: str) -> Unit:
+    require_text("serial", serial)
+    row = c.execute(sa.select(units).where(units.c.serial == serial)).one_or_none()
+    if row is None:
+        raise UnknownUnit(f"no unit with serial {serial!r} in the registry")
+    return Unit(row.unit_id, row.serial, row.created_at)
+
+
+def create_session(
+    c: sa.Connection, bench_id: str, settings: object, session_id: str | None, now: datetime
+) -> Session:
+    get_bench(c, bench_id)
+    clean = require_json_object("settings", settings)
+    sid = require_text("session_id", session_id) if session_id is not None else str(uuid.uuid4())
+    values = {
+        "session_id": sid,
+        "bench_id": bench_id,
+        "state": "pending",
+        "settings": clean,
+        "created_at": now,
+        "updated_at": now,
+    }
+    insert_or_ignore(c, sessions, values, ["session_id"])
+    session = get_session(c, sid)
+    if session.bench_id != bench_id or session.settings != clean:
+        raise IdempotencyConflict(f"session {sid}", sid, ["bench_id", "settings"])
+    return session
+
+
+def get_session(c: sa.Connection, session_id: str) -> Session:
+    require_text("session_id", session_id)
+    row = c.execute(sa.select(sessions).where(sessions.c.session_id == session_id)).one_or_none()
+    if row is None:
+        raise UnknownSession(f"no session {session_id!r} in the registry")
+    return _session(row)
+
+
+def _session(row: sa.Row[Any]) -> Session:
+    return Session(
+        session_id=row.session_id,
+        bench_id=row.bench_id,
+        state=row.state,
+        settings=dict(row.settings),
+        created_at=row.created_at,
+        updated_at=row.updated_at,
+        started_at=row.started_at,
+        finished_at=row.finished_at,
+        state_reason=row.state_reason,
+    )
+
+
+def set_session_state(
+    c: sa.Connection, session_id: str, state: str, reason: str | None, now: datetime
+) -> Session:
+    if state not in SESSION_STATES:
+        raise InvalidRecord(f"session state must be one of {', '.join(SESSION_STATES)}: {state!r}")
+    current = get_session(c, session_id)
+    if current.state == state:
+        return current
+    if state not in _NEXT_STATES.get(current.state, set()):
+        raise InvalidTransition(
+            f"session {session_id} cannot go from {current.state!r} to {state!r}"
+        )
+    values: dict[str, Any] = {"state": state, "updated_at": now, "state_reason": reason}
+    if state == "running":
+        values["started_at"] = now
+    if state in TERMINAL_SESSION_STATES:
+        values["finished_at"] = now
+    # The state in the WHERE clause makes a concurrent change lose cleanly instead of mixing.
+    changed = c.execute(
+        sa.update(sessions)
+        .where(sessions.c.session_id == session_id, sessions.c.state == current.state)
+        .values(**values)
+    ).rowcount
+    if changed != 1:
+        raise InvalidTransition(f"session {session_id} changed state concurrently; retry")
+    return get_session(c, session_id)
+
+
+def list_sessions(
+    c: sa.Connection, bench_id: str | None, state: str | None, limit: int
+) -> list[Session]:
+    if state is not None and state not in SESSION_STATES:
+        raise InvalidRecord(f"session state must be one of {', '.join(SESSION_STATES)}: {state!r}")
+    if limit < 1:
+        raise InvalidRecord(f"limit must be at least 1, got {limit}")
+    query = sa.select(sessions)
+    if bench_id is not None:
+        query = query.where(sessions.c.bench_id == bench_id)
+    if state is not None:
+        query = query.where(sessions.c.state == state)
+    query = query.order_by(sessions.c.created_at.desc(), sessions.c.session_id).limit(limit)
+    return [_session(r) for r in c.execute(query)]
+
+
+def mark_interrupted(c: sa.Connection, bench_id: str, reason: str, now: datetime) -> list[Session]:
+    get_bench(c, bench_id)
+    active = sessions.c.state.in_(sorted(ACTIVE_SESSION_STATES))
+    ids = list(
+        c.execute(
+            sa.select(sessions.c.session_id).where(sessions.c.bench_id == bench_id, active)
+        ).scalars()
+    )
+    if ids:
+        c.execute(
+            sa.update(sessions)
+            .where(sessions.c.session_id.in_(ids), active)
+            .values(state="interrupted", state_reason=reason, updated_at=now, finished_at=now)
+        )
+    return [get_session(c, sid) for sid in ids]
+
+
+def add_face_capture(c: sa.Connection, capture: FaceCapture) -> StoredFaceCapture:
+    session = get_session(c, capture.session_id)
+    device = get_device(c, capture.device_id)
+    if device.bench_id != session.bench_id:
+        raise InvalidRecord(
+            f"device {device.device_id} is on bench {device.bench_id!r}, "
+            f"session {session.session_id} on bench {session.bench_id!r}"
+        )
+    key = (
+        face_captures.c.session_id == capture.session_id,
+        face_captures.c.device_id == capture.device_id,
+        face_captures.c.face == capture.face,
+    )
+    last = c.execute(
+        sa.select(face_captures).where(*key).order_by(face_captures.c.attempt.desc()).limit(1)
+    ).one_or_none()
+    if last is not None:
+        previous = _capture(last)
+        if previous.capture == capture:
+            return previous  # the same capture delivered again
+    attempt = 1 if last is None else last.attempt + 1
+    new_id = c.execute(
+        sa.insert(face_captures)
+        .values(
+            session_id=capture.session_id,
+            device_id=capture.device_id,
+            face=capture.face,
+            attempt=attempt,
+            stats=capture.stats,
+            captured_at=capture.captured_at,
+        )
+        .returning(face_captures.c.capture_id)
+    ).scalar_one()
+    return StoredFaceCapture(new_id, attempt, capture)
+
+
+def list_face_captures(
+    c: sa.Connection, session_id: str, device_id: int | None
+) -> list[StoredFaceCapture]:
+    get_session(c, session_id)
+    query = sa.select(face_captures).where(face_captures.c.session_id == session_id)
+    if device_id is not None:
+        query = query.where(face_captures.c.device_id == device_id)
+    order = (face_captures.c.device_id, face_captures.c.face, face_captures.c.attempt)
+    return [_capture(r) for r in c.execute(query.order_by(*order))]
+
+
+def _capture(row: sa.Row[Any]) -> StoredFaceCapture:
+    capture = FaceCapture(
+        session_id=row.session_id,
+        device_id=row.device_id,
+        face=row.face,
+        stats=dict(row.stats),
+        captured_at=row.captured_at,
+    )
+    return StoredFaceCapture(row.capture_id, row.attempt, capture)

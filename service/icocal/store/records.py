@@ -1,0 +1,332 @@
+"""Plain, frozen records that go into and come out of the registry.
+
+Inputs validate themselves on construction and raise `InvalidRecord` naming the field, so a
+malformed record never reaches the database. Vectors and matrices are held as tuples of
+floats (comparable, picklable, JSON-able); `k_matrix()` and `b_vector()` hand out numpy copies.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from typing import Any
+
+import numpy as np
+
+from icocal.store.errors import InvalidRecord
+
+SENSORS = ("accel", "gyro", "mag")
+SESSION_STATES = ("pending", "running", "completed", "failed", "cancelled", "interrupted")
+# A session in one of these states is finished; its state never changes again.
+TERMINAL_SESSION_STATES = frozenset({"completed", "failed", "cancelled", "interrupted"})
+ACTIVE_SESSION_STATES = frozenset({"pending", "running"})
+FACE_COUNT = 20  # faces of the icosahedral fixture
+MAX_TEXT = 200  # longest identifier (serial, bench id, key, ...) the schema stores
+
+Vector3 = tuple[float, float, float]
+Matrix3 = tuple[Vector3, Vector3, Vector3]
+JsonObject = dict[str, Any]
+
+
+def require_text(name: str, value: object, *, max_len: int = MAX_TEXT) -> str:
+    """A non-empty identifier without surrounding whitespace."""
+    if not isinstance(value, str) or not value.strip():
+        raise InvalidRecord(f"{name} must be a non-empty string, got {value!r}")
+    if value != value.strip():
+        raise InvalidRecord(f"{name} {value!r} has leading or trailing whitespace")
+    if len(value) > max_len:
+        raise InvalidRecord(f"{name} is {len(value)} characters long, the limit is {max_len}")
+    return value
+
+
+def require_utc(name: str, value: object) -> datetime:
+    """Timezone-aware datetime converted to UTC (naive times are ambiguous on a bench)."""
+    if not isinstance(value, datetime):
+        raise InvalidRecord(f"{name} must be a datetime, got {type(value).__name__}")
+    if value.tzinfo is None or value.utcoffset() is None:
+        raise InvalidRecord(f"{name} {value.isoformat()} has no timezone; pass an aware datetime")
+    return value.astimezone(UTC)
+
+
+def require_json_object(name: str, value: object) -> JsonObject:
+    """A JSON object of finite numbers, normalised by a JSON round trip (tuples -> lists)."""
+    if not isinstance(value, Mapping):
+        raise InvalidRecord(f"{name} must be a mapping, got {type(value).__name__}")
+    try:
+        text = json.dumps(dict(value), allow_nan=False, sort_keys=True, default=_numpy_scalar)
+    except (TypeError, ValueError) as exc:
+        raise InvalidRecord(f"{name} is not JSON of finite numbers: {exc}") from exc
+    normalised: JsonObject = json.loads(text)
+    return normalised
+
+
+def _numpy_scalar(value: object) -> object:
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"{type(value).__name__} is not JSON serialisable")
+
+
+def _finite_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarray:
+    try:
+        array = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InvalidRecord(f"{name} must be numeric with shape {shape}: {exc}") from exc
+    if array.shape != shape:
+        raise InvalidRecord(f"{name} must have shape {shape}, got {array.shape}")
+    if not np.all(np.isfinite(array)):
+        raise InvalidRecord(f"{name} contains non-finite values: {array.tolist()}")
+    return array
+
+
+def require_vector3(name: str, value: object) -> Vector3:
+    a = _finite_array(name, value, (3,))
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def require_matrix3(name: str, value: object) -> Matrix3:
+    a = _finite_array(name, value, (3, 3))
+    rows = [(float(r[0]), float(r[1]), float(r[2])) for r in a]
+    return (rows[0], rows[1], rows[2])
+
+
+def as_matrix3(value: object) -> Matrix3:
+    """Any 3x3 array-like (e.g. a fitted numpy K) as the tuple form records hold."""
+    return require_matrix3("K", value)
+
+
+def as_vector3(value: object) -> Vector3:
+    """Any length-3 array-like (b, gyro bias) as the tuple form records hold."""
+    return require_vector3("vector", value)
+
+
+def _optional_finite(name: str, value: object) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
+        raise InvalidRecord(f"{name} must be a number or None, got {value!r}")
+    number = float(value)
+    if not math.isfinite(number):
+        raise InvalidRecord(f"{name} must be finite, got {number}")
+    return number
+
+
+@dataclass(frozen=True)
+class Bench:
+    bench_id: str
+    description: str
+    created_at: datetime
+
+
+@dataclass(frozen=True)
+class Device:
+    """One IMU slot of a bench as seen at a time; a new fingerprint in a slot is a new device."""
+
+    device_id: int
+    bench_id: str
+    slot: str
+    fingerprint: str
+    created_at: datetime
+
+
+@dataclass(frozen=True)
+class Unit:
+    """A product unit, known to the production line by its serial number."""
+
+    unit_id: int
+    serial: str
+    created_at: datetime
+
+
+@dataclass(frozen=True)
+class Session:
+    session_id: str
+    bench_id: str
+    state: str
+    settings: JsonObject
+    created_at: datetime
+    updated_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    state_reason: str | None
+
+
+@dataclass(frozen=True)
+class FaceCapture:
+    """Statistics of one face held still by one device (means, spreads, sample count, ...)."""
+
+    session_id: str
+    device_id: int
+    face: int
+    stats: JsonObject
+    captured_at: datetime
+
+    def __post_init__(self) -> None:
+        require_text("session_id", self.session_id)
+        if isinstance(self.device_id, bool) or not isinstance(self.device_id, int):
+            raise InvalidRecord(f"device_id must be an integer, got {self.device_id!r}")
+        if isinstance(self.face, bool) or not isinstance(self.face, int):
+            raise InvalidRecord(f"face must be an integer 1..{FACE_COUNT}, got {self.face!r}")
+        if not 1 <= self.face <= FACE_COUNT:
+            raise InvalidRecord(f"face must be in 1..{FACE_COUNT}, got {self.face}")
+        object.__setattr__(self, "stats", require_json_object("stats", self.stats))
+        object.__setattr__(self, "captured_at", require_utc("captured_at", self.captured_at))
+
+
+@dataclass(frozen=True)
+class StoredFaceCapture:
+    capture_id: int
+    attempt: int  # 1 for the first capture of this face, 2 for a re-capture, ...
+    capture: FaceCapture
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """Where a calibration came from, enough to judge or reproduce it months later."""
+
+    software_version: str
+    bench_id: str
+    fixture_id: str
+    device_fingerprint: str
+    input_digest: str  # digest of the input samples, e.g. sha256 hex
+    temp_min_c: float | None = None
+    temp_max_c: float | None = None
+    reference_magnitude: float | None = None  # g in m/s^2 or |m| in uT; None for the gyro
+
+    def __post_init__(self) -> None:
+        for name in ("software_version", "bench_id", "fixture_id", "device_fingerprint"):
+            require_text(f"provenance.{name}", getattr(self, name))
+        require_text("provenance.input_digest", self.input_digest, max_len=128)
+        tmin = _optional_finite("provenance.temp_min_c", self.temp_min_c)
+        tmax = _optional_finite("provenance.temp_max_c", self.temp_max_c)
+        if (tmin is None) != (tmax is None):
+            raise InvalidRecord("provenance.temp_min_c and temp_max_c must be given together")
+        if tmin is not None and tmax is not None and tmin > tmax:
+            raise InvalidRecord(f"provenance temperature range is reversed: {tmin} > {tmax}")
+        ref = _optional_finite("provenance.reference_magnitude", self.reference_magnitude)
+        if ref is not None and ref <= 0:
+            raise InvalidRecord(f"provenance.reference_magnitude must be positive, got {ref}")
+        object.__setattr__(self, "temp_min_c", tmin)
+        object.__setattr__(self, "temp_max_c", tmax)
+        object.__setattr__(self, "reference_magnitude", ref)
+
+
+@dataclass(frozen=True)
+class CalibrationRecord:
+    """One fitted sensor of one unit: x_cal = K (x_raw + b), plus verdict and provenance.
+
+    `idempotency_key` is chosen by the client (a UUID, or "<session>/<device>/<sensor>") so a
+    result delivered twice is stored once. `calibrated_at` is when the fit finished; it orders
+    history and decides which calibration was in force at a date.
+    """
+
+    idempotency_key: str
+    serial: str
+    sensor: str
+    model: str
+    K: Matrix3
+    b: Vector3
+    accepted: bool
+    reasons: tuple[str, ...]
+    quality: JsonObject
+    provenance: Provenance
+    calibrated_at: datetime
+    session_id: str | None = None
+    device_id: int | None = None
+    gyro_bias: Vector3 | None = None
+
+    def __post_init__(self) -> None:
+        require_text("idempotency_key", self.idempotency_key)
+        require_text("serial", self.serial)
+        if self.sensor not in SENSORS:
+            raise InvalidRecord(f"sensor must be one of {', '.join(SENSORS)}, got {self.sensor!r}")
+        require_text("model", self.model, max_len=64)
+        object.__setattr__(self, "K", require_matrix3("K", self.K))
+        object.__setattr__(self, "b", require_vector3("b", self.b))
+        if self.gyro_bias is not None:
+            object.__setattr__(self, "gyro_bias", require_vector3("gyro_bias", self.gyro_bias))
+        if not isinstance(self.accepted, bool | np.bool_):
+            raise InvalidRecord(f"accepted must be a bool, got {self.accepted!r}")
+        object.__setattr__(self, "accepted", bool(self.accepted))
+        if isinstance(self.reasons, str) or not isinstance(self.reasons, Sequence):
+            raise InvalidRecord(f"reasons must be a sequence of codes, got {self.reasons!r}")
+        reasons = tuple(require_text("reason code", r, max_len=64) for r in self.reasons)
+        if not self.accepted and not reasons:
+            raise InvalidRecord("a rejected calibration needs at least one reason code")
+        object.__setattr__(self, "reasons", reasons)
+        object.__setattr__(self, "quality", require_json_object("quality", self.quality))
+        if not isinstance(self.provenance, Provenance):
+            raise InvalidRecord("provenance must be a Provenance record")
+        object.__setattr__(self, "calibrated_at", require_utc("calibrated_at", self.calibrated_at))
+        if self.session_id is not None:
+            require_text("session_id", self.session_id)
+        if self.device_id is not None and (
+            isinstance(self.device_id, bool) or not isinstance(self.device_id, int)
+        ):
+            raise InvalidRecord(f"device_id must be an integer or None, got {self.device_id!r}")
+
+    def k_matrix(self) -> np.ndarray:
+        return np.array(self.K, dtype=float)
+
+    def b_vector(self) -> np.ndarray:
+        return np.array(self.b, dtype=float)
+
+    def content(self) -> JsonObject:
+        """Everything but the key, as canonical JSON-able data (digest and conflict check)."""
+        data = {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if f.name != "idempotency_key"
+        }
+        data["provenance"] = dataclasses.asdict(self.provenance)
+        data["calibrated_at"] = self.calibrated_at.isoformat()
+        return json.loads(json.dumps(data, sort_keys=True))  # type: ignore[no-any-return]
+
+    def differing_fields(self, other: CalibrationRecord) -> list[str]:
+        mine, theirs = self.content(), other.content()
+        names = []
+        for key in sorted(mine):
+            if key == "provenance":
+                names += [
+                    f"provenance.{k}" for k in sorted(mine[key]) if mine[key][k] != theirs[key][k]
+                ]
+            elif mine[key] != theirs[key]:
+                names.append(key)
+        return names
+
+
+@dataclass(frozen=True)
+class StoredCalibration:
+    calibration_id: int
+    record: CalibrationRecord
+    stored_at: datetime
+
+    @property
+    def serial(self) -> str:
+        return self.record.serial
+
+    @property
+    def sensor(self) -> str:
+        return self.record.sensor
+
+    @property
+    def accepted(self) -> bool:
+        return self.record.accepted
+
+
+@dataclass(frozen=True)
+class RawArchiveInfo:
+    archive_id: int
+    session_id: str
+    device_id: int | None
+    label: str
+    array_names: tuple[str, ...]
+    raw_bytes: int
+    stored_bytes: int
+    sha256: str
+    created_at: datetime

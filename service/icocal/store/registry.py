@@ -1,0 +1,298 @@
+"""`Registry`: the one object the daemon holds to store and look up calibrations.
+
+Every public method runs in exactly one database transaction: reads in a read transaction,
+writes in a write transaction (BEGIN IMMEDIATE on SQLite), so a crash mid-write leaves the
+state before that write. Inputs and outputs are the frozen records of `icocal.store.records`;
+no ORM or Core row object leaves this package.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from datetime import UTC, datetime
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+import sqlalchemy as sa
+from sqlalchemy.engine import Engine
+
+from icocal.store import _calibrations, _entities, raw_archive
+from icocal.store.backend import (
+    DEFAULT_BUSY_TIMEOUT_MS,
+    WRITE_OPTION,
+    OpenMarker,
+    StartupCheck,
+    check_sqlite_start,
+    create_engine,
+    parse_url,
+)
+from icocal.store.errors import RegistryError
+from icocal.store.migrate import current_revision, head_revision, upgrade_engine
+from icocal.store.records import (
+    SENSORS,
+    Bench,
+    CalibrationRecord,
+    Device,
+    FaceCapture,
+    RawArchiveInfo,
+    Session,
+    StoredCalibration,
+    StoredFaceCapture,
+    Unit,
+)
+
+
+def _utc_now() -> datetime:
+    return datetime.now(UTC)
+
+
+class Registry:
+    """Calibration registry on SQLite (one bench) or PostgreSQL (shared by many benches)."""
+
+    def __init__(
+        self,
+        engine: Engine,
+        startup: StartupCheck,
+        marker: OpenMarker | None,
+        raw_archive_cap_bytes: int,
+        clock: Callable[[], datetime],
+    ) -> None:
+        self._engine = engine
+        self._writer = engine.execution_options(**{WRITE_OPTION: True})
+        self._marker = marker
+        self._clock = clock
+        self.startup = startup
+        self.raw_archive_cap_bytes = raw_archive_cap_bytes
+        self._closed = False
+
+    @classmethod
+    def open(
+        cls,
+        url: str,
+        *,
+        busy_timeout_ms: int = DEFAULT_BUSY_TIMEOUT_MS,
+        raw_archive_cap_bytes: int = raw_archive.DEFAULT_CAP_BYTES,
+        clock: Callable[[], datetime] = _utc_now,
+    ) -> Registry:
+        """Connect, check an SQLite file after an unclean stop, and migrate to the newest schema."""
+        parsed = parse_url(url)
+        engine = create_engine(parsed, busy_timeout_ms)
+        marker = None
+        try:
+            if parsed.get_backend_name() == "sqlite":
+                startup, marker = check_sqlite_start(engine, Path(parsed.database or ""))
+            else:
+                # PostgreSQL replays its own WAL after a crash; there is nothing to check here.
+                startup = StartupCheck(unclean_stop=False, integrity_checked=False, stale_markers=0)
+            # Take the write lock only when there is something to migrate, so opening the
+            # registry does not wait behind another process's write transaction.
+            if current_revision(engine) != head_revision():
+                upgrade_engine(engine)
+        except BaseException:
+            if marker is not None:
+                marker.remove()
+            engine.dispose()
+            raise
+        return cls(engine, startup, marker, raw_archive_cap_bytes, clock)
+
+    def close(self) -> None:
+        """Release connections and record a clean stop (removes this process's open marker)."""
+        if self._closed:
+            return
+        self._closed = True
+        self._engine.dispose()
+        if self._marker is not None:
+            self._marker.remove()
+
+    def __enter__(self) -> Registry:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    @property
+    def backend(self) -> str:
+        """ "sqlite" or "postgresql"."""
+        return self._engine.dialect.name
+
+    def schema_revision(self) -> str | None:
+        return current_revision(self._engine)
+
+    def backup_sqlite(self, destination: str | Path) -> None:
+        """Consistent copy of a live SQLite registry (online backup API; writers may continue).
+
+        PostgreSQL registries are backed up with pg_dump instead (see docs/registry.md).
+        """
+        if self.backend != "sqlite":
+            raise RegistryError(
+                "backup_sqlite needs an SQLite registry; use pg_dump for PostgreSQL"
+            )
+        target = Path(destination)
+        if target.exists():
+            raise RegistryError(f"backup target {target} exists; refusing to overwrite it")
+        raw = self._engine.raw_connection()
+        copy = sqlite3.connect(target)
+        try:
+            source: Any = raw.driver_connection
+            source.backup(copy)
+        finally:
+            copy.close()
+            raw.close()
+
+    @contextmanager
+    def _read(self) -> Iterator[sa.Connection]:
+        with self._engine.connect() as connection, connection.begin():
+            yield connection
+
+    @contextmanager
+    def _write(self) -> Iterator[sa.Connection]:
+        with self._writer.connect() as connection, connection.begin():
+            yield connection
+
+    # -- benches, devices, units -------------------------------------------------------------
+
+    def ensure_bench(self, bench_id: str, description: str = "") -> Bench:
+        with self._write() as c:
+            return _entities.ensure_bench(c, bench_id, description, self._clock())
+
+    def get_bench(self, bench_id: str) -> Bench:
+        with self._read() as c:
+            return _entities.get_bench(c, bench_id)
+
+    def ensure_device(self, bench_id: str, slot: str, fingerprint: str) -> Device:
+        with self._write() as c:
+            return _entities.ensure_device(c, bench_id, slot, fingerprint, self._clock())
+
+    def get_device(self, device_id: int) -> Device:
+        with self._read() as c:
+            return _entities.get_device(c, device_id)
+
+    def ensure_unit(self, serial: str) -> Unit:
+        with self._write() as c:
+            return _entities.ensure_unit(c, serial, self._clock())
+
+    def get_unit(self, serial: str) -> Unit:
+        with self._read() as c:
+            return _entities.get_unit(c, serial)
+
+    # -- sessions and face captures ----------------------------------------------------------
+
+    def create_session(
+        self, bench_id: str, settings: Mapping[str, Any], *, session_id: str | None = None
+    ) -> Session:
+        with self._write() as c:
+            return _entities.create_session(c, bench_id, settings, session_id, self._clock())
+
+    def set_session_state(
+        self, session_id: str, state: str, *, reason: str | None = None
+    ) -> Session:
+        with self._write() as c:
+            return _entities.set_session_state(c, session_id, state, reason, self._clock())
+
+    def get_session(self, session_id: str) -> Session:
+        with self._read() as c:
+            return _entities.get_session(c, session_id)
+
+    def list_sessions(
+        self, *, bench_id: str | None = None, state: str | None = None, limit: int = 100
+    ) -> list[Session]:
+        """Newest first."""
+        with self._read() as c:
+            return _entities.list_sessions(c, bench_id, state, limit)
+
+    def mark_interrupted_sessions(
+        self, bench_id: str, *, reason: str = "daemon restarted during the session"
+    ) -> list[Session]:
+        """On daemon start: sessions of this bench still pending/running become interrupted."""
+        with self._write() as c:
+            return _entities.mark_interrupted(c, bench_id, reason, self._clock())
+
+    def add_face_capture(self, capture: FaceCapture) -> StoredFaceCapture:
+        """Store a face capture; an identical re-delivery returns the stored one."""
+        with self._write() as c:
+            return _entities.add_face_capture(c, capture)
+
+    def face_captures(
+        self, session_id: str, *, device_id: int | None = None
+    ) -> list[StoredFaceCapture]:
+        with self._read() as c:
+            return _entities.list_face_captures(c, session_id, device_id)
+
+    # -- calibrations ------------------------------------------------------------------------
+
+    def store_calibration(self, record: CalibrationRecord) -> int:
+        """Store once per idempotency key; returns the calibration id (also on re-delivery)."""
+        with self._write() as c:
+            return _calibrations.store(c, record, self._clock())
+
+    def get_calibration(self, calibration_id: int) -> StoredCalibration:
+        with self._read() as c:
+            return _calibrations.get(c, calibration_id)
+
+    def latest_accepted(self, serial: str, sensor: str) -> StoredCalibration | None:
+        with self._read() as c:
+            return _calibrations.latest_accepted(c, serial, sensor)
+
+    def latest_accepted_all(self, serial: str) -> dict[str, StoredCalibration]:
+        """Per sensor; sensors never accepted are absent."""
+        with self._read() as c:
+            found = {s: _calibrations.latest_accepted(c, serial, s) for s in SENSORS}
+        return {s: cal for s, cal in found.items() if cal is not None}
+
+    def history(self, serial: str, *, sensor: str | None = None) -> list[StoredCalibration]:
+        """Every calibration of the unit, accepted or not, oldest first."""
+        with self._read() as c:
+            return _calibrations.history(c, serial, sensor)
+
+    def by_session(self, session_id: str) -> list[StoredCalibration]:
+        with self._read() as c:
+            return _calibrations.by_session(c, session_id)
+
+    def in_force_at(self, serial: str, sensor: str, when: datetime) -> StoredCalibration | None:
+        """The newest accepted calibration with calibrated_at <= when."""
+        with self._read() as c:
+            return _calibrations.latest_accepted(c, serial, sensor, before=when)
+
+    def units_with_failed_latest(self) -> list[StoredCalibration]:
+        """For each (unit, sensor) whose newest calibration was rejected: that calibration."""
+        with self._read() as c:
+            return _calibrations.failed_latest(c)
+
+    # -- raw samples -------------------------------------------------------------------------
+
+    def archive_raw(
+        self,
+        session_id: str,
+        arrays: Mapping[str, np.ndarray],
+        *,
+        device_id: int | None = None,
+        label: str = "raw",
+    ) -> RawArchiveInfo:
+        """Compress and store arrays; refused whole (RawArchiveTooLarge) above the cap."""
+        encoded = raw_archive.encode(arrays, self.raw_archive_cap_bytes)  # outside the txn
+        with self._write() as c:
+            return raw_archive.store(
+                c,
+                session_id=session_id,
+                device_id=device_id,
+                label=label,
+                encoded=encoded,
+                now=self._clock(),
+            )
+
+    def load_raw(self, archive_id: int) -> dict[str, np.ndarray]:
+        with self._read() as c:
+            return raw_archive.load(c, archive_id)
+
+    def raw_archives(self, session_id: str) -> list[RawArchiveInfo]:
+        with self._read() as c:
+            return raw_archive.list_for_session(c, session_id)

@@ -1,0 +1,157 @@
+"""The registry's tables as SQLAlchemy Core metadata (the shape at the newest migration).
+
+The migration scripts under migrations/versions/ spell their tables out on their own, as
+migrations must not change when this module does; a test compares the migrated database with
+this metadata so the two cannot drift apart.
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Any
+
+import sqlalchemy as sa
+from sqlalchemy.engine import Dialect
+
+NAMING = {
+    "ix": "ix_%(table_name)s_%(column_0_N_name)s",
+    "uq": "uq_%(table_name)s_%(column_0_N_name)s",
+    "ck": "ck_%(table_name)s_%(constraint_name)s",
+    "fk": "fk_%(table_name)s_%(column_0_name)s_%(referred_table_name)s",
+    "pk": "pk_%(table_name)s",
+}
+ID_LEN = 200
+
+
+class UtcDateTime(sa.types.TypeDecorator[datetime]):
+    """Aware UTC datetimes on both backends (SQLite keeps no zone, so store UTC and re-attach)."""
+
+    impl = sa.DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: datetime | None, dialect: Dialect) -> Any:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            raise ValueError("naive datetime reached the registry; records must be UTC-aware")
+        utc = value.astimezone(UTC)
+        return utc.replace(tzinfo=None) if dialect.name == "sqlite" else utc
+
+    def process_result_value(self, value: datetime | None, dialect: Dialect) -> datetime | None:
+        if value is None:
+            return None
+        if value.tzinfo is None:
+            return value.replace(tzinfo=UTC)
+        return value.astimezone(UTC)
+
+
+metadata = sa.MetaData(naming_convention=NAMING)
+
+benches = sa.Table(
+    "benches",
+    metadata,
+    sa.Column("bench_id", sa.String(ID_LEN), primary_key=True),
+    sa.Column("description", sa.Text, nullable=False),
+    sa.Column("created_at", UtcDateTime, nullable=False),
+)
+
+devices = sa.Table(
+    "devices",
+    metadata,
+    sa.Column("device_id", sa.Integer, primary_key=True, autoincrement=True),
+    sa.Column("bench_id", sa.String(ID_LEN), sa.ForeignKey("benches.bench_id"), nullable=False),
+    sa.Column("slot", sa.String(ID_LEN), nullable=False),
+    sa.Column("fingerprint", sa.String(ID_LEN), nullable=False),
+    sa.Column("created_at", UtcDateTime, nullable=False),
+    sa.UniqueConstraint("bench_id", "slot", "fingerprint"),
+)
+
+units = sa.Table(
+    "units",
+    metadata,
+    sa.Column("unit_id", sa.Integer, primary_key=True, autoincrement=True),
+    sa.Column("serial", sa.String(ID_LEN), nullable=False, unique=True),
+    sa.Column("created_at", UtcDateTime, nullable=False),
+)
+
+sessions = sa.Table(
+    "sessions",
+    metadata,
+    sa.Column("session_id", sa.String(ID_LEN), primary_key=True),
+    sa.Column("bench_id", sa.String(ID_LEN), sa.ForeignKey("benches.bench_id"), nullable=False),
+    sa.Column("state", sa.String(16), nullable=False),
+    sa.Column("settings", sa.JSON, nullable=False),
+    sa.Column("created_at", UtcDateTime, nullable=False),
+    sa.Column("updated_at", UtcDateTime, nullable=False),
+    sa.Column("started_at", UtcDateTime, nullable=True),
+    sa.Column("finished_at", UtcDateTime, nullable=True),
+    sa.Column("state_reason", sa.Text, nullable=True),
+    sa.Index(None, "bench_id", "state"),
+)
+
+face_captures = sa.Table(
+    "face_captures",
+    metadata,
+    sa.Column("capture_id", sa.Integer, primary_key=True, autoincrement=True),
+    sa.Column(
+        "session_id", sa.String(ID_LEN), sa.ForeignKey("sessions.session_id"), nullable=False
+    ),
+    sa.Column("device_id", sa.Integer, sa.ForeignKey("devices.device_id"), nullable=False),
+    sa.Column("face", sa.Integer, nullable=False),
+    sa.Column("attempt", sa.Integer, nullable=False),
+    sa.Column("stats", sa.JSON, nullable=False),
+    sa.Column("captured_at", UtcDateTime, nullable=False),
+    sa.UniqueConstraint("session_id", "device_id", "face", "attempt"),
+)
+
+calibrations = sa.Table(
+    "calibrations",
+    metadata,
+    sa.Column("calibration_id", sa.Integer, primary_key=True, autoincrement=True),
+    sa.Column("idempotency_key", sa.String(ID_LEN), nullable=False, unique=True),
+    sa.Column("content_digest", sa.String(64), nullable=False),
+    sa.Column("unit_id", sa.Integer, sa.ForeignKey("units.unit_id"), nullable=False),
+    sa.Column("sensor", sa.String(8), nullable=False),
+    sa.Column("model", sa.String(64), nullable=False),
+    sa.Column("k_matrix", sa.JSON, nullable=False),
+    sa.Column("b_vector", sa.JSON, nullable=False),
+    sa.Column("gyro_bias", sa.JSON, nullable=True),
+    sa.Column("accepted", sa.Boolean, nullable=False),
+    sa.Column("reasons", sa.JSON, nullable=False),
+    sa.Column("quality", sa.JSON, nullable=False),
+    sa.Column("session_id", sa.String(ID_LEN), sa.ForeignKey("sessions.session_id")),
+    sa.Column("device_id", sa.Integer, sa.ForeignKey("devices.device_id")),
+    sa.Column("software_version", sa.String(ID_LEN), nullable=False),
+    sa.Column("bench_id", sa.String(ID_LEN), sa.ForeignKey("benches.bench_id"), nullable=False),
+    sa.Column("fixture_id", sa.String(ID_LEN), nullable=False),
+    sa.Column("device_fingerprint", sa.String(ID_LEN), nullable=False),
+    sa.Column("input_digest", sa.String(128), nullable=False),
+    sa.Column("temp_min_c", sa.Double, nullable=True),
+    sa.Column("temp_max_c", sa.Double, nullable=True),
+    sa.Column("reference_magnitude", sa.Double, nullable=True),
+    sa.Column("calibrated_at", UtcDateTime, nullable=False),
+    sa.Column("stored_at", UtcDateTime, nullable=False),
+    sa.Index(None, "session_id"),
+    # Revision 0002: every unit query walks (unit, sensor) newest first.
+    sa.Index(None, "unit_id", "sensor", "calibrated_at"),
+)
+
+# Revision 0002: compressed raw samples kept for re-fitting later.
+raw_archives = sa.Table(
+    "raw_archives",
+    metadata,
+    sa.Column("archive_id", sa.Integer, primary_key=True, autoincrement=True),
+    sa.Column(
+        "session_id", sa.String(ID_LEN), sa.ForeignKey("sessions.session_id"), nullable=False
+    ),
+    sa.Column("device_id", sa.Integer, sa.ForeignKey("devices.device_id"), nullable=True),
+    sa.Column("label", sa.String(ID_LEN), nullable=False),
+    sa.Column("array_names", sa.JSON, nullable=False),
+    sa.Column("codec", sa.String(32), nullable=False),
+    sa.Column("raw_bytes", sa.BigInteger, nullable=False),
+    sa.Column("stored_bytes", sa.BigInteger, nullable=False),
+    sa.Column("sha256", sa.String(64), nullable=False),
+    sa.Column("data", sa.LargeBinary, nullable=False),
+    sa.Column("created_at", UtcDateTime, nullable=False),
+    sa.Index(None, "session_id"),
+)

@@ -1,0 +1,141 @@
+"""The line's queries: latest accepted, history, by session, in force at a date, failed latest."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from icocal.store import Registry, UnknownSession, UnknownUnit, as_matrix3, as_vector3
+from tests.store.factories import BENCH, at, calibration, seed
+
+
+def test_latest_accepted_ignores_rejected_and_orders_by_calibration_time(
+    registry: Registry,
+) -> None:
+    seed(registry)
+    # Stored out of time order on purpose: calibrated_at decides, not insertion order.
+    newer = registry.store_calibration(calibration("b", hours=2, scale=1.02))
+    older = registry.store_calibration(calibration("a", hours=1, scale=1.01))
+    registry.store_calibration(calibration("c", hours=3, accepted=False))
+    latest = registry.latest_accepted("SN-1", "accel")
+    assert latest is not None
+    assert latest.calibration_id == newer != older
+    assert latest.record == calibration("b", hours=2, scale=1.02)
+    assert np.array_equal(latest.record.k_matrix(), np.diag([1.02, 0.998, 1.003]))
+    assert registry.latest_accepted("SN-1", "mag") is None
+
+
+def test_latest_accepted_all_gives_one_per_sensor(registry: Registry) -> None:
+    seed(registry)
+    registry.store_calibration(calibration("acc1", sensor="accel", hours=1))
+    registry.store_calibration(calibration("acc2", sensor="accel", hours=2))
+    gyro = registry.store_calibration(calibration("gyr", sensor="gyro", hours=1))
+    registry.store_calibration(calibration("mag", sensor="mag", hours=1, accepted=False))
+    found = registry.latest_accepted_all("SN-1")
+    assert sorted(found) == ["accel", "gyro"]
+    assert found["accel"].record.idempotency_key == "acc2"
+    assert found["gyro"].calibration_id == gyro
+    assert found["gyro"].record.gyro_bias == (0.001, -0.002, 0.0005)
+
+
+def test_history_lists_everything_oldest_first_and_filters_by_sensor(registry: Registry) -> None:
+    seed(registry, ("SN-1", "SN-2"))
+    registry.store_calibration(calibration("m", sensor="mag", hours=5))
+    registry.store_calibration(calibration("a2", hours=4, accepted=False))
+    registry.store_calibration(calibration("a1", hours=1))
+    registry.store_calibration(calibration("other", serial="SN-2", hours=2))
+    keys = [c.record.idempotency_key for c in registry.history("SN-1")]
+    assert keys == ["a1", "a2", "m"]
+    assert [c.record.idempotency_key for c in registry.history("SN-1", sensor="mag")] == ["m"]
+    assert [c.serial for c in registry.history("SN-2")] == ["SN-2"]
+
+
+def test_by_session_returns_only_that_sessions_calibrations(registry: Registry) -> None:
+    seed(registry, ("SN-1", "SN-2"))
+    s1 = registry.create_session(BENCH, {"face_hold_s": 10})
+    s2 = registry.create_session(BENCH, {"face_hold_s": 5})
+    registry.store_calibration(calibration("x", session_id=s1.session_id))
+    registry.store_calibration(calibration("y", serial="SN-2", session_id=s1.session_id))
+    registry.store_calibration(calibration("z", session_id=s2.session_id, hours=1))
+    assert [c.record.idempotency_key for c in registry.by_session(s1.session_id)] == ["x", "y"]
+    assert [c.record.idempotency_key for c in registry.by_session(s2.session_id)] == ["z"]
+    with pytest.raises(UnknownSession, match="no-such"):
+        registry.by_session("no-such")
+
+
+def test_in_force_at_is_the_latest_accepted_before_the_date(registry: Registry) -> None:
+    seed(registry)
+    first = registry.store_calibration(calibration("1", hours=1))
+    second = registry.store_calibration(calibration("2", hours=10, scale=1.02))
+    registry.store_calibration(calibration("3", hours=20, accepted=False))
+
+    def in_force(hours: float) -> int | None:
+        found = registry.in_force_at("SN-1", "accel", at(hours))
+        return None if found is None else found.calibration_id
+
+    assert in_force(0.5) is None
+    assert in_force(1) == first  # the boundary belongs to the calibration made then
+    assert in_force(9.99) == first
+    assert in_force(10) == second
+    assert in_force(100) == second  # the rejected one at 20 h never came into force
+
+
+def test_units_with_failed_latest_only_lists_newest_rejections(registry: Registry) -> None:
+    seed(registry, ("SN-A", "SN-B", "SN-C"))
+    registry.store_calibration(calibration("a1", serial="SN-A", hours=1))
+    failed = registry.store_calibration(calibration("a2", serial="SN-A", hours=2, accepted=False))
+    registry.store_calibration(calibration("b1", serial="SN-B", hours=1, accepted=False))
+    registry.store_calibration(calibration("b2", serial="SN-B", hours=2))  # recovered
+    registry.store_calibration(calibration("c1", serial="SN-C", sensor="mag", accepted=False))
+    registry.store_calibration(calibration("c2", serial="SN-C", sensor="accel", hours=3))
+    found = registry.units_with_failed_latest()
+    assert [(c.serial, c.sensor) for c in found] == [("SN-A", "accel"), ("SN-C", "mag")]
+    assert found[0].calibration_id == failed
+    assert found[0].record.reasons == ("residual_too_large",)
+
+
+def test_unit_queries_on_an_unknown_serial_name_it(registry: Registry) -> None:
+    seed(registry)
+    for query in (
+        lambda: registry.latest_accepted("SN-404", "accel"),
+        lambda: registry.latest_accepted_all("SN-404"),
+        lambda: registry.history("SN-404"),
+        lambda: registry.in_force_at("SN-404", "accel", at(0)),
+    ):
+        with pytest.raises(UnknownUnit, match="SN-404"):
+            query()
+
+
+def test_get_calibration_round_trips_provenance(registry: Registry) -> None:
+    seed(registry)
+    device = registry.ensure_device(BENCH, "slot-0", "mpu9255-0x68-whoami73")
+    record = calibration("p", device_id=device.device_id)
+    stored = registry.get_calibration(registry.store_calibration(record))
+    assert stored.record == record
+    assert stored.record.provenance.reference_magnitude == 9.80665
+    assert stored.record.provenance.temp_min_c == 24.5
+    assert stored.stored_at.tzinfo is not None
+
+
+finite = st.floats(min_value=-1e6, max_value=1e6, allow_nan=False, allow_infinity=False)
+
+
+@settings(
+    max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(k=st.lists(finite, min_size=9, max_size=9), b=st.lists(finite, min_size=3, max_size=3))
+def test_parameters_come_back_bit_for_bit(
+    registry: Registry, k: list[float], b: list[float]
+) -> None:
+    # The fixture's database is shared by all examples (fine: each example gets its own key).
+    seed(registry)
+    key = f"h{len(registry.history('SN-1'))}"
+    record = dataclasses.replace(
+        calibration(key), K=as_matrix3(np.reshape(k, (3, 3))), b=as_vector3(b)
+    )
+    stored = registry.get_calibration(registry.store_calibration(record))
+    assert stored.record.K == record.K and stored.record.b == record.b
