@@ -1,0 +1,384 @@
+"""Register-level MPU-9255 emulation whose FIFO fills lazily from the clock.
+
+Nothing runs in the background: every bus transaction first brings the chip
+up to the current simulation time, generating all frames that became due
+since the last transaction in one vectorised step.
+"""
+
+from __future__ import annotations
+
+import errno
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icocal.hardware import registers as reg
+from icocal.hardware.config import (
+    ACCEL_LSB_PER_G,
+    GYRO_LSB_PER_DPS,
+    STANDARD_GRAVITY,
+    TEMP_LSB_PER_DEGC,
+    TEMP_OFFSET_DEGC,
+)
+from icocal.hardware.sim.ak8963 import AK_IMAGE_REGISTERS, SimAk8963
+from icocal.hardware.sim.faults import Faults
+from icocal.hardware.sim.sensor import Environment, TrueReadings, apply_errors, true_readings
+from icocal.hardware.sim.truth import GroundTruth
+
+FloatArray = NDArray[np.float64]
+_MAG_CHIP_FROM_ACCEL = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+_ACCEL_FS = [2, 4, 8, 16]
+_GYRO_FS = [250, 500, 1000, 2000]
+
+
+def _int16(values: FloatArray, full_scale: int = 32767) -> NDArray[np.int64]:
+    out: NDArray[np.int64] = np.clip(np.rint(values), -full_scale - 1, full_scale).astype(np.int64)
+    return out
+
+
+class SimMpu9255:
+    """One emulated chip; the simulated bus calls `read`, `read_burst` and `write`."""
+
+    def __init__(
+        self,
+        device_id: str,
+        who_am_i: int,
+        truth: GroundTruth,
+        env: Environment,
+        rng: np.random.Generator,
+        *,
+        noise: bool = True,
+        record: bool = False,
+    ) -> None:
+        self.device_id = device_id
+        self.who_am_i = who_am_i
+        self.truth = truth
+        self.env = env
+        self.faults = Faults()
+        self.ak: SimAk8963 | None = (
+            SimAk8963(truth.asa, truth.rate_error_ppm)
+            if who_am_i in reg.CHIPS_WITH_MAGNETOMETER
+            else None
+        )
+        self._rng = rng
+        self._fault_rng = np.random.default_rng(rng.integers(2**63))
+        self._noise = noise
+        self.record = record
+        self.write_log: list[tuple[int, int]] = []
+        self.delivered: list[tuple[float, FloatArray, FloatArray, FloatArray, bool]] = []
+        self._kinv: tuple[FloatArray, FloatArray, FloatArray] = (
+            np.asarray(np.linalg.inv(truth.accel_K), np.float64),
+            np.asarray(np.linalg.inv(truth.gyro_K), np.float64),
+            np.asarray(np.linalg.inv(truth.mag_K), np.float64),
+        )
+        self._last_access = -math.inf
+        self.power_on(0.0)
+
+    # --- state -------------------------------------------------------------
+    def power_on(self, now: float) -> None:
+        self.regs = bytearray(128)
+        self.regs[reg.PWR_MGMT_1] = reg.PWR_MGMT_1_RESET_VALUE
+        self.regs[reg.WHO_AM_I] = self.who_am_i
+        self.fifo = bytearray()
+        self._pending: list[tuple[float, FloatArray, FloatArray, FloatArray, bool]] = []
+        self._consumed = 0
+        self._last_byte = 0
+        self._anchor(now)
+        self._slv4_due = math.inf
+        if self.ak is not None:
+            self.ak.power_on()
+
+    def _anchor(self, now: float) -> None:
+        self._tick_t0 = now
+        self._ticks = 0
+
+    @property
+    def awake(self) -> bool:
+        p = self.regs[reg.PWR_MGMT_1]
+        return not p & reg.PWR_MGMT_1_SLEEP and (p & 0x07) != 0x07
+
+    @property
+    def rate_hz(self) -> float:
+        internal = 8000.0 if self.regs[reg.CONFIG] & 0x07 in (0, 7) else 1000.0
+        nominal = internal / (1 + self.regs[reg.SMPLRT_DIV])
+        return nominal * (1.0 + self.truth.rate_error_ppm * 1e-6)
+
+    @property
+    def master_on(self) -> bool:
+        return bool(self.regs[reg.USER_CTRL] & reg.USER_CTRL_I2C_MST_EN) and self.awake
+
+    @property
+    def bypass_on(self) -> bool:
+        return bool(self.regs[reg.INT_PIN_CFG] & 0x02) and not self.master_on
+
+    def _slv0(self) -> tuple[int, int] | None:
+        if not (self.master_on and self.regs[reg.I2C_SLV0_CTRL] & reg.I2C_SLV_EN):
+            return None
+        length = self.regs[reg.I2C_SLV0_CTRL] & reg.I2C_SLV_LEN_MASK
+        return self.regs[reg.I2C_SLV0_REG], length
+
+    def frame_size(self) -> int:
+        en = self.regs[reg.FIFO_EN]
+        size = 6 * bool(en & reg.FIFO_EN_ACCEL) + 2 * bool(en & reg.FIFO_EN_TEMP)
+        size += 2 * bin(en & reg.FIFO_EN_GYRO_XYZ).count("1")
+        slv0 = self._slv0()
+        if en & reg.FIFO_EN_SLV0 and slv0 is not None:
+            size += slv0[1]
+        return size
+
+    def _fifo_on(self) -> bool:
+        return bool(self.regs[reg.USER_CTRL] & reg.USER_CTRL_FIFO_EN) and self.frame_size() > 0
+
+    # --- time --------------------------------------------------------------
+    def sync(self, now: float) -> None:
+        """Produce every frame due by `now` (the chip's only notion of time passing)."""
+        if self.faults.absence_ended_between(self._last_access, now):
+            self.power_on(now)
+        self._last_access = now
+        if not self.awake:
+            return
+        rate = self.rate_hz
+        due = math.floor((now - self._tick_t0) * rate + 1e-9)
+        if due <= self._ticks:
+            return
+        first = self._ticks + 1
+        self._ticks = due
+        if not self._fifo_on():
+            self._advance_ak(self._tick_t0 + due / rate)
+            return
+        size = self.frame_size()
+        count = due - first + 1
+        stop_mode = bool(self.regs[reg.CONFIG] & reg.CONFIG_FIFO_MODE_STOP)
+        room = reg.FIFO_SIZE - len(self.fifo)
+        if stop_mode:
+            keep = min(count, -(-room // size)) if room > 0 else 0
+            ticks = np.arange(first, first + keep)
+        else:
+            keep = min(count, reg.FIFO_SIZE // size + 2)
+            ticks = np.arange(due - keep + 1, due + 1)
+        t = self._tick_t0 + ticks / rate
+        stuck = np.zeros(t.shape[0], bool)
+        for a, b in self.faults.stuck_fifo:
+            stuck |= (t >= a) & (t < b)
+        if stuck.any():
+            t = t[~stuck]
+        data, truths = self._frames(t) if t.shape[0] else (b"", None)
+        self._advance_ak(self._tick_t0 + due / rate)
+        self._push(data, size, stop_mode, truths, count > keep and not stuck.all())
+
+    def _advance_ak(self, t_last: float) -> None:
+        if self.ak is not None and self._slv0() is not None:
+            self.ak.last_m = int(self.ak.measurement_index(np.array([t_last]))[0])
+
+    def _push(
+        self,
+        data: bytes,
+        size: int,
+        stop_mode: bool,
+        truths: list[tuple[float, FloatArray, FloatArray, FloatArray, bool]] | None,
+        skipped: bool,
+    ) -> None:
+        room = reg.FIFO_SIZE - len(self.fifo)
+        if skipped or len(data) > room:
+            self.regs[reg.INT_STATUS] |= reg.INT_STATUS_FIFO_OFLOW
+        if stop_mode:
+            self.fifo.extend(data[:room])
+            if truths is not None:
+                self._pending.extend(truths[: room // size])
+        else:
+            self.fifo.extend(data)
+            if len(self.fifo) > reg.FIFO_SIZE:
+                del self.fifo[: len(self.fifo) - reg.FIFO_SIZE]
+                self._pending.clear()  # alignment is gone; nothing after this is trusted
+                truths = None
+            if truths is not None:
+                self._pending.extend(truths)
+
+    # --- frame generation ----------------------------------------------------
+    def _frames(
+        self, t: FloatArray
+    ) -> tuple[bytes, list[tuple[float, FloatArray, FloatArray, FloatArray, bool]] | None]:
+        n = t.shape[0]
+        en = self.regs[reg.FIFO_EN]
+        true = true_readings(self.env, self.truth, t)
+        temp = self.truth.temperature(t)
+        noise = self._rng.standard_normal((n, 9)) if self._noise else None
+        accel, gyro, _ = apply_errors(self.truth, true, temp, noise, self._kinv)
+        cols: list[NDArray[np.uint8]] = []
+
+        def be(values: NDArray[np.int64]) -> NDArray[np.uint8]:
+            return values.astype(">i2").view(np.uint8).reshape(n, -1)
+
+        if en & reg.FIFO_EN_ACCEL:
+            lsb = ACCEL_LSB_PER_G[_ACCEL_FS[(self.regs[reg.ACCEL_CONFIG] >> 3) & 3]]
+            cols.append(be(_int16(accel * (lsb / STANDARD_GRAVITY))))
+        if en & reg.FIFO_EN_TEMP:
+            cols.append(be(_int16((temp - TEMP_OFFSET_DEGC) * TEMP_LSB_PER_DEGC)))
+        gyro_counts = _int16(
+            np.degrees(gyro) * GYRO_LSB_PER_DPS[_GYRO_FS[(self.regs[reg.GYRO_CONFIG] >> 3) & 3]]
+        )
+        for bit, axis in ((0x40, 0), (0x20, 1), (0x10, 2)):
+            if en & bit:
+                cols.append(be(gyro_counts[:, axis : axis + 1]))
+        slv0 = self._slv0()
+        mag_true = np.full((n, 3), np.nan)
+        fresh = np.zeros(n, bool)
+        if en & reg.FIFO_EN_SLV0 and slv0 is not None:
+            image, mag_true, fresh = self._ak_image(t)
+            start, length = slv0
+            window = np.zeros((n, length), np.uint8)
+            usable = max(0, min(length, AK_IMAGE_REGISTERS - start))
+            window[:, :usable] = image[:, start : start + usable]
+            cols.append(window)
+        data = np.hstack(cols).tobytes() if cols else b""
+        if not self.record:
+            return data, None
+        rows = [
+            (float(t[i]), true.accel[i], true.gyro[i], mag_true[i], bool(fresh[i]))
+            for i in range(n)
+        ]
+        return data, rows
+
+    def _ak_image(self, t: FloatArray) -> tuple[NDArray[np.uint8], FloatArray, NDArray[np.bool_]]:
+        """AK8963 registers 0x00..0x0C as slave 0 sees them at each tick."""
+        n = t.shape[0]
+        image = np.zeros((n, AK_IMAGE_REGISTERS), np.uint8)
+        image[:, reg.AK_WIA] = reg.AK_WIA_VALUE
+        ak = self.ak
+        truth_out = np.full((n, 3), np.nan)
+        if ak is None:
+            return image, truth_out, np.zeros(n, bool)
+        image[:, reg.AK_CNTL1] = ak.cntl1
+        m = ak.measurement_index(t)
+        prev = np.concatenate([[ak.last_m], m[:-1]])
+        fresh = m > prev
+        ak.last_m = int(m[-1])
+        if not ak.continuous or not (m > 0).any():
+            return image, truth_out, fresh
+        uniq, inverse = np.unique(m, return_inverse=True)
+        t_meas = ak.measurement_time(uniq)
+        true = true_readings(self.env, self.truth, t_meas, with_accel=False)
+        noise = self._rng.standard_normal((uniq.shape[0], 9)) if self._noise else None
+        _, _, mag = apply_errors(
+            self.truth, true, self.truth.temperature(t_meas), noise, self._kinv
+        )
+        chip_ut = mag @ _MAG_CHIP_FROM_ACCEL.T
+        counts = _int16(chip_ut * ak.counts_per_ut(), ak.full_scale(ak.bits16))[inverse]
+        over = ak.overflowing(chip_ut)[inverse]
+        for a, b in self.faults.mag_overflow:
+            over |= ((t_meas >= a) & (t_meas < b))[inverse]
+        valid = m > 0
+        image[:, reg.AK_ST1] = (fresh & valid) * reg.AK_ST1_DRDY | ((m - prev) > 1) * reg.AK_ST1_DOR
+        image[:, reg.AK_HXL : reg.AK_HXL + 6] = (
+            np.where(valid[:, None], counts, 0).astype("<i2").view(np.uint8).reshape(n, 6)
+        )
+        image[:, reg.AK_ST2] = (reg.AK_ST2_BITM if ak.bits16 else 0) | over * reg.AK_ST2_HOFL
+        truth_out = np.where(valid[:, None], true.mag[inverse], np.nan)
+        return image, truth_out, fresh & valid
+
+    # --- register access ---------------------------------------------------
+    def fail_maybe(self, now: float, fifo_bytes: int = 0) -> None:
+        """Raise the OSError a real adapter would report for this transaction, if any."""
+        if self.faults.is_absent(now):
+            raise OSError(errno.EREMOTEIO, "Remote I/O error")
+        f = self.faults
+        r = float(self._fault_rng.random()) if f.nack_rate + f.timeout_rate + f.eio_rate else 1.0
+        code = (
+            errno.EREMOTEIO
+            if r < f.nack_rate
+            else errno.ETIMEDOUT
+            if r < f.nack_rate + f.timeout_rate
+            else errno.EIO
+            if r < f.nack_rate + f.timeout_rate + f.eio_rate
+            else 0
+        )
+        if code:
+            if fifo_bytes:  # the transfer broke off part-way: some bytes already left the FIFO
+                self._pop_fifo(int(self._fault_rng.integers(1, fifo_bytes + 1)), deliver=False)
+            raise OSError(code, "simulated I2C error")
+
+    def read_burst(self, register: int, length: int) -> bytes:
+        if register == reg.FIFO_R_W:
+            return self._pop_fifo(length)
+        return bytes(self._read_one(min(register + i, 127)) for i in range(length))
+
+    def read(self, register: int) -> int:
+        return self.read_burst(register, 1)[0]
+
+    def _pop_fifo(self, length: int, *, deliver: bool = True) -> bytes:
+        take = bytes(self.fifo[:length])
+        del self.fifo[:length]
+        if take:
+            self._last_byte = take[-1]
+        if len(take) < length:  # an empty FIFO repeats the last byte read (RM 4.37)
+            take += bytes([self._last_byte]) * (length - len(take))
+        if self.record and self._pending:
+            self._consumed += length
+            size = self.frame_size()
+            while self._pending and self._consumed >= size:
+                row = self._pending.pop(0)
+                if deliver:  # bytes lost in a failed transfer never reach the driver
+                    self.delivered.append(row)
+                self._consumed -= size
+        return take
+
+    def _read_one(self, register: int) -> int:
+        if register in (reg.FIFO_COUNTH, reg.FIFO_COUNTH + 1):
+            count = len(self.fifo)
+            return (count >> 8) & 0x1F if register == reg.FIFO_COUNTH else count & 0xFF
+        value = self.regs[register]
+        if register in (reg.INT_STATUS, reg.I2C_MST_STATUS):  # read-to-clear
+            self.regs[register] = 0
+        return value
+
+    def write(self, register: int, value: int, now: float) -> None:
+        self.write_log.append((register, value))
+        value &= 0xFF
+        if register == reg.PWR_MGMT_1:
+            if value & reg.PWR_MGMT_1_H_RESET:
+                ak = self.ak
+                self.power_on(now)
+                self.ak = ak  # the AK8963 is a separate die: an MPU reset leaves it alone
+                return
+            was_awake = self.awake
+            self.regs[register] = value
+            if self.awake and not was_awake:
+                self._anchor(now)
+        elif register == reg.USER_CTRL:
+            if value & reg.USER_CTRL_FIFO_RST:
+                self.fifo.clear()
+                self._pending.clear()
+                self._consumed = 0
+            self.regs[register] = value & ~(reg.USER_CTRL_FIFO_RST | 0x03)
+        elif register in (reg.SMPLRT_DIV, reg.CONFIG):
+            self.regs[register] = value
+            self._anchor(now)
+        elif register == reg.I2C_SLV4_CTRL:
+            self.regs[register] = value
+            if value & reg.I2C_SLV_EN:
+                self._slv4_due = now + 1.0 / self.rate_hz if self.master_on else math.inf
+        elif register not in (reg.WHO_AM_I, reg.INT_STATUS, reg.FIFO_COUNTH):
+            self.regs[register] = value
+
+    def service_master(self, now: float) -> None:
+        """Finish a pending slave-4 transfer once a sample tick has passed."""
+        if now < self._slv4_due:
+            return
+        self._slv4_due = math.inf
+        self.regs[reg.I2C_SLV4_CTRL] &= ~reg.I2C_SLV_EN & 0xFF
+        address = self.regs[reg.I2C_SLV4_ADDR]
+        register = self.regs[reg.I2C_SLV4_REG]
+        if self.ak is None or (address & 0x7F) != reg.AK8963_ADDRESS:
+            self.regs[reg.I2C_MST_STATUS] |= reg.I2C_MST_STATUS_SLV4_NACK
+            return
+        if address & reg.I2C_SLV_READ:
+            self.regs[reg.I2C_SLV4_DI] = self.ak.read(register)
+        else:
+            self.ak.write(register, self.regs[reg.I2C_SLV4_DO], now)
+        self.regs[reg.I2C_MST_STATUS] |= reg.I2C_MST_STATUS_SLV4_DONE
+
+    def snapshot_truth(self) -> TrueReadings:
+        """Noise-free truth at the latest tick (for inspection)."""
+        t = np.array([self._tick_t0 + self._ticks / self.rate_hz])
+        return true_readings(self.env, self.truth, t)

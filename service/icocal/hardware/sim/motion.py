@@ -1,0 +1,254 @@
+"""Fixture motion as closed-form segments, evaluated for many times at once.
+
+World frame: z up. R maps fixture-frame vectors into the world frame. Each
+segment gives, for an array of times, the rotation, the angular velocity and
+angular acceleration (world frame), and the point the rotation is about (an
+edge of the resting face when rolling), so that the linear acceleration of any
+point on the fixture follows from rigid-body kinematics.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+_Z = np.array([0.0, 0.0, 1.0])
+_X = np.array([1.0, 0.0, 0.0])
+
+
+def rotations_about(axis: FloatArray, angles: FloatArray) -> FloatArray:
+    """(N, 3, 3) right-handed rotations of angles about one unit axis (Rodrigues)."""
+    k = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    s = np.sin(angles)[:, None, None]
+    c = (1.0 - np.cos(angles))[:, None, None]
+    out: FloatArray = np.eye(3)[None] + s * k[None] + c * (k @ k)[None]
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class MotionState:
+    """Fixture state at N times."""
+
+    rotation: FloatArray  # (N, 3, 3) fixture -> world
+    omega: FloatArray  # (N, 3) rad/s, world frame
+    alpha: FloatArray  # (N, 3) rad/s^2, world frame
+    pivot: FloatArray  # (N, 3) m, world point that stays fixed during the motion
+    centre: FloatArray  # (N, 3) m, fixture centre in the world
+
+    def point_acceleration(self, offset: FloatArray) -> FloatArray:
+        """(N, 3) acceleration of the fixture point at `offset` (fixture frame, m)."""
+        if not (self.omega.any() or self.alpha.any()):  # holding still: the common case
+            return np.zeros_like(self.omega)
+        d = self.centre + self.rotation @ offset - self.pivot
+        return _cross(self.alpha, d) + _cross(self.omega, _cross(self.omega, d))
+
+
+def _cross(a: FloatArray, b: FloatArray) -> FloatArray:
+    """Row-wise cross product; np.cross costs tens of us per call on small arrays."""
+    out = np.empty_like(a)
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
+
+
+@dataclass(frozen=True, slots=True)
+class Hold:
+    t0: float
+    t1: float
+    rotation: FloatArray
+    centre: FloatArray
+    face: int | None
+
+    def evaluate(self, t: FloatArray) -> MotionState:
+        n = t.shape[0]
+        zero = np.zeros((n, 3))
+        centre = np.broadcast_to(self.centre, (n, 3)).copy()
+        rot = np.broadcast_to(self.rotation, (n, 3, 3)).copy()
+        return MotionState(rot, zero, zero.copy(), centre, centre.copy())
+
+    def end(self) -> tuple[FloatArray, FloatArray]:
+        return self.rotation, self.centre
+
+
+def smooth_profile(s: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Minimum-jerk 0..1 with its first and second derivative in s."""
+    s = np.clip(s, 0.0, 1.0)
+    p = s**3 * (10.0 - 15.0 * s + 6.0 * s**2)
+    dp = 30.0 * s**2 * (1.0 - s) ** 2
+    ddp = 60.0 * s * (1.0 - s) * (1.0 - 2.0 * s)
+    return p, dp, ddp
+
+
+@dataclass(frozen=True, slots=True)
+class Turn:
+    """Rotate by `angle` about a world axis through `pivot` with a smooth profile.
+
+    A roll over an edge pivots on that edge; a pick-up-and-place turns about the centre.
+    """
+
+    t0: float
+    t1: float
+    rotation0: FloatArray
+    centre0: FloatArray
+    axis: FloatArray  # unit, world
+    angle: float
+    pivot: FloatArray
+    face_from: int | None
+    face_to: int | None
+
+    def evaluate(self, t: FloatArray) -> MotionState:
+        duration = self.t1 - self.t0
+        p, dp, ddp = smooth_profile((t - self.t0) / duration)
+        theta = self.angle * p
+        turn = rotations_about(self.axis, theta)
+        rot = turn @ self.rotation0
+        omega = np.outer(self.angle * dp / duration, self.axis)
+        alpha = np.outer(self.angle * ddp / duration**2, self.axis)
+        centre = self.pivot + turn @ (self.centre0 - self.pivot)
+        pivot = np.broadcast_to(self.pivot, centre.shape).copy()
+        return MotionState(rot, omega, alpha, pivot, centre)
+
+    def end(self) -> tuple[FloatArray, FloatArray]:
+        turn = rotations_about(self.axis, np.array([self.angle]))[0]
+        rot: FloatArray = turn @ self.rotation0
+        centre: FloatArray = self.pivot + turn @ (self.centre0 - self.pivot)
+        return rot, centre
+
+
+@dataclass(frozen=True, slots=True)
+class Dance:
+    """Hand-held continuous rotation for magnetometer coverage.
+
+    R(t) = Rz(a1) Rx(a2) Rz(a3) R0 with a_i = A_i (1 - cos(2 pi k_i tau / T)), so the
+    fixture starts and ends in R0 and the angular velocity is analytic. The centre
+    stays put; the angular acceleration is not modelled (hand motion, slow).
+    """
+
+    t0: float
+    t1: float
+    rotation0: FloatArray
+    centre0: FloatArray
+    amplitudes: tuple[float, float, float]
+    cycles: tuple[int, int, int]
+
+    def evaluate(self, t: FloatArray) -> MotionState:
+        n = t.shape[0]
+        duration = self.t1 - self.t0
+        tau = np.clip(t - self.t0, 0.0, duration)
+        angles, rates = [], []
+        for amp, k in zip(self.amplitudes, self.cycles, strict=True):
+            w = 2.0 * math.pi * k / duration
+            angles.append(amp * (1.0 - np.cos(w * tau)))
+            rates.append(amp * w * np.sin(w * tau))
+        rz1 = rotations_about(_Z, angles[0])
+        rx = rotations_about(_X, angles[1])
+        rz3 = rotations_about(_Z, angles[2])
+        rot = rz1 @ rx @ rz3 @ self.rotation0
+        omega = (
+            rates[0][:, None] * _Z
+            + rates[1][:, None] * (rz1 @ _X)
+            + rates[2][:, None] * ((rz1 @ rx) @ _Z)
+        )
+        centre = np.broadcast_to(self.centre0, (n, 3)).copy()
+        return MotionState(rot, omega, np.zeros((n, 3)), centre, centre.copy())
+
+    def end(self) -> tuple[FloatArray, FloatArray]:
+        return self.rotation0, self.centre0
+
+
+Segment = Hold | Turn | Dance
+
+
+class Motion:
+    """The fixture's whole trajectory: segments in time order, holding still around them."""
+
+    def __init__(self, rotation: FloatArray, centre: FloatArray, face: int | None) -> None:
+        self._initial = Hold(-math.inf, math.inf, rotation, centre, face)
+        self.segments: list[Segment] = []
+        self._starts = np.zeros(0)
+
+    @property
+    def end_time(self) -> float:
+        return self.segments[-1].t1 if self.segments else -math.inf
+
+    def final_pose(self) -> tuple[FloatArray, FloatArray, int | None]:
+        if not self.segments:
+            return self._initial.rotation, self._initial.centre, self._initial.face
+        last = self.segments[-1]
+        rot, centre = last.end()
+        face = (
+            last.face
+            if isinstance(last, Hold)
+            else last.face_to
+            if isinstance(last, Turn)
+            else self.face_at(last.t0)
+        )
+        return rot, centre, face
+
+    def append(self, segment: Segment) -> None:
+        if self.segments and segment.t0 < self.segments[-1].t1 - 1e-9:
+            raise ValueError("motion segments must not overlap")
+        self.segments.append(segment)
+        self._starts = np.array([s.t0 for s in self.segments])
+
+    def _tail(self) -> Hold:
+        rot, centre, face = self.final_pose()
+        return Hold(self.end_time, math.inf, rot, centre, face)
+
+    def segment_at(self, t: float) -> Segment:
+        i = int(np.searchsorted(self._starts, t, side="right")) - 1
+        if i < 0:
+            return self._initial
+        seg = self.segments[i]
+        return seg if t < seg.t1 else self._tail()
+
+    def face_at(self, t: float) -> int | None:
+        """The face the fixture rests on at t, None while it moves."""
+        seg = self.segment_at(t)
+        return seg.face if isinstance(seg, Hold) else None
+
+    def evaluate(self, t: FloatArray) -> MotionState:
+        n = t.shape[0]
+        if n == 0 or not self.segments:
+            return (self._initial if not self.segments else self._tail()).evaluate(t)
+        idx = np.searchsorted(self._starts, t, side="right") - 1
+        first, last = int(idx[0]), int(idx[-1])
+        if first == last:  # the common case: one segment covers the whole span
+            return self._piece(first, t)
+        rot = np.empty((n, 3, 3))
+        parts = [np.empty((n, 3)) for _ in range(4)]
+        for i in np.unique(idx):
+            mask = idx == i
+            st = self._piece(int(i), t[mask])
+            rot[mask] = st.rotation
+            for arr, val in zip(parts, (st.omega, st.alpha, st.pivot, st.centre), strict=True):
+                arr[mask] = val
+        return MotionState(rot, parts[0], parts[1], parts[2], parts[3])
+
+    def _piece(self, i: int, t: FloatArray) -> MotionState:
+        if i < 0:
+            return self._initial.evaluate(t)
+        seg = self.segments[i]
+        if t[-1] < seg.t1:
+            return seg.evaluate(t)
+        inside = t < seg.t1
+        if not inside.any():
+            return self._tail().evaluate(t) if i == len(self.segments) - 1 else seg.evaluate(t)
+        a = seg.evaluate(t[inside])
+        b = (
+            self._tail().evaluate(t[~inside])
+            if i == len(self.segments) - 1
+            else seg.evaluate(t[~inside])
+        )
+        return MotionState(
+            np.concatenate([a.rotation, b.rotation]),
+            np.concatenate([a.omega, b.omega]),
+            np.concatenate([a.alpha, b.alpha]),
+            np.concatenate([a.pivot, b.pivot]),
+            np.concatenate([a.centre, b.centre]),
+        )

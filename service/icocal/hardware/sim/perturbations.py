@@ -1,0 +1,85 @@
+"""Disturbances the operator and the room add on top of the clean fixture motion."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True, slots=True)
+class Perturbations:
+    """Rates are expected events per hold (Poisson); amplitudes in SI units and uT."""
+
+    bumps_per_hold: float = 0.0
+    bump_peak_ms2: float = 3.0
+    bump_width_s: float = 0.02
+    vibration_ms2: float = 0.0  # sinusoid amplitude during every hold
+    vibration_hz: float = 30.0
+    mag_disturbances_per_hold: float = 0.0
+    mag_disturbance_ut: float = 30.0
+    mag_disturbance_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("bumps_per_hold", "vibration_ms2", "mag_disturbances_per_hold"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"perturbation {name} must be >= 0")
+        if self.bump_width_s <= 0 or self.mag_disturbance_s <= 0 or self.vibration_hz <= 0:
+            raise ValueError("perturbation durations and frequencies must be > 0")
+
+
+@dataclass
+class PerturbationTrack:
+    """All scheduled events, as arrays so that evaluation is vectorised."""
+
+    bumps: list[tuple[float, FloatArray, float, float]] = field(default_factory=list)
+    vibrations: list[tuple[float, float, FloatArray, float, float]] = field(default_factory=list)
+    fields: list[tuple[float, float, FloatArray]] = field(default_factory=list)
+
+    def schedule_hold(
+        self, t0: float, t1: float, spec: Perturbations, rng: np.random.Generator
+    ) -> None:
+        duration = t1 - t0
+        for _ in range(rng.poisson(spec.bumps_per_hold)):
+            d = rng.normal(size=3)
+            d /= np.linalg.norm(d)
+            centre = t0 + rng.uniform(0.1, 0.9) * duration
+            self.bumps.append((centre, d, spec.bump_peak_ms2, spec.bump_width_s))
+        if spec.vibration_ms2 > 0:
+            d = rng.normal(size=3)
+            d /= np.linalg.norm(d)
+            self.vibrations.append((t0, t1, d, spec.vibration_ms2, spec.vibration_hz))
+        for _ in range(rng.poisson(spec.mag_disturbances_per_hold)):
+            length = min(spec.mag_disturbance_s, 0.8 * duration)
+            start = t0 + rng.uniform(0.0, duration - length)
+            v = rng.normal(size=3)
+            v *= spec.mag_disturbance_ut / np.linalg.norm(v)
+            self.fields.append((start, start + length, v))
+
+    def evaluate(self, t: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(N, 3) extra specific force (m/s^2) and extra field (uT), both world frame."""
+        accel = np.zeros((t.shape[0], 3))
+        mag = np.zeros((t.shape[0], 3))
+        if t.shape[0] == 0:
+            return accel, mag
+        lo, hi = float(t[0]), float(t[-1])
+        for centre, d, peak, width in self.bumps:
+            if centre + 5 * width < lo or centre - 5 * width > hi:
+                continue
+            accel += np.outer(peak * np.exp(-0.5 * ((t - centre) / width) ** 2), d)
+        for v0, v1, d, amp, hz in self.vibrations:
+            if v1 < lo or v0 > hi:
+                continue
+            inside = (t >= v0) & (t < v1)
+            accel += np.outer(inside * amp * np.sin(2 * math.pi * hz * (t - v0)), d)
+        for f0, f1, v in self.fields:
+            if f1 < lo or f0 > hi:
+                continue
+            ramp = min(0.2, 0.25 * (f1 - f0))
+            w = np.clip(np.minimum(t - f0, f1 - t) / ramp, 0.0, 1.0)
+            mag += np.outer(0.5 - 0.5 * np.cos(math.pi * w), v)
+        return accel, mag

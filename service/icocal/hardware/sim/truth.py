@@ -1,0 +1,137 @@
+"""Per-device ground truth, in the fit's convention: calibrated = K (raw + b).
+
+`raw` is the reading in physical units as the driver decodes it (m/s^2, rad/s,
+uT in the accelerometer frame), so the simulator produces
+raw = K^-1 true - b (+ noise, + temperature drift of b), and a perfect fit
+recovers exactly these K and b.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icocal.geometry import rotation_about
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    device_id: str
+    accel_K: FloatArray  # noqa: N815 (paper notation), (3, 3)
+    accel_b: FloatArray  # (3,) m/s^2
+    gyro_K: FloatArray  # noqa: N815 (paper notation)
+    gyro_b: FloatArray  # (3,) rad/s; the gyro bias is -gyro_b (raw = true + bias at K = I)
+    mag_K: FloatArray  # noqa: N815 (paper notation), soft iron and scale, accelerometer frame
+    mag_b: FloatArray  # (3,) uT; hard iron is -mag_b
+    accel_noise: float  # rms per axis, m/s^2
+    gyro_noise: float  # rad/s
+    mag_noise: float  # uT
+    mounting: FloatArray  # (3, 3) sensor (accelerometer) frame -> fixture frame
+    offset_m: FloatArray  # (3,) sensor position in the fixture frame
+    rate_error_ppm: float  # true sample rate = nominal * (1 + ppm 1e-6)
+    temp_start_c: float
+    temp_rise_c: float  # warm-up: T = start + rise (1 - exp(-t / tau))
+    temp_tau_s: float
+    accel_b_per_c: FloatArray  # (3,) change of accel_b per degC above temp_start_c
+    asa: tuple[int, int, int]  # fuse-ROM sensitivity adjustment bytes
+
+    @property
+    def gyro_bias(self) -> FloatArray:
+        """Gyro offset in rad/s as a still gyro reads it (for K = I): -gyro_b."""
+        out: FloatArray = -self.gyro_b
+        return out
+
+    def temperature(self, t: FloatArray) -> FloatArray:
+        out: FloatArray = self.temp_start_c + self.temp_rise_c * (
+            1.0 - np.exp(-np.maximum(t, 0.0) / self.temp_tau_s)
+        )
+        return out
+
+    def as_dict(self) -> dict[str, object]:
+        def arr(a: FloatArray) -> list[object]:
+            out: list[object] = a.tolist()
+            return out
+
+        return {
+            "device_id": self.device_id,
+            "accel": {"K": arr(self.accel_K), "b": arr(self.accel_b)},
+            "gyro": {"K": arr(self.gyro_K), "b": arr(self.gyro_b), "bias": arr(self.gyro_bias)},
+            "mag": {"K": arr(self.mag_K), "b": arr(self.mag_b)},
+            "noise": {"accel": self.accel_noise, "gyro": self.gyro_noise, "mag": self.mag_noise},
+            "mounting": arr(self.mounting),
+            "offset_m": arr(self.offset_m),
+            "rate_error_ppm": self.rate_error_ppm,
+            "asa": list(self.asa),
+        }
+
+
+@dataclass(frozen=True, slots=True)
+class TruthSpread:
+    """How far the random truths stray from an ideal sensor (1-sigma unless noted)."""
+
+    accel_scale: float = 0.01
+    accel_cross: float = 0.005  # 0 for diagonal K
+    accel_bias_ms2: float = 0.15
+    gyro_bias_rads: float = 0.02
+    gyro_scale: float = 0.005
+    mag_soft_iron: float = 0.05
+    mag_hard_iron_ut: float = 15.0
+    accel_noise: float = 0.02  # 250 ug/sqrt(Hz) over ~90 Hz (MPU-9255 DS 3.2)
+    gyro_noise: float = 0.002  # 0.01 dps/sqrt(Hz) over ~90 Hz (DS 3.1)
+    mag_noise: float = 0.3
+    mounting_deg: float = 3.0
+    rate_error_ppm: float = 1000.0  # DS 4.15: +-1 % over temperature
+    temp_rise_c: float = 3.0
+    accel_b_per_c: float = 0.0  # 0: fit truth independent of temperature
+
+    @classmethod
+    def ideal(cls) -> TruthSpread:
+        """No errors, no noise: raw equals true up to quantisation."""
+        return cls(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+
+
+def random_truth(device_id: str, rng: np.random.Generator, spread: TruthSpread) -> GroundTruth:
+    def k_matrix(scale: float, cross: float) -> FloatArray:
+        off = rng.normal(0.0, cross, (3, 3)) if cross > 0 else np.zeros((3, 3))
+        np.fill_diagonal(off, 0.0)
+        diag = np.diag(1.0 + (rng.normal(0.0, scale, 3) if scale > 0 else np.zeros(3)))
+        out: FloatArray = diag + off
+        return out
+
+    def soft_iron(size: float) -> FloatArray:
+        a = rng.normal(0.0, size, (3, 3)) if size > 0 else np.zeros((3, 3))
+        out: FloatArray = np.eye(3) + (a + a.T) / 2.0
+        return out
+
+    def normal(sigma: float) -> FloatArray:
+        return rng.normal(0.0, sigma, 3) if sigma > 0 else np.zeros(3)
+
+    axis = rng.normal(size=3)
+    mount = rotation_about(axis, math.radians(rng.normal(0.0, spread.mounting_deg)))
+    return GroundTruth(
+        device_id=device_id,
+        accel_K=k_matrix(spread.accel_scale, spread.accel_cross),
+        accel_b=normal(spread.accel_bias_ms2),
+        gyro_K=k_matrix(spread.gyro_scale, 0.0),
+        gyro_b=normal(spread.gyro_bias_rads),
+        mag_K=soft_iron(spread.mag_soft_iron),
+        mag_b=normal(spread.mag_hard_iron_ut),
+        accel_noise=spread.accel_noise,
+        gyro_noise=spread.gyro_noise,
+        mag_noise=spread.mag_noise,
+        mounting=mount,
+        offset_m=rng.uniform(-0.02, 0.02, 3),
+        rate_error_ppm=float(rng.normal(0.0, spread.rate_error_ppm))
+        if spread.rate_error_ppm > 0
+        else 0.0,
+        temp_start_c=float(rng.uniform(24.0, 30.0)),
+        temp_rise_c=spread.temp_rise_c,
+        temp_tau_s=300.0,
+        accel_b_per_c=normal(spread.accel_b_per_c),
+        asa=(int(rng.integers(150, 200)), int(rng.integers(150, 200)), int(rng.integers(140, 190))),
+    )

@@ -1,0 +1,71 @@
+"""Fixture physics: rolls end on the neighbour, the gyro agrees with the rotation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from icocal.geometry import ADJACENT_FACE_ANGLE_DEG, Icosahedron
+from icocal.hardware.sim import Perturbations, SimBench
+
+
+def test_roll_to_each_neighbour_lands_on_that_face() -> None:
+    geo = Icosahedron()
+    for target in geo.neighbours(1):
+        bench = SimBench.stepped(1)
+        script = bench.operator.run([target], hold_s=1.0, transition_s=1.5)
+        hold = script.holds[0]
+        rot = bench.operator.rotation(hold.t0 + 0.5)
+        np.testing.assert_allclose(rot @ geo.normal(target), [0, 0, -1], atol=1e-9)
+        assert bench.operator.face(hold.t0 + 0.5) == target
+        assert bench.operator.face(hold.t0 - 0.7) is None  # moving
+        # the integrated angular velocity is the edge angle
+        t = np.linspace(script.t_start, hold.t0, 2001)
+        omega = bench.env.motion.evaluate(t).omega
+        turned = np.trapezoid(np.linalg.norm(omega, axis=1), t)
+        assert turned == pytest.approx(math.radians(ADJACENT_FACE_ANGLE_DEG), rel=1e-5)
+
+
+def test_gyro_matches_the_numerical_derivative_of_the_rotation() -> None:
+    bench = SimBench.stepped(1, seed=4)
+    bench.operator.run([2, 9], hold_s=0.5, transition_s=1.5, dance_s=3.0)
+    motion = bench.env.motion
+    t = np.linspace(0.1, motion.end_time - 0.1, 400)
+    dt = 1e-6
+    r0 = motion.evaluate(t).rotation
+    r1 = motion.evaluate(t + dt).rotation
+    skew = (r1 - r0) @ np.transpose(r0, (0, 2, 1)) / dt
+    numeric = np.stack([skew[:, 2, 1], skew[:, 0, 2], skew[:, 1, 0]], axis=1)
+    np.testing.assert_allclose(motion.evaluate(t).omega, numeric, atol=1e-4, rtol=1e-4)
+
+
+def test_rolling_keeps_the_pivot_edge_on_the_table() -> None:
+    bench = SimBench.stepped(1)
+    bench.operator.run([2], hold_s=0.5, transition_s=1.5)
+    before = bench.env.motion.evaluate(np.array([-1.0])).centre[0]
+    state = bench.env.motion.evaluate(np.array([0.3, 0.75, 1.2, 1.6]))
+    np.testing.assert_allclose(state.centre[-1, 2], before[2], atol=1e-12)  # rests again
+    assert state.pivot[:3, 2] == pytest.approx(0.0, abs=1e-12)  # edge on the table
+    assert state.centre[1, 2] > before[2]  # the centre rises over the edge
+
+
+def test_perturbations_add_bumps_and_field_episodes() -> None:
+    bench = SimBench.stepped(1, seed=6)
+    spec = Perturbations(bumps_per_hold=3, mag_disturbances_per_hold=1, vibration_ms2=0.2)
+    bench.operator.run([1, 2], hold_s=4.0, transition_s=1.5, perturbations=spec)
+    track = bench.env.track
+    assert track.bumps and track.fields and len(track.vibrations) == 2
+    t = np.linspace(0, bench.operator.end_time, 20000)
+    accel, field = track.evaluate(t)
+    assert np.abs(accel).max() > 1.0
+    assert np.linalg.norm(field, axis=1).max() == pytest.approx(30.0, rel=1e-3)
+
+
+def test_bad_face_numbers_are_refused() -> None:
+    bench = SimBench.stepped(1)
+    with pytest.raises(ValueError, match=r"1\.\.20"):
+        bench.operator.run([21])
+    with pytest.raises(ValueError, match="random"):
+        bench.operator.run("sideways")
