@@ -21,6 +21,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "icocal.cli.fit",
     "icocal.cli.scan",
     "icocal.cli.serve",
+    "icocal.cli.token",
 )
 
 

@@ -1,0 +1,93 @@
+"""Bearer-token auth with scopes, and the loopback rule for running without tokens.
+
+Scopes: ``operator`` (calibration sessions), ``reader`` (units, exports,
+devices), ``admin`` (everything). With no token configured auth is off, which
+is only safe on a loopback address: `check_bind_allowed` enforces that before
+the server binds.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+from collections.abc import Awaitable, Callable
+from typing import Annotated
+
+from fastapi import Depends, Request
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+
+from icocal.api.problems import ForbiddenError, UnauthorisedError
+from icocal.api.tokens import ANONYMOUS, Principal, TokenVerifier
+from icocal.settings import Scope, Settings
+
+__all__ = [
+    "BindRefusedError",
+    "Principal",
+    "TokenVerifier",
+    "check_bind_allowed",
+    "is_loopback",
+    "require",
+]
+
+# auto_error=False: we answer with our own 401 problem (and its WWW-Authenticate).
+_bearer = HTTPBearer(auto_error=False, description="A token from `icocal token new`")
+
+
+class BindRefusedError(ValueError):
+    """Refusing to serve an unauthenticated API on a non-loopback address."""
+
+
+def is_loopback(host: str) -> bool:
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False  # a hostname: it may resolve anywhere, so treat it as public
+
+
+def check_bind_allowed(host: str, settings: Settings) -> None:
+    """Raise BindRefusedError if `host` is not loopback and no token is configured."""
+    if settings.auth.enabled or is_loopback(host):
+        return
+    raise BindRefusedError(
+        f"refusing to listen on {host!r} with no API token configured; bind 127.0.0.1 "
+        "or add a token (icocal token new --name NAME --scope SCOPE) to [auth] tokens"
+    )
+
+
+def _verifier(request: Request) -> TokenVerifier:
+    verifier = getattr(request.app.state, "token_verifier", None)
+    if not isinstance(verifier, TokenVerifier):
+        raise RuntimeError("app has no token verifier; build it with icocal.api.app.create_app")
+    return verifier
+
+
+def require(scope: Scope) -> Callable[..., Awaitable[Principal]]:
+    """A dependency that admits a request holding `scope` (admin holds every scope)."""
+
+    async def dependency(
+        request: Request,
+        credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+    ) -> Principal:
+        verifier = _verifier(request)
+        if not verifier.enabled:
+            return ANONYMOUS
+        # An empty or whitespace-only token counts as missing, not as wrong.
+        if credentials is None or not credentials.credentials.strip():
+            raise UnauthorisedError("This endpoint needs an Authorization: Bearer token.")
+        principal = verifier.verify(credentials.credentials.strip())
+        if principal is None:
+            raise UnauthorisedError("The bearer token is not valid.", invalid_token=True)
+        if not principal.allows(scope):
+            raise ForbiddenError(
+                f"Token {principal.name!r} lacks the {scope!r} scope.", required_scope=scope
+            )
+        return principal
+
+    dependency.__name__ = f"require_{scope}"
+    return dependency
+
+
+OperatorDep = Annotated[Principal, Depends(require("operator"))]
+ReaderDep = Annotated[Principal, Depends(require("reader"))]
+AdminDep = Annotated[Principal, Depends(require("admin"))]

@@ -1,0 +1,46 @@
+"""Typed access to app state for route functions, as `Annotated` aliases."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Annotated, TypeVar
+
+from fastapi import Depends, Request
+
+from icocal.api.metrics import Metrics
+from icocal.api.state import AppState
+from icocal.daemon.workers import WorkerPool
+from icocal.settings import Settings
+
+T = TypeVar("T")
+
+
+def get_app_state(request: Request) -> AppState:
+    state = getattr(request.app.state, "icocal", None)
+    if not isinstance(state, AppState):
+        raise RuntimeError("app was not built by icocal.api.app.create_app")
+    return state
+
+
+def get_settings(state: Annotated[AppState, Depends(get_app_state)]) -> Settings:
+    return state.settings
+
+
+def get_metrics(state: Annotated[AppState, Depends(get_app_state)]) -> Metrics:
+    return state.metrics
+
+
+def resource_dependency(name: str, kind: type[T]) -> Callable[[AppState], T]:
+    """A dependency returning the lifespan resource `name` (503 problem while absent)."""
+
+    def dependency(state: Annotated[AppState, Depends(get_app_state)]) -> T:
+        return state.resource(name, kind)
+
+    dependency.__name__ = f"get_{name}"
+    return dependency
+
+
+AppStateDep = Annotated[AppState, Depends(get_app_state)]
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+MetricsDep = Annotated[Metrics, Depends(get_metrics)]
+WorkersDep = Annotated[WorkerPool, Depends(resource_dependency("workers", WorkerPool))]

@@ -1,0 +1,1 @@
+"""Route modules; each exposes `router`. The app includes them under /v1."""

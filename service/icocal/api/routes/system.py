@@ -1,0 +1,75 @@
+"""Health, server information and Prometheus metrics."""
+
+from __future__ import annotations
+
+import time
+from typing import Literal
+
+from fastapi import APIRouter, Response
+from prometheus_client import CONTENT_TYPE_LATEST
+from pydantic import BaseModel, Field
+
+from icocal import __version__
+from icocal.api.deps import AppStateDep, MetricsDep, SettingsDep
+from icocal.api.problems import UnavailableError, problem_responses
+from icocal.api.versioning import API_VERSION
+
+router = APIRouter(tags=["system"])
+metrics_router = APIRouter(tags=["system"])
+
+
+class Health(BaseModel):
+    status: Literal["ok"]
+    uptime_s: float = Field(ge=0)
+    resources: list[str] = Field(description="What the lifespan has acquired, in order")
+
+
+class SimulationInfo(BaseModel):
+    enabled: bool
+    devices: int = Field(ge=0)
+    speed: float = Field(gt=0)
+
+
+class Info(BaseModel):
+    api_version: str
+    server_version: str
+    bench_id: str
+    fixture_id: str | None
+    simulation: SimulationInfo
+    auth_enabled: bool
+
+
+@router.get("/health", responses=problem_responses(503))
+async def get_health(state: AppStateDep) -> Health:
+    if not state.ready:
+        raise UnavailableError("The daemon is starting or stopping.", retry_after_s=2)
+    return Health(
+        status="ok",
+        uptime_s=time.monotonic() - state.started_at,
+        resources=list(state.resources),
+    )
+
+
+@router.get("/info")
+async def get_info(settings: SettingsDep) -> Info:
+    return Info(
+        api_version=API_VERSION,
+        server_version=__version__,
+        bench_id=settings.bench_id,
+        fixture_id=settings.fixture_id,
+        simulation=SimulationInfo(
+            enabled=settings.simulated,
+            devices=settings.simulation.devices,
+            speed=settings.simulation.speed,
+        ),
+        auth_enabled=settings.auth.enabled,
+    )
+
+
+@metrics_router.get(
+    "/metrics",
+    response_class=Response,
+    responses={200: {"content": {CONTENT_TYPE_LATEST: {"schema": {"type": "string"}}}}},
+)
+async def get_metrics(metrics: MetricsDep) -> Response:
+    return Response(metrics.render(), media_type=CONTENT_TYPE_LATEST)

@@ -1,0 +1,278 @@
+"""Daemon settings: one typed tree, read from a TOML file, the environment and systemd credentials.
+
+Precedence, highest first: keyword overrides (the CLI), environment variables
+(``ICOCAL_SERVER__PORT=9000``), the systemd credential ``icocal-tokens``, the
+TOML file given with ``--config``, then the defaults below. Unknown keys in any
+section are an error that names them, so a typo never silently falls back to a
+default. This module does not import FastAPI: hardware and CLI code can read it.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import socket
+import tomllib
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any, ClassVar, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic_settings import (
+    BaseSettings,
+    PydanticBaseSettingsSource,
+    SettingsConfigDict,
+    TomlConfigSettingsSource,
+)
+
+ENV_PREFIX = "ICOCAL_"
+ENV_NESTED_DELIMITER = "__"
+# systemd LoadCredential= name of the token file (see docs/api.md, "Tokens from systemd").
+TOKENS_CREDENTIAL = "icocal-tokens"
+
+Scope = Literal["operator", "reader", "admin"]
+_SHA256_HEX = re.compile(r"^[0-9a-f]{64}$")
+_TOKEN_NAME = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
+
+
+class SettingsError(ValueError):
+    """Settings could not be loaded; the message is one line that names every problem."""
+
+
+def default_state_dir() -> Path:
+    # systemd's StateDirectory= exports $STATE_DIRECTORY (colon-separated when several).
+    state = os.environ.get("STATE_DIRECTORY")
+    if state:
+        return Path(state.split(":")[0])
+    return Path.home() / ".local" / "state" / "icocal"
+
+
+def default_worker_count() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class ServerSettings(_Section):
+    host: str = "127.0.0.1"
+    port: int = Field(default=8155, ge=1, le=65535)
+
+
+class StoreSettings(_Section):
+    # Empty means the embedded SQLite registry in the state directory.
+    url: str = ""
+
+
+class HardwareSettings(_Section):
+    buses: list[str] = Field(default_factory=lambda: ["/dev/i2c-1"])
+    # 7-bit addresses of I2C multiplexers on each bus; 0x08-0x77 is the range
+    # not reserved by the I2C specification (NXP UM10204 rev 7, 3.1.12).
+    mux_addresses: list[int] = Field(default_factory=list)
+    # MPU-9255 ODR = 1 kHz / (1 + SMPLRT_DIV) with the DLPF on (register map rev 1.6, 4.4).
+    sample_rate_hz: float = Field(default=500.0, gt=0.0, le=1000.0)
+
+    @field_validator("mux_addresses")
+    @classmethod
+    def _check_addresses(cls, value: list[int]) -> list[int]:
+        bad = [f"0x{a:02x}" if a >= 0 else str(a) for a in value if not 0x08 <= a <= 0x77]
+        if bad:
+            raise ValueError(f"mux addresses outside 0x08-0x77: {', '.join(bad)}")
+        return value
+
+
+class OperatorSettings(_Section):
+    """The virtual operator that turns the simulated fixture."""
+
+    hold_s: float = Field(default=3.0, gt=0.0)
+    transition_s: float = Field(default=1.5, gt=0.0)
+    face_order: Literal["sequential", "random"] = "sequential"
+    perturbations: bool = True
+
+
+class SimulationSettings(_Section):
+    devices: int = Field(default=0, ge=0, le=64)  # 0 = real hardware
+    speed: float = Field(default=1.0, gt=0.0)
+    seed: int = 0
+    operator: OperatorSettings = Field(default_factory=OperatorSettings)
+
+
+class SessionSettings(_Section):
+    # At least 3 s per static pose (calibration-anchors, six-position practice); the
+    # paper's experiment held 10 s (Peng et al. 2022, sec. 5).
+    hold_s: float = Field(default=3.0, gt=0.0)
+    faces_required: int = Field(default=20, ge=1, le=20)  # icosahedron: 20 faces
+    # Fraction of the segmenter's magnetometer direction cells that must hold samples.
+    mag_coverage_required: float = Field(default=0.5, ge=0.0, le=1.0)
+
+
+class WorkerSettings(_Section):
+    count: int = Field(default_factory=default_worker_count, ge=1, le=32)
+    job_timeout_s: float = Field(default=300.0, gt=0.0)
+    # A hosted object (per-device segmenter) sends a snapshot of itself every k calls.
+    snapshot_every: int = Field(default=50, ge=1)
+
+
+class TokenEntry(_Section):
+    name: str
+    sha256: str
+    scopes: list[Scope] = Field(min_length=1)
+
+    @field_validator("name")
+    @classmethod
+    def _check_name(cls, value: str) -> str:
+        if not _TOKEN_NAME.match(value):
+            raise ValueError("token name must be 1-64 characters of A-Z a-z 0-9 . _ -")
+        return value
+
+    @field_validator("sha256")
+    @classmethod
+    def _check_hash(cls, value: str) -> str:
+        value = value.strip().lower()
+        if not _SHA256_HEX.match(value):
+            raise ValueError("sha256 must be 64 hexadecimal digits (the hash, not the token)")
+        return value
+
+
+class AuthSettings(_Section):
+    tokens: list[TokenEntry] = Field(default_factory=list)
+
+    @field_validator("tokens")
+    @classmethod
+    def _unique(cls, tokens: list[TokenEntry]) -> list[TokenEntry]:
+        names = [t.name for t in tokens]
+        dupes = sorted({n for n in names if names.count(n) > 1})
+        if dupes:
+            raise ValueError(f"duplicate token names: {', '.join(dupes)}")
+        return tokens
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.tokens)
+
+
+class CredentialTokensSource(PydanticBaseSettingsSource):
+    """Reads ``$CREDENTIALS_DIRECTORY/icocal-tokens``: TOML holding only ``[[auth.tokens]]``."""
+
+    def get_field_value(self, field: Any, field_name: str) -> tuple[Any, str, bool]:
+        return None, field_name, False  # unused: __call__ reads the whole file
+
+    def __call__(self) -> dict[str, Any]:
+        directory = os.environ.get("CREDENTIALS_DIRECTORY")
+        if not directory:
+            return {}
+        path = Path(directory) / TOKENS_CREDENTIAL
+        if not path.is_file():
+            return {}
+        data = _read_toml(path)
+        auth = data.get("auth")
+        if set(data) - {"auth"} or not isinstance(auth, dict) or set(auth) - {"tokens"}:
+            raise SettingsError(f"{path}: a token credential may only contain [[auth.tokens]]")
+        return {"auth": {"tokens": auth.get("tokens", [])}}
+
+
+class Settings(BaseSettings):
+    model_config = SettingsConfigDict(
+        env_prefix=ENV_PREFIX,
+        env_nested_delimiter=ENV_NESTED_DELIMITER,
+        extra="forbid",
+        validate_default=True,
+    )
+
+    bench_id: str = Field(default_factory=socket.gethostname, min_length=1)
+    fixture_id: str | None = None
+    state_dir: Path = Field(default_factory=default_state_dir)
+    server: ServerSettings = Field(default_factory=ServerSettings)
+    store: StoreSettings = Field(default_factory=StoreSettings)
+    hardware: HardwareSettings = Field(default_factory=HardwareSettings)
+    simulation: SimulationSettings = Field(default_factory=SimulationSettings)
+    sessions: SessionSettings = Field(default_factory=SessionSettings)
+    workers: WorkerSettings = Field(default_factory=WorkerSettings)
+    auth: AuthSettings = Field(default_factory=AuthSettings)
+
+    # Set by load_settings; a class attribute because pydantic-settings builds
+    # the sources inside __init__ and has no per-call TOML path.
+    toml_path: ClassVar[Path | None] = None
+
+    @model_validator(mode="after")
+    def _resolve_store_url(self) -> Settings:
+        if not self.store.url:
+            self.store.url = f"sqlite:///{self.state_dir / 'registry.sqlite3'}"
+        return self
+
+    @property
+    def simulated(self) -> bool:
+        return self.simulation.devices > 0
+
+    @classmethod
+    def settings_customise_sources(
+        cls,
+        settings_cls: type[BaseSettings],
+        init_settings: PydanticBaseSettingsSource,
+        env_settings: PydanticBaseSettingsSource,
+        dotenv_settings: PydanticBaseSettingsSource,
+        file_secret_settings: PydanticBaseSettingsSource,
+    ) -> tuple[PydanticBaseSettingsSource, ...]:
+        sources: list[PydanticBaseSettingsSource] = [
+            init_settings,
+            env_settings,
+            CredentialTokensSource(settings_cls),
+        ]
+        if cls.toml_path is not None:
+            sources.append(TomlConfigSettingsSource(settings_cls, toml_file=cls.toml_path))
+        return tuple(sources)
+
+
+def _read_toml(path: Path) -> dict[str, Any]:
+    try:
+        with path.open("rb") as f:
+            return tomllib.load(f)
+    except OSError as exc:
+        raise SettingsError(f"cannot read {path}: {exc.strerror or exc}") from exc
+    except tomllib.TOMLDecodeError as exc:
+        raise SettingsError(f"{path} is not valid TOML: {exc}") from exc
+
+
+def describe_validation_error(exc: ValidationError) -> str:
+    """One line naming every bad key, e.g. ``server.port: ... ; unknown key 'server.hots'``."""
+    parts = []
+    for error in exc.errors(include_url=False):
+        key = ".".join(str(p) for p in error["loc"]) or "(root)"
+        if error["type"] == "extra_forbidden":
+            parts.append(f"unknown key '{key}'")
+        else:
+            parts.append(f"{key}: {error['msg']}")
+    return "invalid settings: " + "; ".join(parts)
+
+
+def load_settings(config_path: str | os.PathLike[str] | None = None, **overrides: Any) -> Settings:
+    """Build Settings from `config_path` (TOML), the environment, credentials and `overrides`.
+
+    Overrides are nested dicts (``server={"port": 9000}``) and merge into the other
+    sources key by key. Raises SettingsError with one line naming every problem.
+    """
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    path: Path | None = None
+    if config_path is not None:
+        path = Path(config_path)
+        _read_toml(path)  # fail early with the path named; the source itself ignores missing files
+    try:
+        if path is None:
+            return Settings(**overrides)
+        # A throwaway subclass carries the path, so concurrent loads never share it.
+        with_file = type("Settings", (Settings,), {"__module__": __name__, "toml_path": path})
+        return Settings.model_validate(with_file(**overrides).model_dump())
+    except ValidationError as exc:
+        raise SettingsError(describe_validation_error(exc)) from None
+
+
+def merge_overrides(base: Mapping[str, Any], extra: Mapping[str, Any]) -> dict[str, Any]:
+    """Deep-merge two override dicts (CLI flags on top of programmatic overrides)."""
+    merged = dict(base)
+    for key, value in extra.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = merge_overrides(merged[key], value)
+        else:
+            merged[key] = value
+    return merged

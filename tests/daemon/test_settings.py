@@ -1,0 +1,181 @@
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from icocal.settings import TOKENS_CREDENTIAL, SettingsError, load_settings
+
+HASH_A = "a" * 64
+HASH_B = "b" * 64
+
+
+def write(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path
+
+
+def test_defaults_bind_loopback_and_put_the_registry_in_the_state_directory(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.setenv("STATE_DIRECTORY", f"{tmp_path}/state:/var/lib/other")
+    settings = load_settings()
+    assert settings.server.host == "127.0.0.1"
+    assert settings.server.port == 8155
+    assert settings.state_dir == tmp_path / "state"
+    assert settings.store.url == f"sqlite:///{tmp_path}/state/registry.sqlite3"
+    assert settings.simulation.devices == 0 and not settings.simulated
+    assert settings.hardware.buses == ["/dev/i2c-1"]
+    assert settings.sessions.faces_required == 20
+    assert 1 <= settings.workers.count <= 2
+    assert not settings.auth.enabled
+
+
+def test_toml_file_then_environment_then_overrides(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    config = write(
+        tmp_path / "icocal.toml",
+        """
+bench_id = "bench-7"
+[server]
+host = "127.0.0.2"
+port = 9000
+[store]
+url = "postgresql://registry/icocal"
+[hardware]
+buses = ["/dev/i2c-1", "/dev/i2c-3"]
+mux_addresses = [0x70, 0x71]
+[simulation]
+devices = 4
+[simulation.operator]
+face_order = "random"
+hold_s = 0.5
+""",
+    )
+    settings = load_settings(config)
+    assert settings.bench_id == "bench-7"
+    assert settings.server.port == 9000
+    assert settings.store.url == "postgresql://registry/icocal"
+    assert settings.hardware.mux_addresses == [0x70, 0x71]
+    assert settings.simulation.operator.face_order == "random"
+    assert settings.simulation.operator.hold_s == 0.5
+    assert settings.simulation.operator.perturbations is True  # default kept inside the table
+
+    monkeypatch.setenv("ICOCAL_SERVER__PORT", "9001")
+    monkeypatch.setenv("ICOCAL_HARDWARE__BUSES", '["/dev/i2c-5"]')
+    monkeypatch.setenv("ICOCAL_SIMULATION__OPERATOR__PERTURBATIONS", "false")
+    settings = load_settings(config)
+    assert settings.server.port == 9001
+    assert settings.server.host == "127.0.0.2"  # the rest of [server] still from the file
+    assert settings.hardware.buses == ["/dev/i2c-5"]
+    assert settings.simulation.operator.perturbations is False
+
+    settings = load_settings(config, server={"port": 9002}, simulation={"speed": 20.0})
+    assert settings.server.port == 9002
+    assert settings.server.host == "127.0.0.2"
+    assert settings.simulation.devices == 4
+    assert settings.simulation.speed == 20.0
+
+
+def test_unknown_keys_in_the_file_are_all_named(tmp_path: Path) -> None:
+    config = write(
+        tmp_path / "c.toml",
+        'colour = "red"\n[server]\nhots = "x"\n[simulation.operator]\nface_ordr = "random"\n',
+    )
+    with pytest.raises(SettingsError) as info:
+        load_settings(config)
+    message = str(info.value)
+    assert "\n" not in message
+    for key in ("'colour'", "'server.hots'", "'simulation.operator.face_ordr'"):
+        assert f"unknown key {key}" in message
+
+
+def test_unknown_nested_environment_key_is_named(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("ICOCAL_SESSIONS__HOLD_SECONDS", "3")
+    with pytest.raises(SettingsError, match=r"unknown key 'sessions\.hold_seconds'"):
+        load_settings()
+
+
+def test_bad_values_give_one_line_naming_the_key(tmp_path: Path) -> None:
+    config = write(tmp_path / "c.toml", "[server]\nport = 70000\n[hardware]\nmux_addresses = [5]\n")
+    with pytest.raises(SettingsError) as info:
+        load_settings(config)
+    message = str(info.value)
+    assert "\n" not in message
+    assert "server.port" in message and "65535" in message
+    assert "hardware.mux_addresses" in message and "0x05" in message
+
+
+def test_missing_or_broken_file_is_named(tmp_path: Path) -> None:
+    with pytest.raises(SettingsError, match=r"nope\.toml"):
+        load_settings(tmp_path / "nope.toml")
+    broken = write(tmp_path / "broken.toml", "[server\nport = 1\n")
+    with pytest.raises(SettingsError, match=r"broken\.toml is not valid TOML"):
+        load_settings(broken)
+
+
+def test_tokens_from_the_systemd_credential_override_the_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    config = write(
+        tmp_path / "c.toml",
+        f'[[auth.tokens]]\nname = "old"\nsha256 = "{HASH_A}"\nscopes = ["reader"]\n',
+    )
+    credentials = tmp_path / "creds"
+    credentials.mkdir()
+    write(
+        credentials / TOKENS_CREDENTIAL,
+        f'[[auth.tokens]]\nname = "line"\nsha256 = "{HASH_B.upper()}"\nscopes = ["reader"]\n'
+        f'[[auth.tokens]]\nname = "ops"\nsha256 = "{HASH_A}"\nscopes = ["operator", "admin"]\n',
+    )
+    assert [t.name for t in load_settings(config).auth.tokens] == ["old"]
+    monkeypatch.setenv("CREDENTIALS_DIRECTORY", str(credentials))
+    tokens = load_settings(config).auth.tokens
+    assert [(t.name, t.sha256, t.scopes) for t in tokens] == [
+        ("line", HASH_B, ["reader"]),  # hashes are normalised to lower case
+        ("ops", HASH_A, ["operator", "admin"]),
+    ]
+
+
+def test_tokens_from_the_environment_as_json(monkeypatch: pytest.MonkeyPatch) -> None:
+    entry = f'{{"name": "env", "sha256": "{HASH_A}", "scopes": ["admin"]}}'
+    monkeypatch.setenv("ICOCAL_AUTH__TOKENS", f"[{entry}]")
+    assert [t.name for t in load_settings().auth.tokens] == ["env"]
+
+
+def test_a_credential_holding_other_settings_is_refused(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    write(tmp_path / TOKENS_CREDENTIAL, "[server]\nport = 1\n")
+    monkeypatch.setenv("CREDENTIALS_DIRECTORY", str(tmp_path))
+    with pytest.raises(SettingsError, match=r"icocal-tokens: a token credential may only contain"):
+        load_settings()
+
+
+@pytest.mark.parametrize(
+    ("entry", "problem"),
+    [
+        ('name = "x"\nsha256 = "abc"\nscopes = ["reader"]', "64 hexadecimal digits"),
+        (f'name = "x"\nsha256 = "{HASH_A}"\nscopes = []', "auth.tokens.0.scopes"),
+        (f'name = "x"\nsha256 = "{HASH_A}"\nscopes = ["root"]', "auth.tokens.0.scopes.0"),
+        (f'name = "a b"\nsha256 = "{HASH_A}"\nscopes = ["reader"]', "token name must be"),
+    ],
+)
+def test_bad_token_entries_are_explained(tmp_path: Path, entry: str, problem: str) -> None:
+    config = write(tmp_path / "c.toml", f"[[auth.tokens]]\n{entry}\n")
+    with pytest.raises(SettingsError, match=problem):
+        load_settings(config)
+
+
+def test_duplicate_token_names_are_refused(tmp_path: Path) -> None:
+    entry = f'[[auth.tokens]]\nname = "x"\nsha256 = "{HASH_A}"\nscopes = ["reader"]\n'
+    with pytest.raises(SettingsError, match="duplicate token names: x"):
+        load_settings(write(tmp_path / "c.toml", entry * 2))
+
+
+def test_settings_import_without_fastapi() -> None:
+    code = "import sys, icocal.settings; sys.exit('fastapi' in sys.modules)"
+    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0

@@ -1,0 +1,287 @@
+"""Worker pools and process actors, with real processes killed by real signals."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import signal
+import time
+from collections.abc import Awaitable, Callable
+from pathlib import Path
+from typing import TypeVar
+
+import pytest
+
+from icocal.daemon.workers import (
+    JobTimeoutError,
+    ProcessActor,
+    WorkerClosedError,
+    WorkerCrashedError,
+    WorkerPool,
+)
+from tests.daemon import workloads
+
+T = TypeVar("T")
+
+
+def run(main: Callable[[], Awaitable[T]]) -> T:
+    return asyncio.run(asyncio.wait_for(main(), 30))
+
+
+def process_gone(pid: int) -> bool:
+    """True once `pid` is neither running nor a zombie waiting to be reaped."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return True
+    return state in ("X",)
+
+
+async def wait_until(condition: Callable[[], bool], timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError("condition not met in time")
+        await asyncio.sleep(0.01)
+
+
+def pids_in(path: Path) -> list[int]:
+    return [int(line) for line in path.read_text().split()] if path.exists() else []
+
+
+def test_results_and_job_exceptions_come_back_as_themselves() -> None:
+    async def main() -> None:
+        async with WorkerPool(2) as pool:
+            assert await pool.run(workloads.square_sum, [1.0, 2.0, 3.0]) == 14.0
+            with pytest.raises(ValueError, match="bad input") as info:
+                await pool.run(workloads.raise_value_error, "bad input")
+            assert any("raised in worker process" in n for n in info.value.__notes__)
+            with pytest.raises(TypeError, match="cannot be pickled"):
+                await pool.run(workloads.return_unpicklable)
+            with pytest.raises(AttributeError, match="pickle"):
+                await pool.run(lambda: 1)
+            worker_pids = {await pool.run(workloads.worker_pid) for _ in range(4)}
+            assert worker_pids <= set(pool.pids) and os.getpid() not in worker_pids
+            assert pool.restarts == 0  # none of that harmed a worker
+
+    run(main)
+
+
+def test_a_job_whose_worker_is_killed_is_retried_once(tmp_path: Path) -> None:
+    pid_file = tmp_path / "pids"
+
+    async def main() -> None:
+        async with WorkerPool(1) as pool:
+            job = asyncio.create_task(
+                pool.run(workloads.report_pid_then_sleep, str(pid_file), 0.6, 42)
+            )
+            await wait_until(lambda: len(pids_in(pid_file)) == 1)
+            first = pids_in(pid_file)[0]
+            os.kill(first, signal.SIGKILL)
+            assert await job == 42
+            second = pids_in(pid_file)[1]
+            assert second != first
+            assert pool.restarts == 1
+            assert pool.pids == [second]
+            await wait_until(lambda: process_gone(first))
+
+    run(main)
+
+
+def test_a_job_whose_worker_dies_twice_fails_naming_the_signal(tmp_path: Path) -> None:
+    pid_file = tmp_path / "pids"
+
+    async def main() -> None:
+        async with WorkerPool(1) as pool:
+            job = asyncio.create_task(
+                pool.run(workloads.report_pid_then_sleep, str(pid_file), 5.0, 42)
+            )
+            for attempt in (1, 2):
+                await wait_until(lambda n=attempt: len(pids_in(pid_file)) == n)  # type: ignore[misc]
+                os.kill(pids_in(pid_file)[-1], signal.SIGKILL)
+            with pytest.raises(WorkerCrashedError) as info:
+                await job
+            error = info.value
+            assert error.attempts == 2
+            assert error.exitcode == -signal.SIGKILL
+            assert error.signal is signal.SIGKILL
+            assert "SIGKILL" in str(error) and "report_pid_then_sleep" in str(error)
+            # The pool replaced both workers and still works.
+            assert await pool.run(workloads.square_sum, [2.0]) == 4.0
+            assert pool.restarts == 2
+
+    run(main)
+
+
+@pytest.mark.parametrize(
+    ("job", "reason"),
+    [
+        (lambda: (workloads.exit_with, 3), "exited with code 3"),
+        (lambda: (workloads.segfault_self,), "killed by SIGSEGV"),
+    ],
+)
+def test_the_failure_reason_names_exit_code_or_signal(
+    job: Callable[[], tuple[object, ...]], reason: str
+) -> None:
+    fn, *args = job()
+
+    async def main() -> None:
+        async with WorkerPool(1) as pool:
+            with pytest.raises(WorkerCrashedError, match=reason):
+                await pool.run(fn, *args)  # type: ignore[arg-type]
+
+    run(main)
+
+
+def test_a_job_past_its_timeout_is_killed_and_the_pool_recovers(tmp_path: Path) -> None:
+    pid_file = tmp_path / "pids"
+
+    async def main() -> None:
+        async with WorkerPool(1, job_timeout_s=0.3) as pool:
+            started = time.monotonic()
+            with pytest.raises(JobTimeoutError, match=r"longer than 0\.3 s") as info:
+                await pool.run(workloads.report_pid_then_sleep, str(pid_file), 30.0, 1)
+            assert time.monotonic() - started < 2.0
+            assert info.value.timeout_s == 0.3
+            await wait_until(lambda: process_gone(pids_in(pid_file)[0]))
+            assert await pool.run(workloads.square_sum, [3.0], timeout_s=10) == 9.0
+            assert pool.restarts == 1
+
+    run(main)
+
+
+def test_cancelling_the_caller_kills_the_job(tmp_path: Path) -> None:
+    pid_file = tmp_path / "pids"
+
+    async def main() -> None:
+        async with WorkerPool(1) as pool:
+            job = asyncio.create_task(
+                pool.run(workloads.report_pid_then_sleep, str(pid_file), 30.0, 1)
+            )
+            await wait_until(lambda: len(pids_in(pid_file)) == 1)
+            job.cancel()
+            with pytest.raises(asyncio.CancelledError):
+                await job
+            await wait_until(lambda: process_gone(pids_in(pid_file)[0]))
+            assert await pool.run(workloads.square_sum, [1.0]) == 1.0
+
+    run(main)
+
+
+def test_the_event_loop_keeps_running_while_jobs_do() -> None:
+    async def main() -> None:
+        async with WorkerPool(2) as pool:
+            ticks = 0
+
+            async def tick() -> None:
+                nonlocal ticks
+                while True:
+                    await asyncio.sleep(0.01)
+                    ticks += 1
+
+            ticker = asyncio.create_task(tick())
+            jobs = [pool.run(workloads.report_pid_then_sleep, os.devnull, 0.5, i) for i in range(4)]
+            assert await asyncio.gather(*jobs) == [0, 1, 2, 3]
+            ticker.cancel()
+            # ~1 s of jobs on 2 workers; a blocked loop would manage only a handful.
+            assert ticks >= 20
+
+    run(main)
+
+
+def test_shutdown_stops_busy_and_idle_workers_and_leaves_no_processes(tmp_path: Path) -> None:
+    pid_file = tmp_path / "pids"
+
+    async def main() -> None:
+        pool = WorkerPool(2)
+        await pool.start()
+        pids = pool.pids
+        assert len(pids) == 2
+        busy = asyncio.create_task(
+            pool.run(workloads.report_pid_then_sleep, str(pid_file), 30.0, 1)
+        )
+        await wait_until(lambda: len(pids_in(pid_file)) == 1)
+        started = time.monotonic()
+        await pool.aclose(grace_s=0.5)
+        # The busy worker ignores the polite request, so this took SIGTERM, not 30 s.
+        assert time.monotonic() - started < 3.0
+        with pytest.raises(WorkerClosedError):
+            await busy
+        with pytest.raises(WorkerClosedError):
+            await pool.run(workloads.square_sum, [1.0])
+        assert all(process_gone(pid) for pid in pids)
+
+    run(main)
+
+
+def test_actor_state_survives_a_killed_child_through_snapshot_and_replay() -> None:
+    async def main() -> None:
+        async with ProcessActor(workloads.RunningTotal(), snapshot_every=3) as actor:
+            results = [await actor.call("add", i) for i in range(1, 8)]
+            assert results == [1, 3, 6, 10, 15, 21, 28]
+            first = actor.pid
+            assert first is not None and first != os.getpid()
+            os.kill(first, signal.SIGKILL)
+            await wait_until(lambda: process_gone(first))
+            # Snapshot after call 6, call 7 replayed, then this call: exact state.
+            assert await actor.call("add", 100) == 128
+            assert actor.restarts == 1
+            assert actor.pid not in (None, first)
+            state = await actor.snapshot()
+            assert (state.total, state.calls) == (128, 8)
+
+    run(main)
+
+
+def test_actor_call_interrupted_by_a_kill_is_retried_once_without_double_counting() -> None:
+    async def main() -> None:
+        async with ProcessActor(workloads.RunningTotal(), snapshot_every=2) as actor:
+            for i in range(5):
+                await actor.call("add", i)  # total 10, snapshot after 4 calls
+            victim = actor.pid
+            assert victim is not None
+            call = asyncio.create_task(actor.call("slow_add", 5, 0.5))
+            await asyncio.sleep(0.2)
+            os.kill(victim, signal.SIGKILL)
+            assert await call == 15
+            state = await actor.snapshot()
+            assert (state.total, state.calls) == (15, 6)
+            assert actor.restarts == 1
+
+    run(main)
+
+
+def test_actor_dying_twice_in_one_call_fails_naming_the_signal() -> None:
+    async def main() -> None:
+        async with ProcessActor(workloads.RunningTotal()) as actor:
+            first = actor.pid
+            assert first is not None
+            call = asyncio.create_task(actor.call("slow_add", 1, 5.0))
+            await asyncio.sleep(0.2)
+            os.kill(first, signal.SIGKILL)
+            await wait_until(lambda: actor.pid not in (None, first))
+            await asyncio.sleep(0.2)
+            second = actor.pid
+            assert second is not None
+            os.kill(second, signal.SIGKILL)
+            with pytest.raises(WorkerCrashedError, match="killed by SIGKILL") as info:
+                await call
+            assert info.value.attempts == 2
+
+    run(main)
+
+
+def test_actor_send_and_drain_keep_order_and_errors_do_not_kill_it() -> None:
+    async def main() -> None:
+        async with ProcessActor(workloads.RunningTotal(), snapshot_every=4) as actor:
+            pid = actor.pid
+            for i in range(1, 11):
+                actor.send("add", i)
+            assert await actor.drain() == [1, 3, 6, 10, 15, 21, 28, 36, 45, 55]
+            with pytest.raises(KeyError, match="no such thing"):
+                await actor.call("fail")
+            assert actor.pid == pid and actor.restarts == 0
+        assert pid is not None
+        await wait_until(lambda: process_gone(pid))
+
+    run(main)

@@ -1,0 +1,1 @@
+"""Helpers shared by test folders: a live uvicorn server and environment isolation."""
