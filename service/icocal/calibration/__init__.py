@@ -1,0 +1,36 @@
+"""The calibration core: sensor models, LM, the paper's IWLMA and a robust default.
+
+Pure numpy/scipy: no I/O, no global state. Start with :func:`fit`.
+"""
+
+from icocal.calibration.errors import (
+    CalibrationError,
+    InsufficientPoseDiversityError,
+    InvalidArgumentError,
+    NoConvergenceError,
+    NonFiniteInputError,
+    ReferenceUnavailableError,
+    TooFewPointsError,
+)
+from icocal.calibration.fit import METHODS, SENSORS, FitResult, OuterIteration, fit
+from icocal.calibration.models import MODEL_KINDS, PARAMETER_NAMES, SensorModel
+from icocal.calibration.quality import QualityReport
+
+__all__ = [
+    "METHODS",
+    "MODEL_KINDS",
+    "PARAMETER_NAMES",
+    "SENSORS",
+    "CalibrationError",
+    "FitResult",
+    "InsufficientPoseDiversityError",
+    "InvalidArgumentError",
+    "NoConvergenceError",
+    "NonFiniteInputError",
+    "OuterIteration",
+    "QualityReport",
+    "ReferenceUnavailableError",
+    "SensorModel",
+    "TooFewPointsError",
+    "fit",
+]

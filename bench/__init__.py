@@ -1,0 +1,1 @@
+"""Benchmarks and reproduction scripts (not part of the test suite)."""

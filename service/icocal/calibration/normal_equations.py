@@ -1,0 +1,202 @@
+"""The normal equations of the squared-norm cost, accumulated over chunks.
+
+Cost (Peng et al. 2022, eq. 12 with weights of eq. 24):
+    L(theta) = sum_k w_k (y - f_k)^2,  f_k = |K (x_k + b)|^2,  y = |x|^2.
+LM needs Gamma = sum w_k j_k^T j_k, Phi = sum w_k j_k^T (y - f_k) (eq. 34-35).
+
+Two exact ways to get them, both with working memory independent of N:
+
+- ``direct_normal_equations``: the paper's recursion, vectorised over chunks of
+  rows with the analytic Jacobians (eq. 26-27 for the diagonal model; the full
+  model's derived below).
+- ``MomentSums``: f_k is a quadratic polynomial in x_k, so f_k = m_k . a(theta)
+  with m_k = (1, x, y, z, x^2, y^2, z^2, xy, xz, yz) and j_k = m_k D(theta),
+  D = da/dtheta. Hence Gamma = D^T G D, Phi = D^T (y g - G a) and
+  L = y^2 G_00 - 2 y a.g + a^T G a with G = sum w_k m_k^T m_k (10x10) and
+  g = G[:, 0]. One pass over the data per weight set gives G; every LM
+  iteration after that costs O(1) instead of O(N). Same numbers as eq. 34-36
+  (the tests check it), far fewer passes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from icocal.calibration.models import K_ENTRIES, FloatArray, ModelKind, k_from_theta
+
+CHUNK_ROWS = 8192
+MONOMIAL_COUNT = 10
+# Positions of x_i^2 and x_i x_j in the monomial vector.
+_SQUARE = (4, 5, 6)
+_CROSS = {(0, 1): 7, (0, 2): 8, (1, 2): 9}
+
+
+def chunks(n: int, size: int = CHUNK_ROWS) -> Iterator[slice]:
+    for start in range(0, n, size):
+        yield slice(start, min(start + size, n))
+
+
+def monomials(x: FloatArray) -> FloatArray:
+    """Rows (1, x, y, z, x^2, y^2, z^2, xy, xz, yz) for samples x of shape (n, 3)."""
+    m = np.empty((x.shape[0], MONOMIAL_COUNT))
+    m[:, 0] = 1.0
+    m[:, 1:4] = x
+    m[:, 4:7] = x * x
+    m[:, 7] = x[:, 0] * x[:, 1]
+    m[:, 8] = x[:, 0] * x[:, 2]
+    m[:, 9] = x[:, 1] * x[:, 2]
+    return m
+
+
+def _quadric_coefficients(A: FloatArray, b: FloatArray) -> FloatArray:
+    """Coefficients a of (x + b)^T A (x + b) on the monomial basis."""
+    Ab = A @ b
+    a = np.empty(MONOMIAL_COUNT)
+    a[0] = b @ Ab
+    a[1:4] = 2.0 * Ab
+    a[4:7] = np.diag(A)
+    for (i, j), pos in _CROSS.items():
+        a[pos] = 2.0 * A[i, j]
+    return a
+
+
+def _unit_perturbations(kind: ModelKind) -> FloatArray:
+    E = np.zeros((len(K_ENTRIES[kind]), 3, 3))
+    for p, (i, j) in enumerate(K_ENTRIES[kind]):
+        E[p, i, j] = 1.0
+        E[p, j, i] = 1.0
+    return E
+
+
+# Constant tables (not state): unit perturbations of K and the cross-term indices.
+_UNIT: dict[str, FloatArray] = {kind: _unit_perturbations(kind) for kind in ("diagonal", "full")}
+_CROSS_I = np.array([0, 0, 1])
+_CROSS_J = np.array([1, 2, 2])
+
+
+def quadric_coefficients(theta: FloatArray, kind: ModelKind) -> FloatArray:
+    """a(theta) alone (what a cost evaluation needs)."""
+    n_k = len(K_ENTRIES[kind])
+    K = k_from_theta(theta[:n_k], kind)
+    return _quadric_coefficients(K @ K, np.asarray(theta[n_k:], dtype=np.float64))
+
+
+def coefficients_and_derivative(
+    theta: FloatArray, kind: ModelKind
+) -> tuple[FloatArray, FloatArray]:
+    """a(theta) (10,) and D = da/dtheta (10, P) for f = |K (x + b)|^2 = (x+b)^T K^2 (x+b)."""
+    n_k = len(K_ENTRIES[kind])
+    K = k_from_theta(theta[:n_k], kind)
+    b = np.asarray(theta[n_k:], dtype=np.float64)
+    A = K @ K
+    a = _quadric_coefficients(A, b)
+    D = np.zeros((MONOMIAL_COUNT, n_k + 3))
+    E = _UNIT[kind]
+    dA = E @ K + K @ E  # d(K K) for each symmetric unit perturbation of K: (n_k, 3, 3)
+    dAb = dA @ b
+    D[0, :n_k] = dAb @ b
+    D[1:4, :n_k] = 2.0 * dAb.T
+    D[4:7, :n_k] = np.diagonal(dA, axis1=1, axis2=2).T
+    D[7:10, :n_k] = 2.0 * dA[:, _CROSS_I, _CROSS_J].T
+    Ab = A @ b
+    for i in range(3):
+        D[0, n_k + i] = 2.0 * Ab[i]
+        D[1:4, n_k + i] = 2.0 * A[:, i]
+    return a, D
+
+
+@dataclass(frozen=True)
+class NormalEquations:
+    gamma: FloatArray  # J^T W J
+    phi: FloatArray  # J^T W (y - f)
+    cost: float  # sum w (y - f)^2
+
+
+class MomentSums:
+    """G = sum w m m^T over the data for one weight set (built chunk by chunk)."""
+
+    def __init__(self, x: FloatArray, weights: FloatArray, chunk_rows: int = CHUNK_ROWS) -> None:
+        G = np.zeros((MONOMIAL_COUNT, MONOMIAL_COUNT))
+        for sl in chunks(x.shape[0], chunk_rows):
+            m = monomials(x[sl])
+            G += (m * weights[sl, None]).T @ m
+        self.G = G
+
+    def cost(self, theta: FloatArray, kind: ModelKind, y: float) -> float:
+        a = quadric_coefficients(theta, kind)
+        G = self.G
+        return float(y * y * G[0, 0] - 2.0 * y * (a @ G[:, 0]) + a @ G @ a)
+
+    def normal_equations(self, theta: FloatArray, kind: ModelKind, y: float) -> NormalEquations:
+        a, D = coefficients_and_derivative(theta, kind)
+        G = self.G
+        Ga = G @ a
+        gamma = D.T @ G @ D
+        phi = D.T @ (y * G[:, 0] - Ga)
+        cost = float(y * y * G[0, 0] - 2.0 * y * (a @ G[:, 0]) + a @ Ga)
+        return NormalEquations(0.5 * (gamma + gamma.T), phi, max(cost, 0.0))
+
+
+def jacobian_rows(
+    x: FloatArray, theta: FloatArray, kind: ModelKind
+) -> tuple[FloatArray, FloatArray]:
+    """f_k and the analytic Jacobian rows j_k = df_k/dtheta for samples x (n, 3).
+
+    Diagonal (eq. 26-27): df/ds_i = 2 s_i u_i^2, df/db_i = 2 s_i^2 u_i, u = x + b.
+    Full (K symmetric, c = K u, f = c.c): df/dk_ii = 2 c_i u_i,
+    df/dk_ij = 2 (c_i u_j + c_j u_i) for i < j, df/db = 2 K c.
+    """
+    entries = K_ENTRIES[kind]
+    n_k = len(entries)
+    K = k_from_theta(theta[:n_k], kind)
+    u = x + theta[n_k:]
+    c = u @ K  # K symmetric: (K u)^T = u^T K
+    f = np.einsum("ij,ij->i", c, c)
+    J = np.empty((x.shape[0], n_k + 3))
+    for p, (i, j) in enumerate(entries):
+        J[:, p] = (
+            2.0 * c[:, i] * u[:, i] if i == j else 2.0 * (c[:, i] * u[:, j] + c[:, j] * u[:, i])
+        )
+    J[:, n_k:] = 2.0 * (c @ K)
+    return f, J
+
+
+def direct_normal_equations(
+    x: FloatArray,
+    weights: FloatArray,
+    theta: FloatArray,
+    kind: ModelKind,
+    y: float,
+    *,
+    chunk_rows: int = CHUNK_ROWS,
+) -> NormalEquations:
+    """Gamma, Phi and the cost by the paper's accumulation (eq. 34-35), chunk by chunk."""
+    p = len(theta)
+    gamma = np.zeros((p, p))
+    phi = np.zeros(p)
+    cost = 0.0
+    for sl in chunks(x.shape[0], chunk_rows):
+        f, J = jacobian_rows(x[sl], theta, kind)
+        r = y - f
+        wJ = J * weights[sl, None]
+        gamma += wJ.T @ J
+        phi += wJ.T @ r
+        cost += float(weights[sl] @ (r * r))
+    return NormalEquations(gamma, phi, cost)
+
+
+def squared_norm_residuals(
+    x: FloatArray, theta: FloatArray, kind: ModelKind, y: float, chunk_rows: int = CHUNK_ROWS
+) -> FloatArray:
+    """eps_k = y - |K (x_k + b)|^2 (eq. 22) for every sample."""
+    n_k = len(K_ENTRIES[kind])
+    K = k_from_theta(theta[:n_k], kind)
+    b = theta[n_k:]
+    eps = np.empty(x.shape[0])
+    for sl in chunks(x.shape[0], chunk_rows):
+        c = (x[sl] + b) @ K
+        eps[sl] = y - np.einsum("ij,ij->i", c, c)
+    return eps

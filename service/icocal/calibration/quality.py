@@ -1,0 +1,113 @@
+"""The quality report attached to every fit."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icocal.calibration.models import FloatArray, SensorModel
+from icocal.calibration.normal_equations import NormalEquations, chunks
+
+BoolArray = NDArray[np.bool_]
+
+# A sample counts as an outlier when its outer-loop weight is below this (issue 2).
+OUTLIER_WEIGHT = 0.5
+
+
+@dataclass(frozen=True)
+class QualityReport:
+    """How well the model explains the data. Units: the sensor's (m/s^2 or uT)."""
+
+    sensor: str
+    model: str
+    method: str
+    reference: float
+    kappa: float
+    n_samples: int
+    residual_rms: float  # weighted RMS of |calibrated| - reference
+    magnitude_error_rms_pct: float  # weighted RMS of |calibrated| / reference - 1, in %
+    magnitude_error_max_pct: float  # largest |...| among inliers (weight >= 0.5), in %
+    outlier_fraction: float  # share of samples with weight < 0.5
+    effective_sample_count: float  # Kish: (sum w)^2 / sum w^2
+    condition_number: float  # of J^T W J after scaling it to unit diagonal
+    parameter_names: tuple[str, ...]
+    standard_errors: tuple[float, ...]  # sqrt(diag((J^T W J)^-1) * residual variance)
+    outer_iterations: int
+    lm_iterations: int
+    weights_settled: bool
+    weights: FloatArray = field(repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary; no per-sample arrays, non-finite numbers become None."""
+
+        def clean(value: float) -> float | None:
+            return float(value) if math.isfinite(value) else None
+
+        return {
+            "sensor": self.sensor,
+            "model": self.model,
+            "method": self.method,
+            "reference": self.reference,
+            "kappa": self.kappa,
+            "n_samples": self.n_samples,
+            "residual_rms": clean(self.residual_rms),
+            "magnitude_error_rms_pct": clean(self.magnitude_error_rms_pct),
+            "magnitude_error_max_pct": clean(self.magnitude_error_max_pct),
+            "outlier_fraction": self.outlier_fraction,
+            "effective_sample_count": clean(self.effective_sample_count),
+            "condition_number": clean(self.condition_number),
+            "standard_errors": {
+                name: clean(se)
+                for name, se in zip(self.parameter_names, self.standard_errors, strict=True)
+            },
+            "outer_iterations": self.outer_iterations,
+            "lm_iterations": self.lm_iterations,
+            "weights_settled": self.weights_settled,
+        }
+
+
+def equilibrated_condition(gamma: FloatArray) -> float:
+    """Condition number of Gamma scaled to unit diagonal (unit-free, unlike the raw one)."""
+    d = np.sqrt(np.clip(np.diag(gamma), 0.0, None))
+    if np.any(d == 0.0):
+        return math.inf
+    scaled = gamma / np.outer(d, d)
+    values = np.linalg.eigvalsh(scaled)
+    if values[0] <= 0.0:
+        return math.inf
+    return float(values[-1] / values[0])
+
+
+def standard_errors(normal: NormalEquations, total_weight: float) -> FloatArray:
+    """Parameter standard errors in the fit's (normalised) coordinates."""
+    p = normal.gamma.shape[0]
+    dof = total_weight - p
+    if dof <= 0.0:
+        return np.full(p, math.nan)
+    try:
+        cov = np.linalg.inv(normal.gamma) * (normal.cost / dof)
+    except np.linalg.LinAlgError:
+        return np.full(p, math.nan)
+    se: FloatArray = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    return se
+
+
+def magnitude_errors(
+    raw: FloatArray, model: SensorModel, reference: float, weights: FloatArray, inlier: BoolArray
+) -> tuple[float, float, float]:
+    """(weighted RMS of |cal| - ref, weighted RMS relative error %, max inlier error %)."""
+    sq = 0.0
+    max_rel = 0.0
+    for sl in chunks(raw.shape[0]):
+        rel = np.linalg.norm(model.apply(raw[sl]), axis=1) / reference - 1.0
+        sq += float(weights[sl] @ (rel * rel))
+        chosen = np.abs(rel[inlier[sl]])
+        if chosen.size:
+            max_rel = max(max_rel, float(chosen.max()))
+    total = float(weights.sum())
+    rms_rel = math.sqrt(sq / total) if total > 0 else math.nan
+    return rms_rel * reference, 100.0 * rms_rel, 100.0 * max_rel

@@ -1,0 +1,132 @@
+"""Simulated raw data with known truth, shared by tests, the demo and the benchmarks.
+
+Raw samples follow the paper's model inverted: raw = K^-1 (reference * u) - b + v,
+u a unit direction, v Gaussian noise on the raw reading (Peng et al. 2022, eq. 5).
+
+Outlier models (the paper does not specify one; these are ours):
+
+- ``scattered``: a random share of samples, anywhere on the sphere, each gets an
+  independent disturbance vector of random direction and a magnitude uniform in
+  [0.2, 0.6] x reference (e.g. a passing magnet or a knock on the fixture).
+- ``paper_region``: the Section IV reproduction. Samples whose true direction
+  lies within 25 degrees of +x (about 5 % of them) are pushed outward along
+  their direction by a random 0-25 uT (interference that adds to the field over
+  a region of poses, the paper's pink region) plus 3 uT isotropic scatter.
+  Chosen so that plain LM lands close to the paper's LM row (s_x near 1.0,
+  b_x near -6 uT).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from icocal.calibration.models import FloatArray, SensorModel
+
+# Peng et al. 2022, Section IV-A: reference magnetometer parameters and field.
+PAPER_K = np.diag([1.2306, 0.9927, 1.1609])
+PAPER_B = np.array([-3.6071, 22.7945, -16.1675])  # uT
+PAPER_FIELD_UT = 32.0
+PAPER_NOISE_UT = 2.0
+PAPER_REGION_DEG = 25.0  # our outlier model, not the paper's (it gives none)
+
+
+@dataclass(frozen=True)
+class SyntheticSet:
+    raw: FloatArray  # (N, 3)
+    truth: SensorModel
+    reference: float
+    inlier: FloatArray  # bool (N,)
+    directions: FloatArray  # true unit directions (N, 3)
+
+
+def random_directions(n: int, rng: np.random.Generator) -> FloatArray:
+    v = rng.normal(size=(n, 3))
+    u: FloatArray = v / np.linalg.norm(v, axis=1, keepdims=True)
+    return u
+
+
+def random_model(
+    rng: np.random.Generator, kind: str, reference: float, bias_fraction: float = 0.5
+) -> SensorModel:
+    """K scales 0.8-1.25, off-diagonals up to 0.05 (full), |b_i| up to bias_fraction * ref."""
+    K = np.diag(rng.uniform(0.8, 1.25, 3))
+    if kind == "full":
+        off = rng.uniform(-0.05, 0.05, 3)
+        K[0, 1] = K[1, 0] = off[0]
+        K[0, 2] = K[2, 0] = off[1]
+        K[1, 2] = K[2, 1] = off[2]
+    b = rng.uniform(-bias_fraction, bias_fraction, 3) * reference
+    return SensorModel(K, b, "full" if kind == "full" else "diagonal")
+
+
+def simulate(
+    truth: SensorModel,
+    reference: float,
+    directions: FloatArray,
+    noise_std: float,
+    rng: np.random.Generator,
+) -> FloatArray:
+    raw = truth.invert(reference * directions)
+    noisy: FloatArray = raw + rng.normal(scale=noise_std, size=raw.shape)
+    return noisy
+
+
+def add_scattered_outliers(
+    raw: FloatArray,
+    fraction: float,
+    reference: float,
+    rng: np.random.Generator,
+    magnitude: tuple[float, float] = (0.2, 0.6),
+) -> tuple[FloatArray, FloatArray]:
+    """Disturb a random ``fraction`` of samples; returns (raw, inlier mask)."""
+    n = raw.shape[0]
+    count = round(fraction * n)
+    chosen = rng.choice(n, size=count, replace=False)
+    out = raw.copy()
+    sizes = rng.uniform(*magnitude, size=count) * reference
+    out[chosen] += random_directions(count, rng) * sizes[:, None]
+    inlier = np.ones(n, dtype=bool)
+    inlier[chosen] = False
+    return out, inlier
+
+
+def sphere_set(
+    truth: SensorModel,
+    reference: float,
+    n: int,
+    noise_std: float,
+    rng: np.random.Generator,
+    *,
+    outlier_fraction: float = 0.0,
+) -> SyntheticSet:
+    directions = random_directions(n, rng)
+    raw = simulate(truth, reference, directions, noise_std, rng)
+    inlier = np.ones(n, dtype=bool)
+    if outlier_fraction > 0:
+        raw, inlier = add_scattered_outliers(raw, outlier_fraction, reference, rng)
+    return SyntheticSet(raw, truth, reference, inlier, directions)
+
+
+def paper_section4(rng: np.random.Generator, n: int = 2000) -> SyntheticSet:
+    """The magnetometer scenario of Peng et al. 2022, Section IV (outlier model: module doc)."""
+    truth = SensorModel(PAPER_K, PAPER_B)
+    directions = random_directions(n, rng)
+    raw = simulate(truth, PAPER_FIELD_UT, directions, PAPER_NOISE_UT, rng)
+    in_region = directions[:, 0] > np.cos(np.radians(PAPER_REGION_DEG))
+    count = int(in_region.sum())
+    push = rng.uniform(0.0, 25.0, size=count)
+    raw[in_region] += directions[in_region] * push[:, None]
+    raw[in_region] += rng.normal(scale=3.0, size=(count, 3))
+    return SyntheticSet(raw, truth, PAPER_FIELD_UT, ~in_region, directions)
+
+
+def magnitude_error_vs_truth(
+    estimate: SensorModel, truth: SensorModel, reference: float, n: int = 2000, seed: int = 7
+) -> float:
+    """RMS of |estimate(noise-free raw)| / reference - 1 over uniform directions (a fraction)."""
+    u = random_directions(n, np.random.default_rng(seed))
+    raw = truth.invert(reference * u)
+    rel = np.linalg.norm(estimate.apply(raw), axis=1) / reference - 1.0
+    return float(np.sqrt(np.mean(rel * rel)))
