@@ -107,6 +107,26 @@ class SessionSettings(_Section):
     mag_coverage_required: float = Field(default=0.5, ge=0.0, le=1.0)
 
 
+class CalibrationSettings(_Section):
+    """How devices are fitted, and the reference magnitudes the fits aim for.
+
+    Gravity: `gravity_ms2` if given, else WGS84 normal gravity at `latitude_deg` and
+    `height_m`, else standard gravity 9.80665 m/s^2. Earth field: `field_ut` if
+    given, else the World Magnetic Model at latitude, longitude and height for the
+    session's date. The simulated bench supplies both itself.
+    """
+
+    accel_model: Literal["diagonal", "full"] = "full"
+    mag_model: Literal["diagonal", "full"] = "full"
+    method: Literal["robust", "paper", "lm"] = "robust"
+    kappa: float = Field(default=2.0, gt=0.0)  # Peng et al. 2022, eq. 24: kappa = 2
+    gravity_ms2: float | None = Field(default=None, gt=9.7, lt=9.9)
+    field_ut: float | None = Field(default=None, gt=10.0, lt=80.0)
+    latitude_deg: float | None = Field(default=None, ge=-90.0, le=90.0)
+    longitude_deg: float | None = Field(default=None, ge=-180.0, le=180.0)
+    height_m: float = Field(default=0.0, ge=-1000.0, le=10000.0)
+
+
 class WorkerSettings(_Section):
     count: int = Field(default_factory=default_worker_count, ge=1, le=32)
     job_timeout_s: float = Field(default=300.0, gt=0.0)
@@ -189,6 +209,7 @@ class Settings(BaseSettings):
     simulation: SimulationSettings = Field(default_factory=SimulationSettings)
     sessions: SessionSettings = Field(default_factory=SessionSettings)
     workers: WorkerSettings = Field(default_factory=WorkerSettings)
+    calibration: CalibrationSettings = Field(default_factory=CalibrationSettings)
     auth: AuthSettings = Field(default_factory=AuthSettings)
 
     # Set by load_settings; a class attribute because pydantic-settings builds

@@ -164,5 +164,15 @@ def test_operation_ids_are_stable_and_routes_live_under_v1() -> None:
         "/v1/health": {"system-get_health"},
         "/v1/info": {"system-get_info"},
         "/metrics": {"system-get_metrics"},
+        "/v1/devices": {"devices-list_devices"},
+        "/v1/sessions": {"sessions-create_session", "sessions-list_sessions"},
+        "/v1/sessions/{session_id}": {"sessions-get_session"},
+        "/v1/sessions/{session_id}/captures": {"sessions-declare_capture"},
+        "/v1/sessions/{session_id}/cancel": {"sessions-cancel_session"},
+        "/v1/sessions/{session_id}/events": {"sessions-session_events"},
+        "/v1/units/{serial}/calibration": {"units-get_unit_calibration"},
+        "/v1/units/{serial}/calibrations": {"units-get_unit_history"},
+        "/v1/simulation/devices": {"simulation-simulated_truth"},
+        "/v1/simulation/fixture": {"simulation-simulated_fixture"},
     }
     assert document["info"]["version"] == API_VERSION

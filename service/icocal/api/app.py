@@ -9,9 +9,10 @@ from contextlib import AbstractAsyncContextManager, AsyncExitStack, asynccontext
 from fastapi import FastAPI
 from fastapi.routing import APIRoute
 
+from icocal.api.domain_errors import install_domain_handlers
 from icocal.api.metrics import Metrics
 from icocal.api.problems import install_problem_handlers, problem_openapi
-from icocal.api.routes import system
+from icocal.api.routes import devices, sessions, simulation, system, units
 from icocal.api.state import AppState, Resource, RuntimeFactory
 from icocal.api.tokens import TokenVerifier
 from icocal.api.versioning import API_PREFIX, API_VERSION, ApiVersionHeader
@@ -91,7 +92,10 @@ def create_app(settings: Settings, *, runtime_factory: RuntimeFactory | None = N
     app.state.token_verifier = state.verifier
     app.add_middleware(ApiVersionHeader)
     install_problem_handlers(app)
+    install_domain_handlers(app)
     app.include_router(system.router, prefix=API_PREFIX)
+    for module in (devices, sessions, units, simulation):
+        app.include_router(module.router, prefix=API_PREFIX)
     app.include_router(system.metrics_router)
     problem_openapi(app)
     return app

@@ -52,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
 
     from icocal.api.app import create_app  # noqa: PLC0415
     from icocal.api.auth import BindRefusedError, check_bind_allowed  # noqa: PLC0415
+    from icocal.api.runtime import daemon_runtime  # noqa: PLC0415
     from icocal.settings import SettingsError, load_settings  # noqa: PLC0415
 
     try:
@@ -62,7 +63,7 @@ def run(args: argparse.Namespace) -> int:
         check_bind_allowed(settings.server.host, settings)
     except BindRefusedError as exc:
         raise CliError(str(exc)) from None
-    app = create_app(settings)
+    app = create_app(settings, runtime_factory=daemon_runtime)
     config = uvicorn.Config(
         app,
         host=settings.server.host,

@@ -263,6 +263,22 @@ class Mpu9255:
         self._skip_lost(self._time.now())
         self._last_frame = self._last_drain
 
+    def restart_stream(self) -> None:
+        """Empty the FIFO before polling starts.
+
+        Initialising several devices one after another takes longer than one FIFO
+        holds (46 ms at 500 Hz), so the first devices' FIFOs are full by the time
+        polling begins; discarding them here keeps that start-up artefact out of
+        the overflow count, which then means what it says: a late poll.
+        """
+        if self.status != "ok":
+            return
+        try:
+            self._select()
+            self._reset_fifo()
+        except HardwareError as exc:
+            self._mark_faulty(str(exc))
+
     def _empty(self) -> SampleBlock:
         return SampleBlock.empty(self.device_id, self._index, self.config.rate_hz)
 

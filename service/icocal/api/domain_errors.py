@@ -1,0 +1,71 @@
+"""Map the daemon's and the registry's errors onto problem types (one class, one code)."""
+
+from __future__ import annotations
+
+from fastapi import FastAPI, Request
+
+from icocal.api.problems import ConflictError, InvalidError, NotFoundError, ProblemError
+from icocal.daemon import errors as daemon
+from icocal.store import NotFound as StoreNotFound
+
+
+class UnknownDeviceProblemError(NotFoundError):
+    code, title = "unknown-device", "Unknown device"
+
+
+class SessionNotFoundProblemError(NotFoundError):
+    code, title = "session-not-found", "Session not found"
+
+
+class UnitNotFoundProblemError(NotFoundError):
+    code, title = "unit-not-found", "Unit not found"
+
+
+class DeviceBusyProblemError(ConflictError):
+    code, title = "device-busy", "Device busy"
+
+
+class DeviceUnavailableProblemError(ConflictError):
+    code, title = "device-unavailable", "Device unavailable"
+
+
+class SessionStateProblemError(ConflictError):
+    code, title = "session-state", "Not possible in this session state"
+
+
+class InvalidSessionProblemError(InvalidError):
+    code, title = "invalid-session", "Invalid session request"
+
+
+_MAPPING: dict[type[daemon.DaemonError], type[ProblemError]] = {
+    daemon.UnknownDeviceError: UnknownDeviceProblemError,
+    daemon.SessionNotFoundError: SessionNotFoundProblemError,
+    daemon.DeviceBusyError: DeviceBusyProblemError,
+    daemon.DeviceUnavailableError: DeviceUnavailableProblemError,
+    daemon.SessionStateError: SessionStateProblemError,
+    daemon.InvalidSessionRequestError: InvalidSessionProblemError,
+}
+
+
+def as_problem(exc: daemon.DaemonError) -> ProblemError:
+    problem = _MAPPING.get(type(exc), ConflictError)
+    extensions = {
+        k: v for k, v in vars(exc).items() if k in ("device_id", "session_id") and v is not None
+    }
+    return problem(str(exc), **extensions)
+
+
+async def _on_daemon_error(request: Request, exc: Exception) -> object:
+    assert isinstance(exc, daemon.DaemonError)
+    handler = request.app.exception_handlers[ProblemError]
+    return await handler(request, as_problem(exc))
+
+
+async def _on_store_not_found(request: Request, exc: Exception) -> object:
+    handler = request.app.exception_handlers[ProblemError]
+    return await handler(request, UnitNotFoundProblemError(str(exc)))
+
+
+def install_domain_handlers(app: FastAPI) -> None:
+    app.add_exception_handler(daemon.DaemonError, _on_daemon_error)  # type: ignore[arg-type]
+    app.add_exception_handler(StoreNotFound, _on_store_not_found)  # type: ignore[arg-type]

@@ -1,0 +1,139 @@
+"""Calibration sessions: start, follow (JSON and server-sent events), declare faces, cancel."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import AsyncIterator
+from typing import Annotated
+
+from fastapi import APIRouter, Header, Query, Response
+from fastapi.responses import StreamingResponse
+
+from icocal.api.auth import OperatorDep
+from icocal.api.problems import problem_responses
+from icocal.api.runtime_deps import SessionsDep
+from icocal.api.schemas import (
+    CaptureAnswer,
+    CaptureRequest,
+    CaptureResponse,
+    SessionCreate,
+    SessionOut,
+    SessionSummary,
+)
+from icocal.api.views import session_out
+from icocal.daemon.session_model import SessionSpec
+
+router = APIRouter(tags=["sessions"])
+SSE_MEDIA_TYPE = "text/event-stream"
+
+
+@router.post(
+    "/sessions",
+    status_code=201,
+    responses=problem_responses(401, 403, 404, 409, 503),
+)
+async def create_session(
+    body: SessionCreate, _: OperatorDep, sessions: SessionsDep, response: Response
+) -> SessionOut:
+    defaults = sessions.settings.sessions
+    spec = SessionSpec(
+        serials={d.device_id: d.serial for d in body.devices},
+        sensors=tuple(body.sensors),
+        mode=body.mode,
+        hold_s=body.hold_s if body.hold_s is not None else defaults.hold_s,
+        faces_required=(
+            body.faces_required if body.faces_required is not None else defaults.faces_required
+        ),
+        mag_coverage_required=(
+            body.mag_coverage_required
+            if body.mag_coverage_required is not None
+            else defaults.mag_coverage_required
+        ),
+        timeout_s=body.timeout_s,
+    )
+    session = await sessions.create(spec)
+    response.headers["Location"] = f"/v1/sessions/{session.session_id}"
+    return session_out(session)
+
+
+@router.get("/sessions", responses=problem_responses(401, 403, 503))
+async def list_sessions(_: OperatorDep, sessions: SessionsDep) -> list[SessionSummary]:
+    return [
+        SessionSummary(
+            id=s.session_id,
+            state=s.state.value,
+            reason=s.reason,
+            created_at=s.created_at,
+            finished_at=s.finished_at,
+        )
+        for s in sorted(sessions.sessions.values(), key=lambda s: s.created_at, reverse=True)
+    ]
+
+
+@router.get("/sessions/{session_id}", responses=problem_responses(401, 403, 404, 503))
+async def get_session(session_id: str, _: OperatorDep, sessions: SessionsDep) -> SessionOut:
+    return session_out(sessions.get(session_id))
+
+
+@router.post(
+    "/sessions/{session_id}/captures", responses=problem_responses(401, 403, 404, 409, 503)
+)
+async def declare_capture(
+    session_id: str, body: CaptureRequest, _: OperatorDep, sessions: SessionsDep
+) -> CaptureResponse:
+    answers = await sessions.declare(session_id, body.face, body.devices)
+    return CaptureResponse(
+        face=body.face, devices={dev: CaptureAnswer(**a) for dev, a in answers.items()}
+    )
+
+
+@router.post("/sessions/{session_id}/cancel", responses=problem_responses(401, 403, 404, 409, 503))
+async def cancel_session(session_id: str, _: OperatorDep, sessions: SessionsDep) -> SessionOut:
+    return session_out(await sessions.cancel(session_id))
+
+
+@router.get(
+    "/sessions/{session_id}/events",
+    response_class=StreamingResponse,
+    responses={
+        200: {
+            "description": "Server-sent events: state, pose, face, refused, declared, coverage, "
+            "device and result; clients ignore types they do not know",
+            "content": {SSE_MEDIA_TYPE: {"schema": {"type": "string"}}},
+        },
+        **problem_responses(401, 403, 404, 503),
+    },
+)
+async def session_events(
+    session_id: str,
+    _: OperatorDep,
+    sessions: SessionsDep,
+    last_event_id: Annotated[str | None, Header()] = None,
+    after: Annotated[int | None, Query(ge=0, description="Resume after this event id")] = None,
+) -> StreamingResponse:
+    session = sessions.get(session_id)
+    start = after if after is not None else _parse_id(last_event_id)
+
+    async def stream() -> AsyncIterator[str]:
+        yield "retry: 2000\n\n"
+        async for event in session.events.follow(start):
+            if event is None:
+                yield ": keep-alive\n\n"
+                continue
+            data = json.dumps(event.data, separators=(",", ":"))
+            yield f"id: {event.id}\nevent: {event.type}\ndata: {data}\n\n"
+
+    return StreamingResponse(
+        stream(),
+        media_type=SSE_MEDIA_TYPE,
+        headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+    )
+
+
+def _parse_id(value: str | None) -> int:
+    if value is None:
+        return 0
+    try:
+        return max(0, int(value))
+    except ValueError:
+        return 0

@@ -1,0 +1,16 @@
+"""Dependency aliases for the daemon runtime's resources (sessions, hardware, registry)."""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import Depends
+
+from icocal.api.deps import resource_dependency
+from icocal.daemon.bench import HardwareBench
+from icocal.daemon.sessions import SessionManager
+from icocal.store import Registry
+
+SessionsDep = Annotated[SessionManager, Depends(resource_dependency("sessions", SessionManager))]
+BenchDep = Annotated[HardwareBench, Depends(resource_dependency("hardware", HardwareBench))]
+RegistryDep = Annotated[Registry, Depends(resource_dependency("registry", Registry))]

@@ -1,0 +1,195 @@
+"""Request and response bodies of the /v1 resources (devices, sessions, units, simulation)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+Sensor = Literal["accel", "gyro", "mag"]
+ALL_SENSORS: tuple[Sensor, ...] = ("accel", "gyro", "mag")
+SERIAL_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._:/-]{0,99}$"
+
+
+class _Body(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class DeviceCounters(BaseModel):
+    samples: int
+    fifo_overflows: int
+    fifo_resets: int
+    i2c_errors: int
+    retries: int
+    mag_overflows: int
+    reinitialisations: int
+
+
+class DeviceOut(BaseModel):
+    id: str = Field(description="Stable slot id, e.g. i2c-1/0x68 or i2c-1/mux70.3/0x69")
+    bus: str
+    address: str
+    mux: str | None
+    chip: str | None
+    who_am_i: str | None = Field(description="WHO_AM_I as read, hex (0x73 = MPU-9255)")
+    fingerprint: str | None = Field(description="Hex of the AK8963 fuse-ROM ASA bytes")
+    status: str = Field(description="ok, faulty, uninitialised, accel-gyro-only or unknown-chip")
+    fault_reason: str | None
+    has_magnetometer: bool
+    sample_rate_hz: float | None
+    session_id: str | None = Field(description="The session the device is busy in, if any")
+    counters: DeviceCounters | None
+
+
+class DeviceAssignment(_Body):
+    device_id: str = Field(min_length=1, max_length=100)
+    serial: str = Field(pattern=SERIAL_PATTERN, description="Unit serial number")
+
+
+class SessionCreate(_Body):
+    devices: list[DeviceAssignment] = Field(min_length=1, max_length=64)
+    sensors: list[Sensor] = Field(default_factory=lambda: list(ALL_SENSORS), min_length=1)
+    mode: Literal["auto", "triggered"] = "auto"
+    hold_s: float | None = Field(default=None, gt=0, le=600)
+    faces_required: int | None = Field(default=None, ge=1, le=20)
+    mag_coverage_required: float | None = Field(default=None, ge=0, le=1)
+    timeout_s: float | None = Field(default=None, gt=0, le=86400)
+
+    @field_validator("sensors")
+    @classmethod
+    def _unique_sensors(cls, value: list[Sensor]) -> list[Sensor]:
+        if len(set(value)) != len(value):
+            raise ValueError("sensors must not repeat")
+        return value
+
+    @model_validator(mode="after")
+    def _unique_devices(self) -> SessionCreate:
+        ids = [d.device_id for d in self.devices]
+        dupes = sorted({i for i in ids if ids.count(i) > 1})
+        if dupes:
+            raise ValueError(f"devices listed twice: {', '.join(dupes)}")
+        serials = [d.serial for d in self.devices]
+        dupes = sorted({s for s in serials if serials.count(s) > 1})
+        if dupes:
+            raise ValueError(f"one serial per device; repeated: {', '.join(dupes)}")
+        return self
+
+
+class CaptureRequest(_Body):
+    face: int = Field(ge=1, le=20, description="The face the operator has just placed down")
+    devices: list[str] | None = Field(
+        default=None, min_length=1, description="Devices to capture for; default all"
+    )
+
+
+class CaptureAnswer(BaseModel):
+    status: Literal["pending", "refused"]
+    code: str | None
+    reason: str
+
+
+class CaptureResponse(BaseModel):
+    face: int
+    devices: dict[str, CaptureAnswer]
+
+
+class PoseOut(BaseModel):
+    state: str = Field(description="moving, settling, capturing, captured or still")
+    face: int | None
+    fraction: float = Field(ge=0, le=1, description="Of the hold, while capturing")
+
+
+class SensorResultOut(BaseModel):
+    sensor: Sensor
+    model: str
+    K: list[list[float]] | None = Field(description="calibrated = K (raw + b)")
+    b: list[float] | None
+    accepted: bool
+    reasons: list[str]
+    quality: dict[str, Any]
+    error: str | None
+    calibration_id: int | None
+
+
+class SessionDeviceOut(BaseModel):
+    device_id: str
+    serial: str
+    state: str = Field(description="collecting, collected, fitting, done or failed")
+    reason: str | None
+    pose: PoseOut
+    next_face: int | None = Field(description="Suggested next face: an uncaptured neighbour")
+    faces_captured: list[int]
+    faces: dict[str, dict[str, Any]] = Field(description="Capture statistics by face number")
+    mag_coverage: float
+    samples: int
+    results: list[SensorResultOut]
+
+
+class SessionOut(BaseModel):
+    id: str
+    state: str = Field(
+        description="created, collecting, fitting, completed, failed, cancelled or interrupted"
+    )
+    reason: str | None
+    mode: Literal["auto", "triggered"]
+    sensors: list[Sensor]
+    hold_s: float
+    faces_required: int
+    created_at: datetime
+    started_at: datetime | None
+    finished_at: datetime | None
+    devices: list[SessionDeviceOut]
+
+
+class SessionSummary(BaseModel):
+    id: str
+    state: str
+    reason: str | None
+    created_at: datetime
+    finished_at: datetime | None
+
+
+class CalibrationOut(BaseModel):
+    calibration_id: int
+    serial: str
+    sensor: Sensor
+    model: str
+    K: list[list[float]]
+    b: list[float]
+    accepted: bool
+    reasons: list[str]
+    calibrated_at: datetime
+    session_id: str | None
+    quality: dict[str, Any]
+    provenance: dict[str, Any]
+
+
+class UnitCalibration(BaseModel):
+    format_version: int
+    convention: str
+    serial: str
+    sensors: dict[str, dict[str, Any]]
+
+
+class SensorTruth(BaseModel):
+    K: list[list[float]]
+    b: list[float]
+
+
+class SimulatedDeviceTruth(BaseModel):
+    device_id: str
+    accel: SensorTruth = Field(
+        description="Symmetric K (the polar factor the fit can observe) and b"
+    )
+    mag: SensorTruth
+    gyro_bias: list[float] = Field(description="rad/s, as a still gyro reads it")
+    mounting: list[list[float]]
+    gravity_ms2: float
+    field_ut: float
+
+
+class FixtureOut(BaseModel):
+    face: int | None = Field(description="The face the simulated fixture rests on, if still")
+    operator_done: bool
+    sim_time_s: float

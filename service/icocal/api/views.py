@@ -1,0 +1,116 @@
+"""Translate the daemon's and the registry's values into the API's response bodies."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from icocal.api.schemas import (
+    CalibrationOut,
+    DeviceCounters,
+    DeviceOut,
+    PoseOut,
+    SensorResultOut,
+    SessionDeviceOut,
+    SessionOut,
+)
+from icocal.daemon.bench import HardwareBench
+from icocal.daemon.session_model import CalibrationSession, DeviceRun
+from icocal.hardware import DeviceInfo
+from icocal.store import StoredCalibration
+
+
+def device_out(bench: HardwareBench, info: DeviceInfo, busy_in: str | None) -> DeviceOut:
+    driver = bench.drivers.get(info.id)
+    who = driver.who_am_i if driver is not None and driver.who_am_i is not None else info.who_am_i
+    status = info.status
+    if driver is not None and info.status in ("ok", "accel-gyro-only"):
+        status = driver.status if driver.status != "ok" else info.status
+    return DeviceOut(
+        id=info.id,
+        bus=info.bus,
+        address=f"0x{info.address:02x}",
+        mux=info.mux.label if info.mux is not None else None,
+        chip=driver.chip if driver is not None and driver.chip else info.chip,
+        who_am_i=f"0x{who:02x}" if who is not None else None,
+        fingerprint=(driver.fingerprint if driver is not None else None) or info.fingerprint,
+        status=status,
+        fault_reason=driver.fault_reason if driver is not None else info.detail,
+        has_magnetometer=bool(driver is not None and driver.has_magnetometer),
+        sample_rate_hz=driver.config.rate_hz if driver is not None else None,
+        session_id=busy_in,
+        counters=DeviceCounters(**driver.counters) if driver is not None else None,
+    )
+
+
+def _device_run_out(run: DeviceRun) -> SessionDeviceOut:
+    return SessionDeviceOut(
+        device_id=run.device_id,
+        serial=run.serial,
+        state=run.state.value,
+        reason=run.reason,
+        pose=PoseOut(state=run.pose, face=run.face, fraction=min(max(run.fraction, 0.0), 1.0)),
+        next_face=run.next_face,
+        faces_captured=sorted(run.faces),
+        faces={str(k): v for k, v in sorted(run.faces.items())},
+        mag_coverage=run.coverage,
+        samples=run.samples,
+        results=[
+            SensorResultOut(
+                sensor=r.sensor,
+                model=r.model,
+                K=r.K,
+                b=r.b,
+                accepted=r.accepted,
+                reasons=list(r.reasons),
+                quality=r.quality,
+                error=r.error,
+                calibration_id=r.calibration_id,
+            )
+            for r in run.results
+        ],
+    )
+
+
+def session_out(session: CalibrationSession) -> SessionOut:
+    spec = session.spec
+    return SessionOut(
+        id=session.session_id,
+        state=session.state.value,
+        reason=session.reason,
+        mode=spec.mode,
+        sensors=list(spec.sensors),
+        hold_s=spec.hold_s,
+        faces_required=spec.faces_required,
+        created_at=session.created_at,
+        started_at=session.started_at,
+        finished_at=session.finished_at,
+        devices=[_device_run_out(r) for r in session.devices.values()],
+    )
+
+
+def calibration_out(stored: StoredCalibration) -> CalibrationOut:
+    rec = stored.record
+    provenance: dict[str, Any] = {
+        "software_version": rec.provenance.software_version,
+        "bench_id": rec.provenance.bench_id,
+        "fixture_id": rec.provenance.fixture_id,
+        "device_fingerprint": rec.provenance.device_fingerprint,
+        "input_digest": rec.provenance.input_digest,
+        "temp_min_c": rec.provenance.temp_min_c,
+        "temp_max_c": rec.provenance.temp_max_c,
+        "reference_magnitude": rec.provenance.reference_magnitude,
+    }
+    return CalibrationOut(
+        calibration_id=stored.calibration_id,
+        serial=rec.serial,
+        sensor=rec.sensor,  # type: ignore[arg-type]
+        model=rec.model,
+        K=[list(row) for row in rec.K],
+        b=list(rec.b),
+        accepted=rec.accepted,
+        reasons=list(rec.reasons),
+        calibrated_at=rec.calibrated_at,
+        session_id=rec.session_id,
+        quality=rec.quality,
+        provenance=provenance,
+    )

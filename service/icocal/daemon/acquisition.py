@@ -1,0 +1,211 @@
+"""One owner per I2C bus: a thread that drains every FIFO on its bus on schedule.
+
+Drained blocks go to whoever subscribed to a device (a calibration session);
+nothing here blocks the event loop, and nothing here knows about HTTP. With a
+simulated bench on a `PacedClock`, all bus threads meet at a barrier once per
+cycle and the barrier's action advances simulated time, so every FIFO is drained
+at least once per clock step whatever the speed factor.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import threading
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass
+
+from icocal.daemon.pacing import PacedClock
+from icocal.hardware import Mpu9255
+from icocal.samples import SampleBlock
+
+log = logging.getLogger(__name__)
+
+# The FIFO holds 23 frames of 22 bytes = 46 ms at 500 Hz (docs/hardware.md); draining
+# every 10 ms leaves a poll that runs 30 ms late still inside the window.
+DEFAULT_POLL_INTERVAL_S = 0.010
+# A subscriber that stops reading keeps at most this many blocks (about 20 s at 10 ms);
+# older blocks are dropped and the next one is flagged as a discontinuity.
+MAX_QUEUED_BLOCKS = 2000
+
+
+class BlockQueue:
+    """Thread-safe hand-over of one device's blocks from a bus thread to a consumer."""
+
+    def __init__(self, device_id: str, maxlen: int = MAX_QUEUED_BLOCKS) -> None:
+        self.device_id = device_id
+        self._blocks: collections.deque[SampleBlock] = collections.deque()
+        self._maxlen = maxlen
+        self._lock = threading.Lock()
+        self.dropped = 0
+        self._lost_since_drain = False
+
+    def put(self, block: SampleBlock) -> None:
+        with self._lock:
+            if len(self._blocks) >= self._maxlen:
+                self._blocks.popleft()
+                self.dropped += 1
+                self._lost_since_drain = True
+            self._blocks.append(block)
+
+    def drain(self) -> list[SampleBlock]:
+        with self._lock:
+            blocks = list(self._blocks)
+            self._blocks.clear()
+            lost, self._lost_since_drain = self._lost_since_drain, False
+        if lost and blocks:
+            first = blocks[0]
+            blocks[0] = SampleBlock(
+                first.device_id,
+                first.t,
+                first.accel,
+                first.gyro,
+                first.temp,
+                first.mag_t,
+                first.mag,
+                first.first_index,
+                first.rate_hz,
+                discontinuity=True,
+            )
+        return blocks
+
+
+@dataclass
+class DeviceCounters:
+    """What the daemon reports per device besides the driver's own counters."""
+
+    blocks: int = 0
+    last_read_wall: float = 0.0
+
+
+class BusOwner(threading.Thread):
+    """Drains the devices of one bus in a loop; the only code that touches that bus."""
+
+    def __init__(
+        self,
+        bus_name: str,
+        drivers: Sequence[Mpu9255],
+        acquisition: Acquisition,
+        *,
+        poll_interval_s: float,
+        barrier: threading.Barrier | None,
+    ) -> None:
+        super().__init__(name=f"icocal-bus-{bus_name}", daemon=True)
+        self.bus_name = bus_name
+        self.drivers = list(drivers)
+        self._acq = acquisition
+        self._interval = poll_interval_s
+        self._barrier = barrier
+
+    def run(self) -> None:
+        next_due = time.monotonic()
+        while not self._acq.stopping.is_set():
+            for driver in self.drivers:
+                self._acq.drain_one(driver)
+            if self._barrier is not None:
+                try:
+                    self._barrier.wait()
+                except threading.BrokenBarrierError:
+                    return
+                continue
+            next_due += self._interval
+            delay = next_due - time.monotonic()
+            if delay > 0:
+                self._acq.stopping.wait(delay)
+            else:
+                next_due = time.monotonic()  # late: do not try to catch up in a burst
+
+
+class Acquisition:
+    """Starts one `BusOwner` per bus and fans drained blocks out to subscribers."""
+
+    def __init__(
+        self,
+        drivers: Iterable[Mpu9255],
+        *,
+        poll_interval_s: float = DEFAULT_POLL_INTERVAL_S,
+        paced_clock: PacedClock | None = None,
+        on_block: Callable[[Mpu9255, SampleBlock], None] | None = None,
+    ) -> None:
+        self.drivers = {d.device_id: d for d in drivers}
+        self.poll_interval_s = poll_interval_s
+        self.stopping = threading.Event()
+        self.counters = {d: DeviceCounters() for d in self.drivers}
+        self._paced = paced_clock
+        self._on_block = on_block
+        self._subscribers: dict[str, list[BlockQueue]] = collections.defaultdict(list)
+        self._lock = threading.Lock()
+        self._threads: list[BusOwner] = []
+        self._barrier: threading.Barrier | None = None
+
+    @property
+    def running(self) -> bool:
+        return any(t.is_alive() for t in self._threads)
+
+    def start(self) -> None:
+        for driver in self.drivers.values():
+            driver.restart_stream()
+        by_bus: dict[str, list[Mpu9255]] = collections.defaultdict(list)
+        for driver in self.drivers.values():
+            by_bus[driver.bus_name].append(driver)
+        if self._paced is not None and by_bus:
+            self._barrier = threading.Barrier(len(by_bus), action=self._advance_clock)
+        for bus_name, drivers in sorted(by_bus.items()):
+            owner = BusOwner(
+                bus_name,
+                drivers,
+                self,
+                poll_interval_s=self.poll_interval_s,
+                barrier=self._barrier,
+            )
+            self._threads.append(owner)
+            owner.start()
+        log.info("acquisition started: %d devices on %d buses", len(self.drivers), len(by_bus))
+
+    def _advance_clock(self) -> None:
+        # Runs in exactly one bus thread per cycle, after every bus was drained.
+        assert self._paced is not None
+        self._paced.tick()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        self.stopping.set()
+        if self._barrier is not None:
+            self._barrier.abort()
+        for thread in self._threads:
+            thread.join(timeout_s)
+        self._threads.clear()
+
+    def subscribe(self, device_id: str) -> BlockQueue:
+        if device_id not in self.drivers:
+            raise KeyError(device_id)
+        queue = BlockQueue(device_id)
+        with self._lock:
+            self._subscribers[device_id].append(queue)
+        return queue
+
+    def unsubscribe(self, queue: BlockQueue) -> None:
+        with self._lock:
+            queues = self._subscribers.get(queue.device_id, [])
+            if queue in queues:
+                queues.remove(queue)
+
+    def drain_one(self, driver: Mpu9255) -> None:
+        if driver.status == "uninitialised":
+            return
+        try:
+            block = driver.read_block()
+        except Exception:  # a driver bug must not kill the bus thread for its neighbours
+            log.exception("reading %s failed", driver.device_id)
+            return
+        counters = self.counters[driver.device_id]
+        counters.last_read_wall = time.monotonic()
+        if self._on_block is not None:
+            self._on_block(driver, block)
+        if len(block) == 0:
+            return
+        counters.blocks += 1
+        with self._lock:
+            queues = list(self._subscribers.get(driver.device_id, ()))
+        for queue in queues:
+            queue.put(block)

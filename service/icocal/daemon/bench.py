@@ -1,0 +1,131 @@
+"""The hardware the daemon runs on: real I2C buses, or the simulated bench.
+
+Both paths end in the same thing, a set of initialised `Mpu9255` drivers; from
+here on nothing knows which it has, except the simulation-only API routes that
+ask `HardwareBench.sim` for ground truth.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from typing import cast
+
+import numpy as np
+
+from icocal.daemon.pacing import PacedClock
+from icocal.hardware import DeviceInfo, DriverConfig, HardwareError, I2CBus, Mpu9255, scan
+from icocal.hardware.bus import SystemTimebase, Timebase, open_bus
+from icocal.hardware.sim import SimBench
+from icocal.hardware.sim.clock import SimClock
+from icocal.settings import Settings
+
+log = logging.getLogger(__name__)
+_BUS_PATH = re.compile(r"^(?:/dev/)?i2c-(\d+)$")
+
+
+@dataclass
+class HardwareBench:
+    """Drivers by device id, the scan that found them, and the simulator if any."""
+
+    drivers: dict[str, Mpu9255]
+    found: dict[str, DeviceInfo]
+    timebase: Timebase
+    sim: SimBench | None = None
+    paced_clock: PacedClock | None = None
+    _buses: list[I2CBus] = field(default_factory=list)
+
+    @property
+    def simulated(self) -> bool:
+        return self.sim is not None
+
+    @property
+    def mag_reference_ut(self) -> float | None:
+        """The simulated Earth field's magnitude; None on real hardware (from settings)."""
+        if self.sim is None:
+            return None
+        return float(np.linalg.norm(self.sim.field_world_ut))
+
+    @property
+    def gravity_ms2(self) -> float | None:
+        return None if self.sim is None else float(self.sim.gravity_ms2)
+
+    def close(self) -> None:
+        for driver in self.drivers.values():
+            with contextlib.suppress(HardwareError, OSError):
+                driver.sleep()
+        for bus in self._buses:
+            close = getattr(bus, "close", None)
+            if close is not None:
+                with contextlib.suppress(OSError):
+                    close()
+
+
+def bus_number(path: str) -> int:
+    match = _BUS_PATH.match(path.strip())
+    if match is None:
+        raise ValueError(f"not an I2C bus device: {path!r} (expected /dev/i2c-N)")
+    return int(match.group(1))
+
+
+def _initialise(drivers: Iterator[Mpu9255]) -> dict[str, Mpu9255]:
+    ready: dict[str, Mpu9255] = {}
+    for driver in drivers:
+        try:
+            driver.initialise()
+        except HardwareError as exc:
+            # Kept: a faulty device is listed with its reason and retried by the driver.
+            log.warning("%s failed to initialise: %s", driver.device_id, exc)
+        ready[driver.device_id] = driver
+    return ready
+
+
+def open_simulated(settings: Settings) -> HardwareBench:
+    sim_settings = settings.simulation
+    clock = PacedClock(sim_settings.speed)
+    # PacedClock satisfies the simulator's clock protocol (now/sleep); the union type
+    # only lists the simulator's own clocks.
+    sim = SimBench.create(sim_settings.devices, seed=sim_settings.seed, clock=cast(SimClock, clock))
+    config = DriverConfig(rate_hz=settings.hardware.sample_rate_hz)
+    found = {info.id: info for info in scan(sim.buses, config=config, timebase=clock)}
+    drivers = _initialise(
+        sim.make_driver(dev_id, config)
+        for dev_id, info in found.items()
+        if info.status != "unknown-chip"
+    )
+    return HardwareBench(drivers, found, clock, sim=sim, paced_clock=clock)
+
+
+def open_real(settings: Settings) -> HardwareBench:
+    buses: dict[str, I2CBus] = {}
+    for path in settings.hardware.buses:
+        number = bus_number(path)
+        try:
+            buses[f"i2c-{number}"] = open_bus(number)
+        except OSError as exc:
+            raise HardwareError(f"cannot open {path}: {exc.strerror or exc}") from exc
+    timebase = SystemTimebase()
+    config = DriverConfig(rate_hz=settings.hardware.sample_rate_hz)
+    found = {info.id: info for info in scan(buses, config=config, timebase=timebase)}
+    drivers = []
+    for info in found.values():
+        if info.status == "unknown-chip":
+            continue
+        drivers.append(
+            Mpu9255(
+                buses[info.bus],
+                info.address,
+                bus_name=info.bus,
+                mux=info.mux,
+                config=config,
+                timebase=timebase,
+            )
+        )
+    return HardwareBench(_initialise(iter(drivers)), found, timebase, _buses=list(buses.values()))
+
+
+def open_bench(settings: Settings) -> HardwareBench:
+    return open_simulated(settings) if settings.simulated else open_real(settings)

@@ -1,0 +1,53 @@
+"""Errors of the daemon's session layer; the API maps each to one problem type."""
+
+from __future__ import annotations
+
+
+class DaemonError(Exception):
+    """Base: `code` is stable for machines, the message names the problem."""
+
+    code = "daemon-error"
+
+
+class UnknownDeviceError(DaemonError):
+    code = "unknown-device"
+
+    def __init__(self, device_id: str, known: list[str]) -> None:
+        listed = ", ".join(known) if known else "none"
+        super().__init__(f"no device {device_id!r} on this bench (devices: {listed})")
+        self.device_id = device_id
+
+
+class DeviceBusyError(DaemonError):
+    code = "device-busy"
+
+    def __init__(self, device_id: str, session_id: str) -> None:
+        super().__init__(f"device {device_id} is busy in session {session_id}")
+        self.device_id = device_id
+        self.session_id = session_id
+
+
+class DeviceUnavailableError(DaemonError):
+    code = "device-unavailable"
+
+    def __init__(self, device_id: str, reason: str) -> None:
+        super().__init__(f"device {device_id} cannot calibrate now: {reason}")
+        self.device_id = device_id
+
+
+class SessionNotFoundError(DaemonError):
+    code = "session-not-found"
+
+    def __init__(self, session_id: str) -> None:
+        super().__init__(f"no calibration session {session_id!r}")
+        self.session_id = session_id
+
+
+class SessionStateError(DaemonError):
+    """The request does not fit the session's mode or state (409)."""
+
+    code = "session-state"
+
+
+class InvalidSessionRequestError(DaemonError):
+    code = "invalid-session"

@@ -1,0 +1,190 @@
+"""What a session hands to a worker process for one device, and what comes back.
+
+`run_fit_job` is importable and picklable so `WorkerPool.run` can execute it in a
+child. It only calls the calibration core: no I/O, no daemon state.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icocal.calibration import CalibrationError, fit
+from icocal.calibration.verdict import Thresholds, judge
+
+FloatArray = NDArray[np.float64]
+Sensor = Literal["accel", "gyro", "mag"]
+ModelKind = Literal["diagonal", "full"]
+Method = Literal["robust", "paper", "lm"]
+
+# MPU-9255 product specification rev 1.0, 3.1: gyro initial ZRO tolerance +-5 dps.
+# Twice that still passes a board; more means a damaged part or a moving fixture.
+GYRO_BIAS_MAX_RAD_S = math.radians(10.0)
+# A hold is still by construction; faces whose gyro means scatter more than this
+# (rad/s, RMS about their mean) say the fixture was not really at rest.
+GYRO_FACE_SCATTER_MAX_RAD_S = math.radians(0.5)
+
+
+@dataclass(frozen=True)
+class FitJob:
+    """One device's data for the fits. Arrays are plain numpy (pickled to the worker)."""
+
+    device_id: str
+    sensors: tuple[Sensor, ...]
+    face_numbers: FloatArray  # (F,) face number of each capture
+    face_accel: FloatArray  # (F, 3) mean specific force per face, m/s^2
+    face_counts: FloatArray  # (F,) samples behind each mean
+    face_gyro: FloatArray  # (F, 3) mean rate per face, rad/s
+    mag_samples: FloatArray  # (M, 3) uT
+    accel_reference: float
+    mag_reference: float | None
+    mag_coverage: float
+    faces_required: int
+    mag_coverage_required: float
+    accel_model: ModelKind = "full"
+    mag_model: ModelKind = "full"
+    method: Method = "robust"
+    kappa: float = 2.0
+
+    def digest(self) -> str:
+        """SHA-256 over the input arrays: provenance for the stored calibration."""
+        h = hashlib.sha256()
+        for arr in (self.face_accel, self.face_counts, self.face_gyro, self.mag_samples):
+            h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+        return h.hexdigest()
+
+
+@dataclass(frozen=True)
+class SensorOutcome:
+    """The fit of one sensor of one device, accepted or not (never silently dropped)."""
+
+    sensor: Sensor
+    model: str
+    K: FloatArray | None
+    b: FloatArray | None
+    accepted: bool
+    reasons: tuple[str, ...]
+    quality: dict[str, Any] = field(default_factory=dict)
+    error: str | None = None  # human-readable message when the fit itself failed
+    seconds: float = 0.0
+
+
+def _failed(sensor: Sensor, model: str, code: str, message: str, t0: float) -> SensorOutcome:
+    return SensorOutcome(
+        sensor, model, None, None, False, (code,), {}, message, time.perf_counter() - t0
+    )
+
+
+def _fit_accel(job: FitJob, thresholds: Thresholds) -> SensorOutcome:
+    t0 = time.perf_counter()
+    if len(job.face_accel) < job.faces_required:
+        message = f"{len(job.face_accel)} faces captured, {job.faces_required} required"
+        return _failed("accel", job.accel_model, "too_few_faces", message, t0)
+    try:
+        result = fit(
+            job.face_accel,
+            sensor="accel",
+            reference=job.accel_reference,
+            model=job.accel_model,
+            method=job.method,
+            kappa=job.kappa,
+            sample_weights=job.face_counts / max(float(job.face_counts.max()), 1.0),
+        )
+    except CalibrationError as exc:
+        return _failed("accel", job.accel_model, exc.code, str(exc), t0)
+    coverage = len(job.face_accel) / 20.0  # share of the icosahedron's faces visited
+    # The session decides how many faces are enough; the verdict holds it to that.
+    limits = dataclasses.replace(thresholds, min_coverage=job.faces_required / 20.0)
+    verdict = judge(result, sensor="accel", thresholds=limits, coverage=coverage)
+    return SensorOutcome(
+        "accel",
+        job.accel_model,
+        np.array(result.model.K),
+        np.array(result.model.b),
+        verdict.accepted,
+        verdict.reasons,
+        result.quality.to_dict(),
+        None,
+        time.perf_counter() - t0,
+    )
+
+
+def _fit_mag(job: FitJob, thresholds: Thresholds) -> SensorOutcome:
+    t0 = time.perf_counter()
+    if job.mag_reference is None:
+        message = "no magnetometer reference magnitude configured"
+        return _failed("mag", job.mag_model, "no_reference", message, t0)
+    try:
+        result = fit(
+            job.mag_samples,
+            sensor="mag",
+            reference=job.mag_reference,
+            model=job.mag_model,
+            method=job.method,
+            kappa=job.kappa,
+        )
+    except CalibrationError as exc:
+        return _failed("mag", job.mag_model, exc.code, str(exc), t0)
+    limits = dataclasses.replace(thresholds, min_coverage=job.mag_coverage_required)
+    verdict = judge(result, sensor="mag", thresholds=limits, coverage=job.mag_coverage)
+    return SensorOutcome(
+        "mag",
+        job.mag_model,
+        np.array(result.model.K),
+        np.array(result.model.b),
+        verdict.accepted,
+        verdict.reasons,
+        result.quality.to_dict(),
+        None,
+        time.perf_counter() - t0,
+    )
+
+
+def _gyro_bias(job: FitJob) -> SensorOutcome:
+    """Gyro bias from the holds: calibrated = I (raw + b) with b = -mean of the face means."""
+    t0 = time.perf_counter()
+    n = len(job.face_gyro)
+    if n == 0:
+        message = "no still holds captured: the gyro bias needs at least one"
+        return _failed("gyro", "bias", "too_few_faces", message, t0)
+    weights = job.face_counts / job.face_counts.sum()
+    bias = weights @ job.face_gyro
+    scatter = float(np.sqrt(np.mean(np.sum((job.face_gyro - bias) ** 2, axis=1))))
+    reasons: list[str] = []
+    if float(np.max(np.abs(bias))) > GYRO_BIAS_MAX_RAD_S:
+        reasons.append("bias_out_of_bounds")
+    if scatter > GYRO_FACE_SCATTER_MAX_RAD_S:
+        reasons.append("residual_too_high")
+    quality = {
+        "sensor": "gyro",
+        "model": "bias",
+        "faces": n,
+        "bias_rad_s": bias.tolist(),
+        "face_scatter_rms_rad_s": scatter,
+        "standard_errors": (np.std(job.face_gyro, axis=0) / math.sqrt(n)).tolist(),
+    }
+    return SensorOutcome(
+        "gyro", "bias", np.eye(3), -bias, not reasons, tuple(reasons), quality, None,
+        time.perf_counter() - t0,
+    )  # fmt: skip
+
+
+def run_fit_job(job: FitJob, thresholds: Thresholds | None = None) -> list[SensorOutcome]:
+    """Fit every requested sensor of one device; one sensor failing does not stop the others."""
+    limits = thresholds or Thresholds()
+    out: list[SensorOutcome] = []
+    for sensor in job.sensors:
+        if sensor == "accel":
+            out.append(_fit_accel(job, limits))
+        elif sensor == "mag":
+            out.append(_fit_mag(job, limits))
+        else:
+            out.append(_gyro_bias(job))
+    return out

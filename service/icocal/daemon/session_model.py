@@ -1,0 +1,182 @@
+"""The in-memory state of calibration sessions, and their event log for SSE."""
+
+from __future__ import annotations
+
+import asyncio
+import enum
+import time
+from collections.abc import AsyncIterator
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from typing import Any, Literal
+
+from icocal.daemon.acquisition import BlockQueue
+
+Sensor = Literal["accel", "gyro", "mag"]
+SENSOR_ORDER: tuple[Sensor, ...] = ("accel", "gyro", "mag")
+
+
+class SessionState(enum.StrEnum):
+    CREATED = "created"
+    COLLECTING = "collecting"
+    FITTING = "fitting"
+    COMPLETED = "completed"
+    FAILED = "failed"
+    CANCELLED = "cancelled"
+    INTERRUPTED = "interrupted"  # the daemon stopped or restarted while it ran
+
+    @property
+    def terminal(self) -> bool:
+        return self in TERMINAL_STATES
+
+
+TERMINAL_STATES = frozenset(
+    {SessionState.COMPLETED, SessionState.FAILED, SessionState.CANCELLED, SessionState.INTERRUPTED}
+)
+# The registry keeps a coarser state per session (store.records.SESSION_STATES).
+REGISTRY_STATE = {
+    SessionState.CREATED: "pending",
+    SessionState.COLLECTING: "running",
+    SessionState.FITTING: "running",
+    SessionState.COMPLETED: "completed",
+    SessionState.FAILED: "failed",
+    SessionState.CANCELLED: "cancelled",
+    SessionState.INTERRUPTED: "interrupted",
+}
+
+
+class DeviceState(enum.StrEnum):
+    COLLECTING = "collecting"
+    COLLECTED = "collected"
+    FITTING = "fitting"
+    DONE = "done"  # fitted; see the per-sensor verdicts
+    FAILED = "failed"  # no fit: the reason says why (device faulty, incomplete, ...)
+
+
+@dataclass(frozen=True)
+class SessionSpec:
+    """A validated request to calibrate some devices."""
+
+    serials: dict[str, str]  # device id -> unit serial
+    sensors: tuple[Sensor, ...]
+    mode: Literal["auto", "triggered"]
+    hold_s: float
+    faces_required: int
+    mag_coverage_required: float
+    timeout_s: float | None
+
+
+@dataclass(frozen=True)
+class SensorResult:
+    sensor: Sensor
+    model: str
+    K: list[list[float]] | None
+    b: list[float] | None
+    accepted: bool
+    reasons: tuple[str, ...]
+    quality: dict[str, Any]
+    error: str | None
+    calibration_id: int | None
+
+
+@dataclass
+class DeviceRun:
+    device_id: str
+    serial: str
+    fingerprint: str
+    registry_id: int
+    queue: BlockQueue | None = None
+    state: DeviceState = DeviceState.COLLECTING
+    pose: str = "moving"
+    face: int | None = None
+    fraction: float = 0.0
+    next_face: int | None = 1
+    faces: dict[int, dict[str, Any]] = field(default_factory=dict)
+    coverage: float = 0.0
+    complete: bool = False
+    samples: int = 0
+    reason: str | None = None
+    results: list[SensorResult] = field(default_factory=list)
+    last_pose_event: float = 0.0
+    reported_coverage: float = -1.0
+
+
+@dataclass(frozen=True)
+class SessionEvent:
+    id: int
+    type: str
+    data: dict[str, Any]
+    at: float
+
+
+class EventLog:
+    """Every event of one session, in order, for SSE readers that join at any time.
+
+    Bounded: a session emits a few events per second per device, and the log keeps
+    the newest `limit`; a reader that resumes from an id older than that starts at
+    the oldest kept event.
+    """
+
+    def __init__(self, limit: int = 20_000) -> None:
+        self._events: list[SessionEvent] = []
+        self._limit = limit
+        self._next_id = 1
+        self._closed = False
+        self._changed = asyncio.Event()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def append(self, type_: str, data: dict[str, Any]) -> SessionEvent:
+        event = SessionEvent(self._next_id, type_, data, time.time())
+        self._next_id += 1
+        self._events.append(event)
+        if len(self._events) > self._limit:
+            del self._events[: len(self._events) - self._limit]
+        self._wake()
+        return event
+
+    def close(self) -> None:
+        self._closed = True
+        self._wake()
+
+    def _wake(self) -> None:
+        self._changed.set()
+        self._changed = asyncio.Event()
+
+    def since(self, after_id: int) -> list[SessionEvent]:
+        return [e for e in self._events if e.id > after_id]
+
+    async def follow(
+        self, after_id: int = 0, keepalive_s: float = 15.0
+    ) -> AsyncIterator[SessionEvent | None]:
+        """Yield events after `after_id` as they come; None is a keep-alive tick."""
+        last = after_id
+        while True:
+            pending = self.since(last)
+            for event in pending:
+                last = event.id
+                yield event
+            if self._closed and not self.since(last):
+                return
+            waiter = self._changed
+            try:
+                await asyncio.wait_for(waiter.wait(), keepalive_s)
+            except TimeoutError:
+                yield None
+
+
+@dataclass
+class CalibrationSession:
+    session_id: str
+    spec: SessionSpec
+    devices: dict[str, DeviceRun]
+    created_at: datetime = field(default_factory=lambda: datetime.now(UTC))
+    state: SessionState = SessionState.CREATED
+    reason: str | None = None
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+    events: EventLog = field(default_factory=EventLog)
+    task: asyncio.Task[None] | None = None
+    cancel_requested: bool = False
