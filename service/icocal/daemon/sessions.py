@@ -382,7 +382,7 @@ class SessionManager:
 
     def _start_virtual_operator(self, session: CalibrationSession) -> float | None:
         sim = self.bench.sim
-        if sim is None or session.spec.mode == "triggered":
+        if sim is None:
             return None
         op = self.settings.simulation.operator
         faces: Any = "random" if op.face_order == "random" else "all"
@@ -393,7 +393,9 @@ class SessionManager:
         )
         # The operator holds each face a little longer than the session's hold time,
         # so that settling and a bump restart still fit inside one hold.
-        hold = session.spec.hold_s + 1.5
+        # In triggered mode the client declares each face after seeing it placed
+        # (GET /v1/simulation/fixture), so the hold also covers that round trip.
+        hold = session.spec.hold_s + (3.5 if session.spec.mode == "triggered" else 1.5)
         wants_mag = "mag" in session.spec.sensors
         script = sim.operator.run(
             faces,
