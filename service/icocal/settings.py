@@ -186,6 +186,8 @@ class CredentialTokensSource(PydanticBaseSettingsSource):
         if not path.is_file():
             return {}
         data = _read_toml(path)
+        if not data:  # an empty or comments-only file: no tokens yet
+            return {}
         auth = data.get("auth")
         if set(data) - {"auth"} or not isinstance(auth, dict) or set(auth) - {"tokens"}:
             raise SettingsError(f"{path}: a token credential may only contain [[auth.tokens]]")

@@ -155,6 +155,15 @@ def test_a_credential_holding_other_settings_is_refused(
         load_settings()
 
 
+def test_an_empty_credential_means_no_tokens_and_keeps_the_file_tokens(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The installer creates the credential before any token exists: comments only.
+    write(tmp_path / TOKENS_CREDENTIAL, "# add [[auth.tokens]] entries here\n")
+    monkeypatch.setenv("CREDENTIALS_DIRECTORY", str(tmp_path))
+    assert load_settings().auth.tokens == []
+
+
 @pytest.mark.parametrize(
     ("entry", "problem"),
     [
