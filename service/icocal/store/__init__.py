@@ -1,7 +1,7 @@
 """The calibration registry: SQLite on the bench, PostgreSQL shared by many benches.
 
     from icocal.store import Registry
-    with Registry.open("sqlite:///var/lib/icocal/registry.db") as registry:
+    with Registry.open("sqlite:////var/lib/icocal/registry.sqlite3") as registry:
         registry.ensure_unit("SN-0001")
         ...
 

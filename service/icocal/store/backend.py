@@ -46,7 +46,7 @@ def parse_url(url: str) -> URL:
         db = parsed.database or ""
         if db in ("", ":memory:") or db.startswith("file::memory:"):
             raise UnsupportedDatabase(
-                "the registry needs an SQLite file (sqlite:///path/registry.db); an in-memory "
+                "the registry needs an SQLite file (sqlite:///path/registry.sqlite3); an in-memory "
                 "database would lose every calibration when the process ends"
             )
         return parsed
