@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -33,6 +35,12 @@ class SimAk8963:
             return np.zeros(t.shape[0], np.int64)
         out: NDArray[np.int64] = np.floor((t - self.mode_since) * self.rate_hz).astype(np.int64)
         return np.maximum(out, 0)
+
+    def measurement_at(self, t: float) -> int:
+        """`measurement_index` for one time, without numpy's per-call cost."""
+        if not self.continuous:
+            return 0
+        return max(math.floor((t - self.mode_since) * self.rate_hz), 0)
 
     def measurement_time(self, m: NDArray[np.int64]) -> NDArray[np.float64]:
         out: NDArray[np.float64] = self.mode_since + m / self.rate_hz

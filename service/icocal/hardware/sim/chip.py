@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import errno
 import math
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,6 +31,21 @@ FloatArray = NDArray[np.float64]
 _MAG_CHIP_FROM_ACCEL = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
 _ACCEL_FS = [2, 4, 8, 16]
 _GYRO_FS = [250, 500, 1000, 2000]
+# Ticks computed per batch: 128 ticks is 0.256 s at 500 Hz, about 12 drains at 20 ms.
+# Larger batches save little more and waste more when a script or a write discards them.
+FRAME_LOOKAHEAD = 128
+TruthRow = tuple[float, FloatArray, FloatArray, FloatArray, bool]
+# t, accel, gyro, mag (nan where the frame has no measurement), fresh
+TruthArrays = tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]
+
+
+@dataclass(frozen=True, slots=True)
+class _FrameBatch:
+    key: tuple[object, ...]
+    lo: int  # first tick held
+    hi: int  # one past the last tick held
+    frames: NDArray[np.uint8]  # (hi - lo, frame size)
+    truth: TruthArrays | None
 
 
 def _int16(values: FloatArray, full_scale: int = 32767) -> NDArray[np.int64]:
@@ -66,7 +82,9 @@ class SimMpu9255:
         self._noise = noise
         self.record = record
         self.write_log: list[tuple[int, int]] = []
-        self.delivered: list[tuple[float, FloatArray, FloatArray, FloatArray, bool]] = []
+        self.delivered: list[TruthRow] = []
+        self._epoch = 0  # bumped by anything that changes what future frames contain
+        self._cache: _FrameBatch | None = None
         self._kinv: tuple[FloatArray, FloatArray, FloatArray] = (
             np.asarray(np.linalg.inv(truth.accel_K), np.float64),
             np.asarray(np.linalg.inv(truth.gyro_K), np.float64),
@@ -81,7 +99,8 @@ class SimMpu9255:
         self.regs[reg.PWR_MGMT_1] = reg.PWR_MGMT_1_RESET_VALUE
         self.regs[reg.WHO_AM_I] = self.who_am_i
         self.fifo = bytearray()
-        self._pending: list[tuple[float, FloatArray, FloatArray, FloatArray, bool]] = []
+        self._pending: list[TruthRow] = []
+        self._epoch += 1
         self._consumed = 0
         self._last_byte = 0
         self._anchor(now)
@@ -153,30 +172,77 @@ class SimMpu9255:
         room = reg.FIFO_SIZE - len(self.fifo)
         if stop_mode:
             keep = min(count, -(-room // size)) if room > 0 else 0
-            ticks = np.arange(first, first + keep)
+            lo = first
         else:
             keep = min(count, reg.FIFO_SIZE // size + 2)
-            ticks = np.arange(due - keep + 1, due + 1)
-        t = self._tick_t0 + ticks / rate
-        stuck = np.zeros(t.shape[0], bool)
-        for a, b in self.faults.stuck_fifo:
-            stuck |= (t >= a) & (t < b)
-        if stuck.any():
-            t = t[~stuck]
-        data, truths = self._frames(t) if t.shape[0] else (b"", None)
+            lo = due - keep + 1
+        all_stuck = True  # (of the kept ticks; vacuously true for none)
+        data, truths = b"", None
+        if keep > 0:
+            frames, rows = self._cached_frames(lo, lo + keep, rate)
+            if self.faults.stuck_fifo:
+                t = self._tick_t0 + np.arange(lo, lo + keep) / rate
+                stuck = np.zeros(keep, bool)
+                for a, b in self.faults.stuck_fifo:
+                    stuck |= (t >= a) & (t < b)
+                all_stuck = bool(stuck.all())
+                if stuck.any():
+                    frames = frames[~stuck]
+                    rows = [r for r, s in zip(rows, stuck, strict=True) if not s] if rows else rows
+            else:
+                all_stuck = False
+            data, truths = frames.tobytes(), rows
         self._advance_ak(self._tick_t0 + due / rate)
-        self._push(data, size, stop_mode, truths, count > keep and not stuck.all())
+        self._push(data, size, stop_mode, truths, count > keep and not all_stuck)
+
+    def _cache_key(self, rate: float) -> tuple[object, ...]:
+        """Everything the cached frames depend on besides the tick index."""
+        ak = self.ak
+        f = self.faults
+        return (
+            self._epoch,
+            self._tick_t0,
+            rate,
+            self.env.version(),
+            (ak.cntl1, ak.mode_since) if ak is not None else None,
+            (id(f), tuple(f.mag_overflow)),
+        )
+
+    def _cached_frames(
+        self, lo: int, hi: int, rate: float
+    ) -> tuple[NDArray[np.uint8], list[TruthRow] | None]:
+        """Frame bytes (and truth rows) of ticks lo..hi-1, computed ahead in one batch.
+
+        Frames are a pure function of the tick time, the configuration and the scene,
+        so a batch of FRAME_LOOKAHEAD ticks is computed at once and served slice by
+        slice; any change of what they depend on (a register write, a new operator
+        script, a fault window) discards the batch. The noise generator is drawn per
+        batch, so the noise values differ from a tick-by-tick run, not their law.
+        """
+        key = self._cache_key(rate)
+        cache = self._cache
+        if cache is None or cache.key != key or lo < cache.lo or hi > cache.hi:
+            top = max(hi, lo + FRAME_LOOKAHEAD)
+            t = self._tick_t0 + np.arange(lo, top) / rate
+            frames, truth = self._frames(t)
+            cache = self._cache = _FrameBatch(key, lo, top, frames, truth)
+        a, b = lo - cache.lo, hi - cache.lo
+        rows: list[TruthRow] | None = None
+        if cache.truth is not None:
+            tt, acc, gyr, mag, fresh = cache.truth
+            rows = [(float(tt[i]), acc[i], gyr[i], mag[i], bool(fresh[i])) for i in range(a, b)]
+        return cache.frames[a:b], rows
 
     def _advance_ak(self, t_last: float) -> None:
         if self.ak is not None and self._slv0() is not None:
-            self.ak.last_m = int(self.ak.measurement_index(np.array([t_last]))[0])
+            self.ak.last_m = self.ak.measurement_at(t_last)
 
     def _push(
         self,
         data: bytes,
         size: int,
         stop_mode: bool,
-        truths: list[tuple[float, FloatArray, FloatArray, FloatArray, bool]] | None,
+        truths: list[TruthRow] | None,
         skipped: bool,
     ) -> None:
         room = reg.FIFO_SIZE - len(self.fifo)
@@ -196,9 +262,8 @@ class SimMpu9255:
                 self._pending.extend(truths)
 
     # --- frame generation ----------------------------------------------------
-    def _frames(
-        self, t: FloatArray
-    ) -> tuple[bytes, list[tuple[float, FloatArray, FloatArray, FloatArray, bool]] | None]:
+    def _frames(self, t: FloatArray) -> tuple[NDArray[np.uint8], TruthArrays | None]:
+        """(n, frame_size) FIFO bytes for ticks at times t, and their truth if recorded."""
         n = t.shape[0]
         en = self.regs[reg.FIFO_EN]
         true = true_readings(self.env, self.truth, t)
@@ -218,9 +283,13 @@ class SimMpu9255:
         gyro_counts = _int16(
             np.degrees(gyro) * GYRO_LSB_PER_DPS[_GYRO_FS[(self.regs[reg.GYRO_CONFIG] >> 3) & 3]]
         )
-        for bit, axis in ((0x40, 0), (0x20, 1), (0x10, 2)):
-            if en & bit:
-                cols.append(be(gyro_counts[:, axis : axis + 1]))
+        gyro_bits = en & reg.FIFO_EN_GYRO_XYZ
+        if gyro_bits == reg.FIFO_EN_GYRO_XYZ:  # the usual case: all three in one go
+            cols.append(be(gyro_counts))
+        else:
+            for bit, axis in ((0x40, 0), (0x20, 1), (0x10, 2)):
+                if en & bit:
+                    cols.append(be(gyro_counts[:, axis : axis + 1]))
         slv0 = self._slv0()
         mag_true = np.full((n, 3), np.nan)
         fresh = np.zeros(n, bool)
@@ -231,14 +300,10 @@ class SimMpu9255:
             usable = max(0, min(length, AK_IMAGE_REGISTERS - start))
             window[:, :usable] = image[:, start : start + usable]
             cols.append(window)
-        data = np.hstack(cols).tobytes() if cols else b""
+        data = np.hstack(cols) if cols else np.zeros((n, 0), np.uint8)
         if not self.record:
             return data, None
-        rows = [
-            (float(t[i]), true.accel[i], true.gyro[i], mag_true[i], bool(fresh[i]))
-            for i in range(n)
-        ]
-        return data, rows
+        return data, (t, true.accel, true.gyro, mag_true, fresh)
 
     def _ak_image(self, t: FloatArray) -> tuple[NDArray[np.uint8], FloatArray, NDArray[np.bool_]]:
         """AK8963 registers 0x00..0x0C as slave 0 sees them at each tick."""
@@ -334,6 +399,7 @@ class SimMpu9255:
 
     def write(self, register: int, value: int, now: float) -> None:
         self.write_log.append((register, value))
+        self._epoch += 1
         value &= 0xFF
         if register == reg.PWR_MGMT_1:
             if value & reg.PWR_MGMT_1_H_RESET:
@@ -366,6 +432,7 @@ class SimMpu9255:
         if now < self._slv4_due:
             return
         self._slv4_due = math.inf
+        self._epoch += 1  # the AK8963 may change mode
         self.regs[reg.I2C_SLV4_CTRL] &= ~reg.I2C_SLV_EN & 0xFF
         address = self.regs[reg.I2C_SLV4_ADDR]
         register = self.regs[reg.I2C_SLV4_REG]

@@ -23,6 +23,15 @@ class Environment:
     gravity_ms2: float
     field_world_ut: FloatArray  # world frame, z up
 
+    def version(self) -> tuple[int, int, int, int]:
+        """Changes whenever the scene gains a motion segment or a perturbation.
+
+        Scripts and perturbations are only ever appended, so their counts identify
+        the scene; chips use this to know when frames computed ahead are stale.
+        """
+        t = self.track
+        return (len(self.motion.segments), len(t.bumps), len(t.vibrations), len(t.fields))
+
 
 @dataclass(frozen=True, slots=True)
 class TrueReadings:

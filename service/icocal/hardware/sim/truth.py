@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -88,6 +89,16 @@ class TruthSpread:
     rate_error_ppm: float = 1000.0  # DS 4.15: +-1 % over temperature
     temp_rise_c: float = 3.0
     accel_b_per_c: float = 0.0  # 0: fit truth independent of temperature
+    # "spread": a small tilt of mounting_deg (1-sigma) about a random axis, a board
+    # glued in roughly square; "random": any orientation at all (uniform on SO(3)),
+    # for tests that must not rely on the sensor being near the fixture's axes.
+    mounting: Literal["spread", "random"] = "spread"
+
+    def __post_init__(self) -> None:
+        if self.mounting not in ("spread", "random"):
+            raise ValueError(
+                f'TruthSpread.mounting must be "spread" or "random", got {self.mounting!r}'
+            )
 
     @classmethod
     def ideal(cls) -> TruthSpread:
@@ -111,8 +122,11 @@ def random_truth(device_id: str, rng: np.random.Generator, spread: TruthSpread) 
     def normal(sigma: float) -> FloatArray:
         return rng.normal(0.0, sigma, 3) if sigma > 0 else np.zeros(3)
 
-    axis = rng.normal(size=3)
-    mount = rotation_about(axis, math.radians(rng.normal(0.0, spread.mounting_deg)))
+    if spread.mounting == "random":
+        mount = uniform_rotation(rng)
+    else:
+        axis = rng.normal(size=3)
+        mount = rotation_about(axis, math.radians(rng.normal(0.0, spread.mounting_deg)))
     return GroundTruth(
         device_id=device_id,
         accel_K=k_matrix(spread.accel_scale, spread.accel_cross),
@@ -135,3 +149,22 @@ def random_truth(device_id: str, rng: np.random.Generator, spread: TruthSpread) 
         accel_b_per_c=normal(spread.accel_b_per_c),
         asa=(int(rng.integers(150, 200)), int(rng.integers(150, 200)), int(rng.integers(140, 190))),
     )
+
+
+def uniform_rotation(rng: np.random.Generator) -> FloatArray:
+    """A rotation drawn uniformly (Haar measure) from SO(3).
+
+    A unit quaternion from four independent normals is uniform on the 3-sphere,
+    and the double cover maps that to the uniform distribution on rotations
+    (Shoemake, Graphics Gems III, 1992).
+    """
+    q = rng.normal(size=4)
+    w, x, y, z = q / np.linalg.norm(q)
+    out: FloatArray = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    return out
