@@ -62,8 +62,10 @@ class FullRun:
     def __init__(self) -> None:
         self.bench = SimBench.stepped(2, seed=21, spread=RANDOM_MOUNTING, record_truth=True)
         self.session = Session(self.bench, _segmenter_factory(self.bench, hold_s=0.8), seed=5)
-        self.script = self.bench.operator.run("random", hold_s=2.0, transition_s=1.5, dance_s=30.0)
-        self.session.run_until(self.script.holds[-1].t1)
+        # the daemon's dance length (icocal.daemon.sessions.SIM_DANCE_S)
+        self.script = self.bench.operator.run("random", hold_s=2.0, transition_s=1.5, dance_s=20.0)
+        self.dance_start = self.script.holds[-1].t1
+        self.session.run_until(self.dance_start)
         self.coverage_before_dance = {
             d: r.segmenter.coverage.fraction for d, r in self.session.devices.items()
         }
@@ -72,7 +74,7 @@ class FullRun:
             d: [] for d in self.session.devices
         }
         while not self.bench.operator.done:
-            self.session.run_until(self.bench.clock.now() + 2.0)
+            self.session.run_until(self.bench.clock.now() + 1.0)
             for dev_id, run in self.session.devices.items():
                 self.coverage_curve[dev_id].append(
                     (self.bench.clock.now(), run.segmenter.coverage.fraction)
@@ -144,16 +146,23 @@ def test_gyro_means_match_the_true_gyro_bias(full_run: FullRun) -> None:
 
 def test_magnetometer_coverage_grows_with_the_dance_and_saturates(full_run: FullRun) -> None:
     cfg = SegmenterConfig()
+    start = full_run.dance_start
     for dev_id, run in full_run.session.devices.items():
         before = full_run.coverage_before_dance[dev_id]
-        curve = [f for _, f in full_run.coverage_curve[dev_id]]
+        curve = full_run.coverage_curve[dev_id]
+        fractions = [f for _, f in curve]
         final = run.segmenter.coverage
-        # twenty still faces give twenty directions; the dance sweeps between them
-        assert final.fraction > before + 0.1, (dev_id, before, curve)
-        assert all(b >= a for a, b in itertools.pairwise(curve))
-        # saturation: the last third of the dance adds next to nothing
-        third = curve[len(curve) * 2 // 3]
-        assert final.fraction - third <= 0.03, (dev_id, curve)
+        # twenty still faces and the rolls between them cover about a third
+        assert 0.2 < before < 0.5, (dev_id, before)
+        assert all(b >= a for a, b in itertools.pairwise(fractions))
+        # the tumble sweeps the sphere gradually: halfway through, about half is new
+        mid = next(f for t, f in curve if t >= start + 10.0)
+        assert before + 0.15 < mid < final.fraction - 0.15, (dev_id, before, curve)
+        # nearly the whole sphere in 20 s, whatever the mounting: the daemon's 0.8 passes
+        assert final.fraction >= 0.9, (dev_id, curve)
+        # saturation: the last 2 s (the way back to the start face) add next to nothing
+        late = next(f for t, f in curve if t >= start + 18.0)
+        assert final.fraction - late <= 0.03, (dev_id, curve)
         # bounded memory however long the run: at most K samples per cell
         assert final.samples_kept <= final.cells * cfg.mag_keep_per_cell
         assert final.samples_seen > final.samples_kept

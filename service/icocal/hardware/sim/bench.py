@@ -101,7 +101,9 @@ class SimBench:
         motion = Motion(geometry.resting_rotation(start_face, 0.0), centre, start_face)
         track = PerturbationTrack()
         env = Environment(motion, track, gravity_ms2, np.array(field_ut, dtype=np.float64))
-        operator = Operator(sim_clock, motion, track, motion_rng, geometry)
+        operator = Operator(
+            sim_clock, motion, track, motion_rng, geometry, field_world_ut=env.field_world_ut
+        )
         buses: dict[str, SimulatedBus] = {}
         chips: dict[str, SimMpu9255] = {}
         refs: dict[str, SimDeviceRef] = {}

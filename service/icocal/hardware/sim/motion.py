@@ -15,6 +15,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from icocal.hardware.sim.dance import DancePlan
+
 FloatArray = NDArray[np.float64]
 _Z = np.array([0.0, 0.0, 1.0])
 _X = np.array([1.0, 0.0, 0.0])
@@ -122,42 +124,79 @@ class Turn:
 
 @dataclass(frozen=True, slots=True)
 class Dance:
-    """Hand-held continuous rotation for magnetometer coverage.
+    """Hand-held tumble that sweeps the field, seen from the fixture, over the sphere.
 
-    R(t) = Rz(a1) Rx(a2) Rz(a3) R0 with a_i = A_i (1 - cos(2 pi k_i tau / T)), so the
-    fixture starts and ends in R0 and the angular velocity is analytic. The centre
-    stays put; the angular acceleration is not modelled (hand motion, slow).
+    R(t) = Rot(f, chi) Rot(e, sigma) Rot(f, -phi) R0 with the angles of `plan`
+    (icocal.hardware.sim.dance); f is the unit field direction (world), e a unit
+    vector perpendicular to it. The fixture turns about its centre, which stays
+    put; omega and alpha are the analytic derivatives, so the gyro and the
+    rigid-body acceleration agree with the rotation.
     """
 
     t0: float
     t1: float
     rotation0: FloatArray
     centre0: FloatArray
-    amplitudes: tuple[float, float, float]
-    cycles: tuple[int, int, int]
+    field_axis: FloatArray  # f, unit, world
+    tilt_axis: FloatArray  # e, unit, world, perpendicular to f
+    plan: DancePlan
+
+    @classmethod
+    def create(
+        cls,
+        t0: float,
+        duration: float,
+        rotation0: FloatArray,
+        centre0: FloatArray,
+        *,
+        field_world: FloatArray,
+        max_rate: float,
+    ) -> Dance:
+        f = np.asarray(field_world, dtype=np.float64).reshape(3)
+        norm = float(np.linalg.norm(f))
+        if not (norm > 0 and math.isfinite(norm)):
+            raise ValueError(f"the dance needs a finite, non-zero field direction, got {f}")
+        f = f / norm
+        # e: horizontal and perpendicular to the field (east-west for a field in the
+        # x-z plane); any perpendicular works, a vertical field takes world x.
+        e = np.cross(f, _Z)
+        e = _X.copy() if np.linalg.norm(e) < 1e-6 else e / np.linalg.norm(e)
+        plan = DancePlan.create(duration, max_rate)
+        return cls(t0, t0 + duration, rotation0, centre0, f, e, plan)
 
     def evaluate(self, t: FloatArray) -> MotionState:
         n = t.shape[0]
-        duration = self.t1 - self.t0
-        tau = np.clip(t - self.t0, 0.0, duration)
-        angles, rates = [], []
-        for amp, k in zip(self.amplitudes, self.cycles, strict=True):
-            w = 2.0 * math.pi * k / duration
-            angles.append(amp * (1.0 - np.cos(w * tau)))
-            rates.append(amp * w * np.sin(w * tau))
-        rz1 = rotations_about(_Z, angles[0])
-        rx = rotations_about(_X, angles[1])
-        rz3 = rotations_about(_Z, angles[2])
-        rot = rz1 @ rx @ rz3 @ self.rotation0
-        omega = (
-            rates[0][:, None] * _Z
-            + rates[1][:, None] * (rz1 @ _X)
-            + rates[2][:, None] * ((rz1 @ rx) @ _Z)
+        ang = self.plan.angles(t - self.t0)
+        (sig, phi, chi), (d_sig, d_phi, d_chi), (dd_sig, dd_phi, dd_chi) = (
+            ang.value,
+            ang.rate,
+            ang.accel,
+        )
+        f, e = self.field_axis, self.tilt_axis
+        a = rotations_about(f, chi)
+        b = rotations_about(e, sig)
+        c = rotations_about(f, -phi)
+        ab = a @ b
+        rot = ab @ c @ self.rotation0
+        a_e = a @ e  # (N, 3)
+        ab_f = ab @ f
+        # omega = chi' f + sigma' A e - phi' A B f (each rotation's rate, carried
+        # out through the rotations applied after it)
+        spin = d_sig[:, None] * a_e - d_phi[:, None] * ab_f
+        omega = d_chi[:, None] * f + spin
+        e_x_bf = _cross(np.broadcast_to(e, (n, 3)), b @ f)
+        alpha = (
+            dd_chi[:, None] * f
+            + dd_sig[:, None] * a_e
+            - dd_phi[:, None] * ab_f
+            + d_chi[:, None] * _cross(np.broadcast_to(f, (n, 3)), spin)
+            - (d_phi * d_sig)[:, None] * np.einsum("nij,nj->ni", a, e_x_bf)
         )
         centre = np.broadcast_to(self.centre0, (n, 3)).copy()
-        return MotionState(rot, omega, np.zeros((n, 3)), centre, centre.copy())
+        return MotionState(rot, omega, alpha, centre, centre.copy())
 
     def end(self) -> tuple[FloatArray, FloatArray]:
+        # the plan returns to the start exactly (D(end) = identity)
         return self.rotation0, self.centre0
 
 

@@ -17,7 +17,10 @@ from icocal.hardware.sim.perturbations import Perturbations, PerturbationTrack
 
 FloatArray = NDArray[np.float64]
 FIXTURE_INRADIUS_M = 0.075  # centre height above the table when resting on a face
-DANCE_MAX_RATE = 1.0  # rad/s per Euler angle during the magnetometer dance
+# Peak turn rate of the hand-held dance, 180 deg/s: half a turn per second, brisk but
+# easy for a hand (engineering choice, no source), and far inside the +-500 dps gyro
+# range the driver configures.
+DANCE_MAX_RATE = math.radians(180.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,6 +51,8 @@ class Operator:
         track: PerturbationTrack,
         rng: np.random.Generator,
         geometry: Icosahedron,
+        *,
+        field_world_ut: FloatArray | None = None,
     ) -> None:
         self._clock = clock
         self.motion = motion
@@ -55,6 +60,9 @@ class Operator:
         self._rng = rng
         self.geometry = geometry
         self.scripts: list[Script] = []
+        # The dance is planned around the Earth's field, as an operator watching a
+        # coverage plot would steer it; None means the bench's default field.
+        self.field_world_ut = field_world_ut
 
     # --- queries -----------------------------------------------------------
     @property
@@ -92,7 +100,9 @@ class Operator:
         Neighbouring faces are reached by rolling over the shared edge; any other face
         by picking the fixture up and putting it down with a random yaw. "random" is a
         walk over all 20 faces that rolls to an unvisited neighbour whenever it can.
-        dance_s > 0 ends the script with a hand-held rotation for magnetometer coverage.
+        dance_s > 0 ends the script with a hand-held tumble of dance_s seconds that sweeps
+        the field over the whole sphere of directions (seen from the fixture) and puts the
+        fixture back on the face it started from, followed by 0.5 s at rest.
         """
         if hold_s <= 0 or transition_s <= 0 or dance_s < 0 or start_delay_s < 0:
             raise ValueError("hold_s and transition_s must be > 0, dance_s/start_delay_s >= 0")
@@ -114,20 +124,24 @@ class Operator:
                 self.track.schedule_hold(t, t + hold_s, perturbations, self._rng)
             t += hold_s
         if dance_s > 0:
-            cycles = (1, 2, 3)
-            # a hand turns slowly: keep each angle's peak rate under DANCE_MAX_RATE
-            a1, a2, a3 = (
-                min(a, DANCE_MAX_RATE * dance_s / (2 * math.pi * k))
-                for a, k in zip((math.pi, math.pi / 3, math.pi), cycles, strict=True)
+            dance = Dance.create(
+                t, dance_s, rot, centre, field_world=self._field(), max_rate=DANCE_MAX_RATE
             )
-            amps = (a1, a2, a3)
-            self.motion.append(Dance(t, t + dance_s, rot, centre, amps, cycles))
+            self.motion.append(dance)
             t += dance_s
             self.motion.append(Hold(t, t + 0.5, rot, centre, face))
             t += 0.5
         script = Script(t_start, t, tuple(holds))
         self.scripts.append(script)
         return script
+
+    def _field(self) -> FloatArray:
+        if self.field_world_ut is not None:
+            return np.asarray(self.field_world_ut, dtype=np.float64)
+        # bench.py imports this module, so its default is looked up when needed
+        from icocal.hardware.sim.bench import DEFAULT_FIELD_UT  # noqa: PLC0415
+
+        return np.array(DEFAULT_FIELD_UT, dtype=np.float64)
 
     def _plan(self, faces: Sequence[int] | str, current: int | None) -> list[int]:
         if faces == "all":
