@@ -103,8 +103,10 @@ class SessionSettings(_Section):
     # paper's experiment held 10 s (Peng et al. 2022, sec. 5).
     hold_s: float = Field(default=3.0, gt=0.0)
     faces_required: int = Field(default=20, ge=1, le=20)  # icosahedron: 20 faces
-    # Fraction of the segmenter's magnetometer direction cells that must hold samples.
-    mag_coverage_required: float = Field(default=0.5, ge=0.0, le=1.0)
+    # Fraction of the segmenter's 192 equal-area magnetometer direction cells that must
+    # hold samples. MotionCal asks for a sphere "well covered" before it trusts a fit;
+    # 0.8 leaves room for a fixture that cannot reach every orientation by hand.
+    mag_coverage_required: float = Field(default=0.8, ge=0.0, le=1.0)
 
 
 class CalibrationSettings(_Section):
