@@ -17,7 +17,6 @@ from icocal import __version__
 
 # Sub-command modules, in the order `icocal --help` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
-    "icocal.cli.demo",
     "icocal.cli.fit",
     "icocal.cli.scan",
     "icocal.cli.serve",

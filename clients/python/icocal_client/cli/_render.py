@@ -1,0 +1,127 @@
+"""Tables for icocal-ctl's human output (rich), and JSON for scripts."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from typing import Any
+
+from pydantic import BaseModel
+from rich.console import Console, Group, RenderableType
+from rich.table import Table
+from rich.text import Text
+
+from icocal_client._models import Calibration, Device, SensorResult, Session
+
+
+def print_json(console: Console, value: BaseModel | Sequence[BaseModel] | dict[str, Any]) -> None:
+    """Plain JSON on stdout (no colour, no wrapping), so `jq` and scripts can read it."""
+    if isinstance(value, BaseModel):
+        data: Any = value.model_dump(mode="json")
+    elif isinstance(value, dict):
+        data = value
+    else:
+        data = [v.model_dump(mode="json") for v in value]
+    console.file.write(json.dumps(data, indent=2) + "\n")
+    console.file.flush()
+
+
+def verdict(accepted: bool) -> Text:
+    return Text("accepted", style="bold green") if accepted else Text("REJECTED", style="bold red")
+
+
+def devices_table(devices: Sequence[Device]) -> Table:
+    table = Table(title="Devices", title_justify="left")
+    for name in ("id", "chip", "status", "mag", "rate Hz", "session", "samples", "fault"):
+        table.add_column(name)
+    for d in devices:
+        style = "green" if d.status == "ok" else "red"
+        table.add_row(
+            d.id,
+            d.chip or "-",
+            Text(d.status, style=style),
+            "yes" if d.has_magnetometer else "no",
+            f"{d.sample_rate_hz:g}" if d.sample_rate_hz else "-",
+            d.session_id[:8] if d.session_id else "-",
+            str(d.counters.samples) if d.counters else "-",
+            d.fault_reason or "",
+        )
+    return table
+
+
+def _quality(result: SensorResult) -> str:
+    q = result.quality
+    if result.sensor == "gyro":
+        return "-"
+    value = q.get("magnitude_error_rms_pct")
+    return f"{value:.3f}" if isinstance(value, int | float) else "-"
+
+
+def results_view(session: Session) -> RenderableType:
+    """The verdict table of a session, one row per device and sensor."""
+    table = Table(
+        title=f"Session {session.id[:8]}: {session.state}"
+        + (f" ({session.reason})" if session.reason else ""),
+        title_justify="left",
+    )
+    for name in ("serial", "device", "sensor", "model", "verdict", "|m| err rms %", "reasons"):
+        table.add_column(name, no_wrap=name != "reasons")
+    for dev in session.devices:
+        if not dev.results:
+            style = "bold red" if dev.state == "failed" else "yellow"
+            table.add_row(
+                dev.serial, dev.device_id, "-", "-", Text(dev.state, style=style), "-",
+                dev.reason or "",
+            )  # fmt: skip
+        for r in dev.results:
+            reasons = ", ".join(r.reasons) + (f" ({r.error})" if r.error else "")
+            table.add_row(
+                dev.serial, dev.device_id, r.sensor, r.model, verdict(r.accepted), _quality(r),
+                reasons,
+            )  # fmt: skip
+    summary = (
+        Text("All units passed.", style="bold green")
+        if session.passed
+        else Text("Not every unit passed.", style="bold red")
+        if session.terminal
+        else Text(f"Session still {session.state}.", style="yellow")
+    )
+    return Group(table, summary)
+
+
+def parameters_view(session: Session) -> RenderableType:
+    """Each unit's fitted K and b (calibrated = K (raw + b)), as aligned plain text."""
+    lines = [Text("Parameters, calibrated = K (raw + b):", style="bold")]
+    for dev in session.devices:
+        lines.append(Text(f"{dev.serial} ({dev.device_id})", style="bold"))
+        if not dev.results:
+            lines.append(Text(f"  no fit: {dev.reason or dev.state}"))
+        for r in dev.results:
+            k_rows = [_row(row) for row in r.K] if r.K is not None else ["-"]
+            b_text = _row(r.b) if r.b is not None else "-"
+            for i, k_row in enumerate(k_rows):
+                head = f"  {r.sensor:<6}K = " if i == 0 else " " * 12
+                tail = f"   b = {b_text}" if i == 0 else ""
+                lines.append(Text(head + k_row + tail))
+    return Group(*lines)
+
+
+def _row(values: Sequence[float]) -> str:
+    return "[" + " ".join(f"{v:9.4f}" for v in values) + "]"
+
+
+def history_table(serial: str, history: Sequence[Calibration]) -> Table:
+    table = Table(title=f"Calibrations of {serial} (oldest first)", title_justify="left")
+    for name in ("id", "sensor", "model", "verdict", "calibrated at", "session", "reasons"):
+        table.add_column(name)
+    for c in history:
+        table.add_row(
+            str(c.calibration_id),
+            c.sensor,
+            c.model,
+            verdict(c.accepted),
+            c.calibrated_at.isoformat(timespec="seconds"),
+            (c.session_id or "-")[:8],
+            ", ".join(c.reasons),
+        )
+    return table
