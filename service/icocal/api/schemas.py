@@ -49,7 +49,12 @@ class DeviceAssignment(_Body):
 
 class SessionCreate(_Body):
     devices: list[DeviceAssignment] = Field(min_length=1, max_length=64)
-    sensors: list[Sensor] = Field(default_factory=lambda: list(ALL_SENSORS), min_length=1)
+    # uniqueItems declares in the OpenAPI document what _unique_sensors enforces.
+    sensors: list[Sensor] = Field(
+        default_factory=lambda: list(ALL_SENSORS),
+        min_length=1,
+        json_schema_extra={"uniqueItems": True},
+    )
     mode: Literal["auto", "triggered"] = "auto"
     hold_s: float | None = Field(default=None, gt=0, le=600)
     faces_required: int | None = Field(default=None, ge=1, le=20)

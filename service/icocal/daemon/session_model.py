@@ -98,6 +98,7 @@ class DeviceRun:
     reason: str | None = None
     results: list[SensorResult] = field(default_factory=list)
     last_pose_event: float = 0.0
+    pending_pose: dict[str, Any] | None = None  # newest pose not yet sent (rate limit)
     reported_coverage: float = -1.0
 
 

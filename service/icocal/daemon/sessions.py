@@ -460,19 +460,14 @@ class SessionManager:
         for event in events:
             if isinstance(event, PoseUpdate):
                 run.fraction = event.fraction
-                now = time.monotonic()
-                if now - run.last_pose_event >= POSE_EVENT_INTERVAL_S or event.fraction in (0, 1):
-                    run.last_pose_event = now
-                    session.events.append(
-                        "pose",
-                        {
-                            "device_id": run.device_id,
-                            "state": event.state.value,
-                            "face": event.face,
-                            "fraction": round(event.fraction, 3),
-                            "next_face": run.next_face,
-                        },
-                    )
+                # Only the newest pose matters to a client; it goes out below, rate-limited.
+                run.pending_pose = {
+                    "device_id": run.device_id,
+                    "state": event.state.value,
+                    "face": event.face,
+                    "fraction": round(event.fraction, 3),
+                    "next_face": run.next_face,
+                }
             elif isinstance(event, FaceCaptured):
                 stats = _capture_stats(event.capture)
                 run.faces[event.capture.face] = stats
@@ -505,6 +500,14 @@ class SessionManager:
                 )
             elif isinstance(event, Complete):
                 run.complete = True
+        # At most one pose event per device per interval of wall time, state changes
+        # included: on a fast-forwarded bench state changes alone come faster than
+        # that. Face captures have their own events, so no capture is ever missed.
+        now = time.monotonic()
+        if run.pending_pose is not None and now - run.last_pose_event >= POSE_EVENT_INTERVAL_S:
+            run.last_pose_event = now
+            session.events.append("pose", run.pending_pose)
+            run.pending_pose = None
         if run.complete and run.state is DeviceState.COLLECTING:
             run.state = DeviceState.COLLECTED
             session.events.append("device", {"device_id": run.device_id, "state": "collected"})

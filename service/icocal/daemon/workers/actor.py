@@ -69,7 +69,13 @@ class ProcessActor(Generic[T]):
             await self._start_child()
 
     async def __aenter__(self) -> ProcessActor[T]:
-        await self.start()
+        try:
+            await self.start()
+        except BaseException:
+            # __aexit__ does not run when __aenter__ fails (a session cancelled while
+            # its actor starts): close here, or the child process is left behind.
+            await self.aclose(grace_s=1.0)
+            raise
         return self
 
     async def __aexit__(
@@ -182,8 +188,8 @@ class ProcessActor(Generic[T]):
         child = ChildChannel(
             self._context, actor_main, self.snapshot_every, name=f"icocal-{self.name}"
         )
+        self._child = child  # before start: a cancelled start must still be closed by aclose
         await child.start()
-        self._child = child
         ok, body, _ = await child.request("load", self._snapshot)
         decode_reply(ok, body)
 

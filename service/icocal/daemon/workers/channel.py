@@ -62,10 +62,20 @@ class ChildChannel:
     async def start(self) -> None:
         self._loop = asyncio.get_running_loop()
         self._exited = self._loop.create_future()
-        await self._loop.run_in_executor(self._sender, self._process.start)
+        starting = self._loop.run_in_executor(self._sender, self._process.start)
+        cancelled = False
+        try:
+            await asyncio.shield(starting)
+        except asyncio.CancelledError:
+            # The start goes on in the executor whatever happens here; finish wiring the
+            # child up so that close() can reap it, or it would outlive the daemon.
+            cancelled = True
+            await starting
         self.pid = self._process.pid
         self._child_conn.close()  # so the parent sees EOF when the child is gone
         threading.Thread(target=self._read_loop, name=f"{self.name}-read", daemon=True).start()
+        if cancelled:
+            raise asyncio.CancelledError
 
     async def request(self, kind: str, payload: Any) -> Reply:
         """Send one request and wait for its reply; ChildDiedError if the child exits first."""

@@ -1,0 +1,279 @@
+"""Latency of GET /v1/units/{serial}/calibration under load while 8 simulated devices acquire.
+
+    .venv/bin/python bench/api_benchmark.py [--rate 500] [--seconds 15]
+
+Starts `icocal serve --simulate 8 --speed 1` as a subprocess on a temporary state
+directory, stores one calibration per sensor for a unit through the registry,
+and offers an open-loop load (requests scheduled at a fixed rate, bounded in
+count and in flight) from httpx async clients on loopback. Latency is measured
+from each request's scheduled start, so a server that falls behind is charged for
+the queueing it causes. Phases, in one run:
+
+- health, collecting: GET /v1/health (the named baseline: no database, no export)
+- calibration, idle: the target endpoint with acquisition running, no session
+- calibration, collecting: the target endpoint while a session on all 8 devices
+  collects (segmenters in their worker process) - the issue's target case
+
+FIFO overflows are the change of icocal_fifo_overflows_total over each phase.
+Targets (issue 6): p99 < 25 ms at 500 requests/s, 0 FIFO overflows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import os
+import platform
+import re
+import signal
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import httpx
+import numpy as np
+
+from icocal import __version__
+from icocal.store import CalibrationRecord, Provenance, Registry, as_matrix3, as_vector3
+
+SERIAL = "BENCH-0001"
+DEVICES = 8
+TARGET_P99_MS = 25.0  # issue 6, "Shown by"
+MAX_IN_FLIGHT = 64  # bounds the load: beyond this, requests wait (and are charged for it)
+CLIENTS = 4  # independent connection pools, so one slow connection does not serialise all
+
+
+@dataclass(frozen=True)
+class PhaseResult:
+    name: str
+    requests: int
+    errors: int
+    seconds: float
+    p50_ms: float
+    p99_ms: float
+    max_ms: float
+    overflows: int
+
+    @property
+    def throughput(self) -> float:
+        return (self.requests - self.errors) / self.seconds
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+def seed_registry(url: str) -> None:
+    """One accepted calibration per sensor for SERIAL, as a finished session would leave."""
+    with Registry.open(url) as registry:
+        registry.ensure_bench("benchmark")
+        registry.ensure_unit(SERIAL)
+        for sensor in ("accel", "gyro", "mag"):
+            registry.store_calibration(
+                CalibrationRecord(
+                    idempotency_key=f"bench/{sensor}",
+                    serial=SERIAL,
+                    sensor=sensor,
+                    model="full" if sensor != "gyro" else "bias",
+                    K=as_matrix3(np.eye(3) * 1.01),
+                    b=as_vector3(np.array([0.1, -0.2, 0.05])),
+                    accepted=True,
+                    reasons=(),
+                    quality={"residual_rms": 0.001, "faces": 20},
+                    provenance=Provenance(
+                        software_version=__version__,
+                        bench_id="benchmark",
+                        fixture_id="default",
+                        device_fingerprint="bench",
+                        input_digest="0" * 64,
+                    ),
+                    calibrated_at=datetime.now(UTC),
+                )
+            )
+
+
+@contextlib.contextmanager
+def daemon(state_dir: Path, port: int) -> Iterator[str]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ICOCAL_")}
+    env["ICOCAL_STATE_DIR"] = str(state_dir)
+    command = [sys.executable, "-m", "icocal", "serve", "--simulate", str(DEVICES)]
+    command += ["--speed", "1", "--port", str(port), "--log-level", "warning"]
+    process = subprocess.Popen(command, env=env)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            if process.poll() is not None:
+                raise RuntimeError(f"daemon exited with {process.returncode}")
+            with contextlib.suppress(httpx.HTTPError):
+                if httpx.get(f"{url}/v1/health", timeout=1).status_code == 200:
+                    break
+            if time.monotonic() > deadline:
+                raise RuntimeError("daemon did not come up within 60 s")
+            time.sleep(0.2)
+        yield url
+    finally:
+        process.send_signal(signal.SIGTERM)
+        try:
+            process.wait(30)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+def overflow_total(url: str) -> int:
+    text = httpx.get(f"{url}/metrics", timeout=10).text
+    return int(
+        sum(
+            float(v)
+            for v in re.findall(r"^icocal_fifo_overflows_total\{[^}]*\} (\S+)$", text, re.M)
+        )
+    )
+
+
+async def offer_load(url: str, path: str, rate: float, seconds: float) -> tuple[list[float], int]:
+    """Send rate*seconds GETs at fixed intervals; latency counted from the scheduled start."""
+    count = int(rate * seconds)
+    limits = httpx.Limits(max_connections=MAX_IN_FLIGHT // CLIENTS, max_keepalive_connections=16)
+    clients = [httpx.AsyncClient(base_url=url, limits=limits, timeout=10) for _ in range(CLIENTS)]
+    gate = asyncio.Semaphore(MAX_IN_FLIGHT)
+    latencies: list[float] = []
+    errors = 0
+    start = time.perf_counter() + 0.1
+
+    async def one(i: int) -> None:
+        nonlocal errors
+        scheduled = start + i / rate
+        async with gate:
+            try:
+                response = await clients[i % CLIENTS].get(path)
+                ok = response.status_code == 200
+            except httpx.HTTPError:
+                ok = False
+            latencies.append(time.perf_counter() - scheduled)
+            errors += 0 if ok else 1
+
+    tasks = []
+    for i in range(count):
+        delay = start + i / rate - time.perf_counter()
+        if delay > 0:
+            await asyncio.sleep(delay)
+        tasks.append(asyncio.create_task(one(i)))
+    await asyncio.gather(*tasks)
+    for client in clients:
+        await client.aclose()
+    return latencies, errors
+
+
+def run_phase(url: str, name: str, path: str, rate: float, seconds: float) -> PhaseResult:
+    before = overflow_total(url)
+    t0 = time.perf_counter()
+    latencies, errors = asyncio.run(offer_load(url, path, rate, seconds))
+    elapsed = time.perf_counter() - t0
+    overflows = overflow_total(url) - before
+    ms = np.array(latencies) * 1000.0
+    return PhaseResult(
+        name,
+        len(latencies),
+        errors,
+        elapsed,
+        float(statistics.median(ms)),
+        float(np.percentile(ms, 99)),
+        float(ms.max()),
+        overflows,
+    )
+
+
+def start_session(url: str) -> str:
+    devices = [d["id"] for d in httpx.get(f"{url}/v1/devices", timeout=10).json()]
+    body = {"devices": [{"device_id": d, "serial": f"LOAD-{i}"} for i, d in enumerate(devices)]}
+    response = httpx.post(f"{url}/v1/sessions", json=body, timeout=30)
+    response.raise_for_status()
+    session_id: str = response.json()["id"]
+    deadline = time.monotonic() + 30
+    while httpx.get(f"{url}/v1/sessions/{session_id}").json()["state"] != "collecting":
+        if time.monotonic() > deadline:
+            raise RuntimeError("session did not start collecting")
+        time.sleep(0.1)
+    return session_id
+
+
+def print_table(results: list[PhaseResult], rate: float) -> None:
+    print(f"\noffered load {rate:g} requests/s, {DEVICES} simulated devices at speed 1")
+    header = (
+        f"{'phase':<26}{'requests':>9}{'errors':>7}{'req/s':>8}"
+        f"{'p50 ms':>10}{'p99 ms':>10}{'max ms':>10}{'FIFO ovf':>9}"
+    )
+    print(header)
+    print("-" * len(header))
+    for r in results:
+        print(
+            f"{r.name:<26}{r.requests:>9}{r.errors:>7}{r.throughput:>8.0f}"
+            f"{r.p50_ms:>10.1f}{r.p99_ms:>10.1f}{r.max_ms:>10.1f}{r.overflows:>9}"
+        )
+    by = {r.name: r for r in results}
+    target, idle, health = (
+        by["calibration, collecting"],
+        by["calibration, idle"],
+        by["health, collecting"],
+    )
+    print(
+        f"\np99 ratio calibration/health (both collecting): {target.p99_ms / health.p99_ms:.2f}"
+        f"; p50 ratio {target.p50_ms / health.p50_ms:.2f}"
+    )
+    print(
+        f"p99 ratio calibration collecting/idle: {target.p99_ms / idle.p99_ms:.2f}"
+        f"; p50 ratio {target.p50_ms / idle.p50_ms:.2f}"
+    )
+    verdict = "met" if target.p99_ms < TARGET_P99_MS else "MISSED"
+    print(f"target p99 < {TARGET_P99_MS:g} ms at {rate:g}/s: {verdict} ({target.p99_ms:.2f} ms)")
+    total_overflows = sum(r.overflows for r in results)
+    print(f"target 0 FIFO overflows during load: {'met' if total_overflows == 0 else 'MISSED'}")
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--rate", type=float, default=500.0, help="offered requests per second")
+    parser.add_argument("--seconds", type=float, default=15.0, help="length of each phase")
+    args = parser.parse_args()
+    print(
+        f"icocal {__version__}, {platform.node()}, {platform.machine()}, "
+        f"{os.cpu_count()} CPUs, Python {platform.python_version()}, "
+        f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC"
+    )
+    with tempfile.TemporaryDirectory(prefix="icocal-bench-") as tmp:
+        state = Path(tmp)
+        seed_registry(f"sqlite:///{state / 'registry.sqlite3'}")
+        with daemon(state, free_port()) as url:
+            time.sleep(2.0)  # let acquisition settle past start-up
+            path = f"/v1/units/{SERIAL}/calibration"
+            assert httpx.get(url + path).status_code == 200
+            results = [run_phase(url, "calibration, idle", path, args.rate, args.seconds)]
+            session_id = start_session(url)
+            results.append(
+                run_phase(url, "health, collecting", "/v1/health", args.rate, args.seconds)
+            )
+            results.append(run_phase(url, "calibration, collecting", path, args.rate, args.seconds))
+            state_now = httpx.get(f"{url}/v1/sessions/{session_id}").json()["state"]
+            httpx.post(f"{url}/v1/sessions/{session_id}/cancel", timeout=30)
+            devices = httpx.get(f"{url}/v1/devices").json()
+            counters = {d["id"]: d["counters"]["fifo_overflows"] for d in devices}
+    print_table(results, args.rate)
+    print(f"session still {state_now} at the end of the load (then cancelled)")
+    print(f"per-device FIFO overflow counters since start-up: {counters}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

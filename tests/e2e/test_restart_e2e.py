@@ -1,0 +1,109 @@
+"""A daemon subprocess SIGKILLed mid-session, then restarted on the same state directory."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+from icocal.store import Registry
+from tests.e2e.harness import TERMINAL, device_ids, session_body, wait_for, wait_until
+
+SENSORS = ["accel", "gyro"]
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port: int = s.getsockname()[1]
+        return port
+
+
+@contextlib.contextmanager
+def daemon_process(state_dir: Path) -> Iterator[tuple[subprocess.Popen[bytes], str]]:
+    port = _free_port()
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ICOCAL_")}
+    env["ICOCAL_STATE_DIR"] = str(state_dir)
+    env["ICOCAL_BENCH_ID"] = "restart-bench"
+    command = [sys.executable, "-m", "icocal", "serve", "--simulate", "2", "--speed", "20"]
+    command += ["--port", str(port), "--log-level", "warning"]
+    # Its own process group, so that whatever a SIGKILLed daemon leaves behind can be
+    # reaped by group id afterwards.
+    process = subprocess.Popen(command, env=env, start_new_session=True)
+    url = f"http://127.0.0.1:{port}"
+
+    def up() -> bool:
+        assert process.poll() is None, f"daemon exited with {process.returncode}"
+        with contextlib.suppress(httpx.HTTPError):
+            return httpx.get(f"{url}/v1/health", timeout=1).status_code == 200
+        return False
+
+    try:
+        wait_until(up, 30, "the daemon to start")
+        yield process, url
+    finally:
+        if process.poll() is None:
+            process.send_signal(signal.SIGTERM)
+            process.wait(20)
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, signal.SIGKILL)
+
+
+@pytest.fixture
+def state_dir(tmp_path: Path) -> Path:
+    return tmp_path / "state"
+
+
+def test_a_restart_keeps_stored_calibrations_and_marks_the_interrupted_session(
+    state_dir: Path,
+) -> None:
+    with daemon_process(state_dir) as (process, url), httpx.Client(base_url=url) as client:
+        devices = device_ids(client)
+        done = client.post("/v1/sessions", json=session_body(devices, "KEEP", sensors=SENSORS))
+        completed_id = done.json()["id"]
+        assert wait_for(client, completed_id, TERMINAL)["state"] == "completed"
+        stored = {
+            f"KEEP-{i}": client.get(f"/v1/units/KEEP-{i}/calibration").json()
+            for i in range(len(devices))
+        }
+        assert all(sorted(doc["sensors"]) == SENSORS for doc in stored.values())
+
+        running = client.post("/v1/sessions", json=session_body(devices, "LOST"))
+        interrupted_id = running.json()["id"]
+
+        def some_faces() -> bool:
+            body = client.get(f"/v1/sessions/{interrupted_id}").json()
+            return all(len(d["faces_captured"]) >= 2 for d in body["devices"])
+
+        wait_until(some_faces, 60, "collection to be under way")
+        process.send_signal(signal.SIGKILL)
+        process.wait(10)
+
+    url_db = f"sqlite:///{state_dir / 'registry.sqlite3'}"
+    with daemon_process(state_dir) as (_, url), httpx.Client(base_url=url) as client:
+        for serial, document in stored.items():
+            response = client.get(f"/v1/units/{serial}/calibration")
+            assert response.status_code == 200
+            assert response.json() == document
+        # The new daemon keeps sessions in memory only: the old one is not among them.
+        assert client.get(f"/v1/sessions/{interrupted_id}").status_code == 404
+        # The devices are free for a new session.
+        fresh = client.post("/v1/sessions", json=session_body(devices, "NEW", sensors=SENSORS))
+        assert fresh.status_code == 201
+        client.post(f"/v1/sessions/{fresh.json()['id']}/cancel")
+        with Registry.open(url_db) as registry:
+            interrupted = registry.get_session(interrupted_id)
+            assert interrupted.state == "interrupted"
+            assert interrupted.state_reason and "restart" in interrupted.state_reason
+            assert registry.get_session(completed_id).state == "completed"
+            assert registry.by_session(interrupted_id) == []
+            # The faces captured before the crash were stored as they came.
+            assert len(registry.face_captures(interrupted_id)) >= 2 * len(devices)

@@ -1,0 +1,161 @@
+"""Cancelling sessions and every kind of bad input, through real HTTP on a 2-device bench."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import httpx
+import pytest
+
+from icocal.store import Registry
+from tests.e2e.harness import LiveDaemon, device_ids, live_daemon, session_body, wait_for
+
+PROBLEM = "application/problem+json"
+
+
+@pytest.fixture(scope="module")
+def daemon() -> Iterator[LiveDaemon]:
+    with live_daemon(2) as d:
+        yield d
+
+
+@pytest.fixture
+def client(daemon: LiveDaemon) -> Iterator[httpx.Client]:
+    with daemon.client() as c:
+        yield c
+
+
+def _problem(response: httpx.Response, status: int, code: str) -> dict[str, Any]:
+    assert response.status_code == status, response.text
+    assert response.headers["content-type"].startswith(PROBLEM)
+    body: dict[str, Any] = response.json()
+    assert body["status"] == status
+    assert body["code"] == code, body
+    assert body["type"].endswith("/" + code)
+    return body
+
+
+def _start(client: httpx.Client, devices: list[str], prefix: str, **extra: Any) -> str:
+    response = client.post("/v1/sessions", json=session_body(devices, prefix, **extra))
+    assert response.status_code == 201, response.text
+    session_id: str = response.json()["id"]
+    return session_id
+
+
+def _cancel(client: httpx.Client, session_id: str) -> dict[str, Any]:
+    response = client.post(f"/v1/sessions/{session_id}/cancel")
+    assert response.status_code == 200, response.text
+    body: dict[str, Any] = response.json()
+    return body
+
+
+def test_cancel_frees_the_devices_and_stores_nothing(
+    daemon: LiveDaemon, client: httpx.Client
+) -> None:
+    devices = device_ids(client)
+    session_id = _start(client, devices, "CANCEL")
+    wait_for(client, session_id, ("collecting",))
+    busy = {d["id"]: d["session_id"] for d in client.get("/v1/devices").json()}
+    assert busy == dict.fromkeys(devices, session_id)
+
+    cancelled = _cancel(client, session_id)
+    assert cancelled["state"] == "cancelled"
+    assert cancelled["reason"]
+    assert client.get(f"/v1/sessions/{session_id}").json()["state"] == "cancelled"
+    assert all(d["session_id"] is None for d in client.get("/v1/devices").json())
+    # The stream of a cancelled session ends with that state.
+    events = client.get(f"/v1/sessions/{session_id}/events").text
+    assert events.rstrip().endswith('"state":"cancelled","reason":"cancelled by a client"}')
+
+    # Nothing was stored as accepted (nor at all) for the cancelled units ...
+    for i in range(len(devices)):
+        _problem(client.get(f"/v1/units/CANCEL-{i}/calibration"), 404, "unit-not-found")
+        assert client.get(f"/v1/units/CANCEL-{i}/calibrations").json() == []
+    with Registry.open(daemon.app.state.icocal.settings.store.url) as registry:
+        assert registry.by_session(session_id) == []
+        assert registry.get_session(session_id).state == "cancelled"
+
+    # ... and the devices are free again: a new session on them starts collecting.
+    again = _start(client, devices, "AGAIN")
+    wait_for(client, again, ("collecting",))
+    assert _cancel(client, again)["state"] == "cancelled"
+
+
+def test_unknown_device_is_404(client: httpx.Client) -> None:
+    body = _problem(
+        client.post("/v1/sessions", json=session_body(["i2c-9/0x68"], "X")), 404, "unknown-device"
+    )
+    assert "i2c-9/0x68" in body["detail"]
+
+
+def test_device_busy_in_another_session_is_409(client: httpx.Client) -> None:
+    devices = device_ids(client)
+    first = _start(client, devices[:1], "BUSY")
+    try:
+        body = _problem(
+            client.post("/v1/sessions", json=session_body(devices, "BUSY2")), 409, "device-busy"
+        )
+        assert devices[0] in body["detail"]
+        assert body["session_id"] == first
+    finally:
+        _cancel(client, first)
+
+
+@pytest.mark.parametrize(
+    ("body", "where"),
+    [
+        ({"devices": []}, "devices"),
+        (
+            {
+                "devices": [
+                    {"device_id": "i2c-1/0x68", "serial": "SAME"},
+                    {"device_id": "i2c-1/0x69", "serial": "SAME"},
+                ]
+            },
+            "SAME",
+        ),
+        ({"devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}], "colour": "red"}, "colour"),
+        ({"devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}], "hold_s": -1}, "hold_s"),
+        ({"devices": [{"device_id": "i2c-1/0x68", "serial": "bad serial!"}]}, "serial"),
+    ],
+    ids=["empty-devices", "duplicate-serial", "unknown-field", "negative-hold", "bad-serial"],
+)
+def test_invalid_session_bodies_are_422_naming_the_problem(
+    client: httpx.Client, body: dict[str, Any], where: str
+) -> None:
+    problem = _problem(client.post("/v1/sessions", json=body), 422, "validation-failed")
+    assert where in problem["detail"]
+
+
+def test_unknown_session_is_404_everywhere(client: httpx.Client) -> None:
+    missing = "0" * 32
+    for response in (
+        client.get(f"/v1/sessions/{missing}"),
+        client.post(f"/v1/sessions/{missing}/cancel"),
+        client.post(f"/v1/sessions/{missing}/captures", json={"face": 3}),
+        client.get(f"/v1/sessions/{missing}/events"),
+    ):
+        assert missing in _problem(response, 404, "session-not-found")["detail"]
+
+
+def test_captures_face_21_is_422_and_in_auto_mode_409(client: httpx.Client) -> None:
+    devices = device_ids(client)
+    session_id = _start(client, devices, "AUTO")
+    try:
+        url = f"/v1/sessions/{session_id}/captures"
+        problem = _problem(client.post(url, json={"face": 21}), 422, "validation-failed")
+        assert "face" in problem["detail"]
+        problem = _problem(client.post(url, json={"face": 3}), 409, "session-state")
+        assert "auto mode" in problem["detail"]
+    finally:
+        cancelled = _cancel(client, session_id)
+    # Cancelling a session that has already finished is a conflict, not a no-op.
+    problem = _problem(client.post(f"/v1/sessions/{session_id}/cancel"), 409, "session-state")
+    assert cancelled["state"] in problem["detail"]
+
+
+def test_unknown_serial_is_404(client: httpx.Client) -> None:
+    for url in ("/v1/units/NO-SUCH-UNIT/calibration", "/v1/units/NO-SUCH-UNIT/calibrations"):
+        assert "NO-SUCH-UNIT" in _problem(client.get(url), 404, "unit-not-found")["detail"]
+    _problem(client.get("/v1/units/NO-SUCH-UNIT/calibration?format=pdf"), 422, "validation-failed")

@@ -1,0 +1,107 @@
+"""Triggered mode: a client follows the simulated fixture and declares each face once it rests."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterator
+
+import httpx
+import pytest
+
+from tests.e2e.harness import (
+    TERMINAL,
+    LiveDaemon,
+    Sse,
+    device_ids,
+    live_daemon,
+    read_events,
+    session_body,
+    wait_for,
+    wait_until,
+)
+
+# Slower than the other modules: each declaration is an HTTP round trip that has to
+# land inside the hold (hold_s + 3.5 s of simulated time in triggered mode).
+SPEED = 8.0
+WRONG_FACE = 20  # face 1 points down when face 20 points up: as wrong as it gets
+
+
+@pytest.fixture(scope="module")
+def daemon() -> Iterator[LiveDaemon]:
+    with live_daemon(2, speed=SPEED) as d:
+        yield d
+
+
+def test_declared_faces_are_captured_and_a_wrong_face_is_refused(daemon: LiveDaemon) -> None:
+    with daemon.client() as client:
+        devices = device_ids(client)
+        body = session_body(devices, "TRIG", mode="triggered", sensors=["accel", "gyro"])
+        response = client.post("/v1/sessions", json=body)
+        assert response.status_code == 201, response.text
+        session_id = response.json()["id"]
+        events: list[Sse] = []
+
+        def follow() -> None:
+            with daemon.client() as sse:
+                read_events(sse, session_id, sink=events)
+
+        reader = threading.Thread(target=follow, daemon=True)
+        reader.start()
+        wait_for(client, session_id, ("collecting",))
+
+        def captured(face: int) -> bool:
+            session = client.get(f"/v1/sessions/{session_id}").json()
+            return all(face in d["faces_captured"] for d in session["devices"])
+
+        declared: list[int] = []
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            state = client.get(f"/v1/sessions/{session_id}").json()["state"]
+            if state != "collecting":
+                break
+            face = client.get("/v1/simulation/fixture").json()["face"]
+            if face is None or face in declared:
+                time.sleep(0.02)
+                continue
+            answer = client.post(f"/v1/sessions/{session_id}/captures", json={"face": face})
+            assert answer.status_code == 200, answer.text
+            assert {d: a["status"] for d, a in answer.json()["devices"].items()} == dict.fromkeys(
+                devices, "pending"
+            )
+            declared.append(face)
+            if len(declared) == 1:
+                _declare_wrong_then_repeat(client, session_id, face, captured, events)
+        state = wait_for(client, session_id, TERMINAL)
+        reader.join(30)
+    assert state["state"] == "completed", state["reason"]
+    assert declared == list(range(1, 21))  # the operator's sequential script
+    for device in state["devices"]:
+        assert device["faces_captured"] == list(range(1, 21)), device["reason"]
+        assert all(r["accepted"] for r in device["results"]), device["results"]
+    captured_events = [(e.data["device_id"], e.data["face"]) for e in events if e.type == "face"]
+    assert sorted(captured_events) == sorted((d, f) for d in devices for f in range(1, 21))
+    assert events[-1].data["state"] in TERMINAL
+
+
+def _declare_wrong_then_repeat(
+    client: httpx.Client, session_id: str, face: int, captured: object, events: list[Sse]
+) -> None:
+    """While the fixture still rests on `face` (already captured), claim another face."""
+    wait_until(lambda: captured(face), 10, f"face {face} captured")  # type: ignore[operator]
+    url = f"/v1/sessions/{session_id}/captures"
+    wrong = client.post(url, json={"face": WRONG_FACE}).json()
+    assert {a["status"] for a in wrong["devices"].values()} == {"pending"}
+    refused = wait_until(
+        lambda: [e for e in events if e.type == "refused" and e.data["face"] == WRONG_FACE],
+        10,
+        "the wrong face refused",
+    )
+    for event in refused:
+        assert event.data["code"] == "wrong_face"
+        assert event.data["measured_face"] == face
+        assert f"gravity says face {face} is down" in event.data["reason"]
+    # Declaring a face that is already captured is refused in the response itself.
+    again = client.post(url, json={"face": face}).json()
+    for answer in again["devices"].values():
+        assert (answer["status"], answer["code"]) == ("refused", "already_captured")

@@ -1,0 +1,135 @@
+"""Worker processes killed while a session needs them: fits retried once, actors restarted."""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+import icocal.daemon.sessions as sessions_module
+from tests.e2e.harness import (
+    TERMINAL,
+    LiveDaemon,
+    device_ids,
+    live_daemon,
+    session_body,
+    wait_for,
+    wait_until,
+)
+from tests.e2e.hooks import SlowFit, worker_pids
+
+FIT_DELAY_S = 3.0  # long enough to find and kill the worker, short enough for the suite
+SENSORS = ["accel", "gyro"]  # the fit pool's behaviour does not depend on the sensor
+
+
+@pytest.fixture(scope="module")
+def daemon() -> Iterator[LiveDaemon]:
+    with live_daemon(2) as d:
+        yield d
+
+
+@pytest.fixture
+def slow_fits(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
+    # The session manager looks run_fit_job up at call time: every fit goes through the hook.
+    monkeypatch.setattr(sessions_module, "run_fit_job", SlowFit(str(tmp_path), FIT_DELAY_S))
+    return tmp_path
+
+
+def _restarts(daemon: LiveDaemon) -> float:
+    with daemon.client() as client:
+        text = client.get("/metrics").text
+    match = re.search(r'^icocal_worker_restarts_total\{pool="fit"\} (\S+)$', text, re.M)
+    return float(match.group(1)) if match else 0.0
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def test_a_fit_worker_killed_once_is_replaced_and_the_job_retried(
+    daemon: LiveDaemon, slow_fits: Path
+) -> None:
+    before = _restarts(daemon)
+    with daemon.client() as client:
+        devices = device_ids(client)
+        response = client.post("/v1/sessions", json=session_body(devices, "KILL1", sensors=SENSORS))
+        session_id = response.json()["id"]
+        victim = devices[0]
+        (pid,) = wait_until(lambda: worker_pids(slow_fits, victim), 60, "the fit to start")
+        assert client.get(f"/v1/sessions/{session_id}").json()["state"] == "fitting"
+        os.kill(pid, signal.SIGKILL)
+        session = wait_for(client, session_id, TERMINAL)
+    assert session["state"] == "completed", session["reason"]
+    for device in session["devices"]:
+        assert device["state"] == "done", device["reason"]
+        assert all(r["accepted"] for r in device["results"])
+    retried = worker_pids(slow_fits, victim)
+    assert len(retried) == 2 and retried[1] != pid  # ran again, on a fresh worker
+    assert len(worker_pids(slow_fits, devices[1])) == 1
+    assert _restarts(daemon) == before + 1
+    assert not _pid_alive(pid)
+
+
+def test_a_fit_worker_killed_twice_fails_only_that_device_naming_the_signal(
+    daemon: LiveDaemon, slow_fits: Path
+) -> None:
+    with daemon.client() as client:
+        devices = device_ids(client)
+        response = client.post("/v1/sessions", json=session_body(devices, "KILL2", sensors=SENSORS))
+        session_id = response.json()["id"]
+        victim, survivor = devices
+        for attempt in (1, 2):
+            pids = wait_until(
+                lambda n=attempt: (
+                    len(worker_pids(slow_fits, victim)) >= n and worker_pids(slow_fits, victim)
+                ),
+                60,
+                f"fit attempt {attempt}",
+            )
+            os.kill(pids[attempt - 1], signal.SIGKILL)
+        session = wait_for(client, session_id, TERMINAL)
+        stored = client.get("/v1/units/KILL2-0/calibrations").json()
+    # One unit failing does not fail the session, nor the other unit.
+    assert session["state"] == "completed", session["reason"]
+    by_id = {d["device_id"]: d for d in session["devices"]}
+    assert by_id[victim]["state"] == "failed"
+    assert "SIGKILL" in by_id[victim]["reason"]
+    assert by_id[victim]["results"] == []
+    assert stored == []
+    assert by_id[survivor]["state"] == "done"
+    assert all(r["accepted"] for r in by_id[survivor]["results"])
+
+
+def test_the_segmenter_actor_killed_mid_collection_restarts_from_its_snapshot(
+    daemon: LiveDaemon,
+) -> None:
+    with daemon.client() as client:
+        devices = device_ids(client)
+        response = client.post("/v1/sessions", json=session_body(devices, "ACTOR"))
+        session_id = response.json()["id"]
+
+        def some_faces() -> bool:
+            body = client.get(f"/v1/sessions/{session_id}").json()
+            return all(len(d["faces_captured"]) >= 3 for d in body["devices"])
+
+        wait_until(some_faces, 60, "three faces per device")
+        actor = daemon.sessions._actors[session_id]
+        pid = actor.pid
+        assert pid is not None
+        os.kill(pid, signal.SIGKILL)
+        session = wait_for(client, session_id, TERMINAL)
+    assert session["state"] == "completed", session["reason"]
+    assert actor.restarts == 1
+    assert not _pid_alive(pid)
+    for device in session["devices"]:
+        assert device["faces_captured"] == list(range(1, 21)), device["reason"]
+        assert device["state"] == "done"
+        assert all(r["accepted"] for r in device["results"]), device["results"]
