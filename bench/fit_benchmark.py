@@ -10,28 +10,38 @@ scipy: trf with loss cauchy / soft_l1 on the same normalised residuals
 1 - |K (x + b)|^2, the same algebraic starting point, the analytic Jacobian,
 x_scale="jac" and f_scale = 2 x 1.4826 MAD of the residuals at the start.
 Oracle: plain LM on the inliers alone (the attainable limit).
+
+Times are CPU time of the calling process (time.process_time), with BLAS
+limited to one thread for every method: on a shared 2-core machine wall time
+swings 2-3x with other jobs, CPU time much less, and one BLAS thread keeps
+threading overhead out of both our fit and scipy's.
 """
 
 from __future__ import annotations
 
-import argparse
-import datetime as dt
 import os
-import platform
-import statistics
-import time
-import tracemalloc
-from collections.abc import Callable
 
-import numpy as np
-from scipy.optimize import least_squares
+# Before numpy loads: one BLAS thread for every method (see the module doc).
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from icocal.calibration import CalibrationError, SensorModel, fit
-from icocal.calibration import synthetic as syn
-from icocal.calibration.initial import algebraic_start, sphere_start
-from icocal.calibration.normal_equations import MomentSums, jacobian_rows
-from icocal.calibration.reference import STANDARD_GRAVITY
-from icocal.geometry import Icosahedron, rotation_about
+import argparse  # noqa: E402
+import datetime as dt  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import time  # noqa: E402
+import tracemalloc  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+
+import numpy as np  # noqa: E402
+from scipy.optimize import least_squares  # noqa: E402
+
+from icocal.calibration import CalibrationError, SensorModel, fit  # noqa: E402
+from icocal.calibration import synthetic as syn  # noqa: E402
+from icocal.calibration.initial import algebraic_start, sphere_start  # noqa: E402
+from icocal.calibration.normal_equations import MomentSums, jacobian_rows  # noqa: E402
+from icocal.calibration.reference import STANDARD_GRAVITY  # noqa: E402
+from icocal.geometry import Icosahedron  # noqa: E402
 
 MAG_REF = 32.0  # uT, the paper's field (Peng et al. 2022, Sec. IV-A)
 MAG_NOISE = 0.6  # uT, roughly one AK8963 sample's noise at 0.15 uT/LSB
@@ -65,40 +75,35 @@ def make_set(n: int, kind: str, outliers: bool, rng: np.random.Generator) -> syn
     if n == 20:
         ref = STANDARD_GRAVITY
         truth = syn.random_model(rng, kind, ref, bias_fraction=0.1)
-        axis = syn.random_directions(1, rng)[0]
-        faces = Icosahedron().normals @ rotation_about(axis, float(rng.uniform(0, 6.28))).T
-        raw = syn.simulate(truth, ref, faces, FACE_NOISE, rng)
-        inlier = np.ones(20, dtype=bool)
-        if outliers:
-            raw, inlier = syn.add_scattered_outliers(raw, 0.15, ref, rng)
-        return syn.SyntheticSet(raw, truth, ref, inlier, faces)
+        return syn.face_means_set(
+            truth, ref, Icosahedron().normals, FACE_NOISE, rng, outlier_count=3 if outliers else 0
+        )
     truth = syn.random_model(rng, kind, MAG_REF)
     return syn.sphere_set(
         truth, MAG_REF, n, MAG_NOISE, rng, outlier_fraction=0.15 if outliers else 0.0
     )
 
 
-def run_method(method: str, data: syn.SyntheticSet, kind: str) -> tuple[SensorModel, float]:
+def run_method(method: str, data: syn.SyntheticSet, kind: str) -> tuple[SensorModel, float, bool]:
+    """(model, CPU seconds, whether a robust fit kept plain LM's answer)."""
     ref = data.reference
-    call: Callable[[], SensorModel]
+    call: Callable[[], tuple[SensorModel, bool]]
     if method.startswith("scipy-"):
         loss = method.split("-", 1)[1]
 
-        def call() -> SensorModel:
-            return scipy_fit(data.raw, ref, kind, loss)
-    elif method == "oracle":
-        inliers = data.raw[data.inlier]
-
-        def call() -> SensorModel:
-            return fit(inliers, sensor="mag", reference=ref, model=kind, method="lm").model  # type: ignore[arg-type]
+        def call() -> tuple[SensorModel, bool]:
+            return scipy_fit(data.raw, ref, kind, loss), False
     else:
+        raw = data.raw[data.inlier] if method == "oracle" else data.raw
+        name = "lm" if method == "oracle" else method
 
-        def call() -> SensorModel:
-            return fit(data.raw, sensor="mag", reference=ref, model=kind, method=method).model  # type: ignore[arg-type]
+        def call() -> tuple[SensorModel, bool]:
+            r = fit(raw, sensor="mag", reference=ref, model=kind, method=name)  # type: ignore[arg-type]
+            return r.model, r.quality.outer_iterations == 1
 
-    t0 = time.perf_counter()
-    model = call()
-    return model, time.perf_counter() - t0
+    t0 = time.process_time()
+    model, kept = call()
+    return model, time.process_time() - t0, kept
 
 
 def bench_case(
@@ -109,14 +114,16 @@ def bench_case(
         m: {"bias": [], "scale": [], "mag": [], "time": []} for m in METHODS
     }
     failures = dict.fromkeys(METHODS, 0)
+    kept = 0
     for _ in range(trials):
         data = make_set(n, kind, outliers, rng)
         for method in METHODS:
             try:
-                model, seconds = run_method(method, data, kind)
+                model, seconds, lm_kept = run_method(method, data, kind)
             except CalibrationError:
                 failures[method] += 1  # counted and shown, not averaged in
                 continue
+            kept += int(method == "robust" and lm_kept)
             a = acc[method]
             a["bias"].append(float(np.max(np.abs(model.b - data.truth.b))))
             a["scale"].append(float(np.max(np.abs(model.K - data.truth.K))))
@@ -130,6 +137,7 @@ def bench_case(
             "time_ms": 1000.0 * statistics.median(v["time"]) if v["time"] else float("nan"),
             "failed": failures[m],
             "trials": trials,
+            "kept": kept if m == "robust" else 0,
         }
         for m, v in acc.items()
     }
@@ -166,7 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     sizes = (20, 2000, 20000) if args.quick else (20, 2000, 20000, 200000)
     trials = {20: 20, 2000: 5, 20000: 3, 200000: 3}
     print(f"# fit benchmark, {dt.datetime.now().isoformat(timespec='minutes')}, {machine()}")
-    print("errors: mean over trials; time: median; mag err: RMS over trials of the RMS")
+    print("errors: mean over trials; time: median CPU time; mag err: RMS over trials of the RMS")
     print("calibrated-magnitude error against the truth on uniform directions\n")
     print(
         "| N | outliers | model | method | max bias err | max scale err | mag err % | time ms "
@@ -197,14 +205,15 @@ def main(argv: list[str] | None = None) -> int:
                     f"{res['scipy-cauchy']['time_ms'] / rob['time_ms']:.1f} | "
                     f"{res['scipy-soft_l1']['time_ms'] / rob['time_ms']:.1f} | "
                     f"{best_scipy} {res[best_scipy]['mag_pct'] / rob['mag_pct']:.2f} | "
-                    f"{1e6 * rob['time_ms'] / 1000 / n:.2f} |"
+                    f"{1e6 * rob['time_ms'] / 1000 / n:.2f} | {rob['kept']}/{rob['trials']} |"
                 )
     print("\nRatios (robust against the others):\n")
     print(
         "| N | outliers | model | err / oracle | err / lm | err / paper | cauchy time / robust "
-        "| soft_l1 time / robust | best scipy: err / robust err | robust us per sample |"
+        "| soft_l1 time / robust | best scipy: err / robust err | robust us per sample "
+        "| robust kept LM's fit |"
     )
-    print("|---:|---|---|---:|---:|---:|---:|---:|---|---:|")
+    print("|---:|---|---|---:|---:|---:|---:|---:|---|---:|---:|")
     print("\n".join(summary))
     n_mem = sizes[-1]
     print("\nPeak traced memory of one robust fit (tracemalloc), input size beside it:\n")

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from icocal.calibration.models import ModelKind
+from icocal.calibration.models import ModelKind, SensorModel
 from icocal.calibration.normal_equations import (
     MomentSums,
     direct_normal_equations,
+    geometric_residuals,
     jacobian_rows,
 )
 
@@ -52,3 +53,32 @@ def test_moment_sums_equal_the_papers_accumulation(kind: ModelKind, chunk: int) 
     assert np.allclose(moments.phi, direct.phi, rtol=1e-9, atol=1e-9)
     assert moments.cost == pytest.approx(direct.cost, rel=1e-9)
     assert sums.cost(theta, kind, 1.0) == pytest.approx(direct.cost, rel=1e-9)
+
+
+def test_reweighted_moment_sums_equal_a_fresh_pass() -> None:
+    """The outer loop updates G from the rows whose weight changed; same G as a new pass."""
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(500, 3))
+    w0 = np.ones(500)
+    w1 = w0.copy()
+    moved = rng.choice(500, size=40, replace=False)
+    w1[moved] = rng.uniform(0, 1, 40)
+    updated = MomentSums(x, w0).reweighted(x[moved], (w1 - w0)[moved])
+    assert np.allclose(updated.G, MomentSums(x, w1).G, rtol=1e-12, atol=1e-10)
+
+
+@pytest.mark.parametrize("kind", ["diagonal", "full"])
+def test_geometric_residuals_are_distances_to_the_ellipsoid(kind: ModelKind) -> None:
+    """eps / |grad f| is, to first order, the distance of a point pushed off the ellipsoid."""
+    rng = np.random.default_rng(6)
+    theta = _theta(kind)
+    model = SensorModel.from_theta(theta, kind)
+    u = rng.normal(size=(50, 3))
+    u /= np.linalg.norm(u, axis=1, keepdims=True)
+    on = model.invert(u)  # exactly on the ellipsoid |K (x + b)| = 1
+    normal = (on + model.b) @ model.K @ model.K  # grad f / 2
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    offsets = rng.uniform(-1e-4, 1e-4, 50)
+    pushed = on + offsets[:, None] * normal
+    d = geometric_residuals(pushed, theta, kind)
+    assert np.allclose(d, -offsets, rtol=1e-3, atol=1e-9)

@@ -9,7 +9,6 @@ factor. Back in physical units: K is unchanged and b = reference * b_n - c.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -24,7 +23,7 @@ from icocal.calibration.errors import (
     TooFewPointsError,
 )
 from icocal.calibration.initial import algebraic_start, sphere_start
-from icocal.calibration.lm import LmOutcome, levenberg_marquardt
+from icocal.calibration.lm import levenberg_marquardt
 from icocal.calibration.models import (
     MODEL_KINDS,
     PARAMETER_NAMES,
@@ -34,14 +33,8 @@ from icocal.calibration.models import (
     parameter_count,
     positive_root,
 )
-from icocal.calibration.normal_equations import (
-    CHUNK_ROWS,
-    MomentSums,
-    NormalEquations,
-    direct_normal_equations,
-    jacobian_rows,
-    squared_norm_residuals,
-)
+from icocal.calibration.normal_equations import CHUNK_ROWS, MomentSums, NormalEquations
+from icocal.calibration.outer import LoopSettings, Problem, paper_loop
 from icocal.calibration.quality import (
     OUTLIER_WEIGHT,
     QualityReport,
@@ -49,8 +42,8 @@ from icocal.calibration.quality import (
     magnitude_errors,
     standard_errors,
 )
-from icocal.calibration.subsets import SMALL_SAMPLE_LIMIT, least_median_start
-from icocal.calibration.weighting import paper_weights, robust_weights
+from icocal.calibration.robust import first_fit_iterations, robust_loop
+from icocal.calibration.weighting import column_medians
 
 Method = Literal["robust", "paper", "lm"]
 Sensor = Literal["accel", "mag"]
@@ -95,8 +88,8 @@ def _validated_input(
         raise InvalidArgumentError(f"raw samples are not numeric: {exc}") from exc
     if data.ndim != 2 or data.shape[1] != 3:
         raise InvalidArgumentError(f"raw samples must have shape (N, 3), got {data.shape}")
-    bad = ~np.isfinite(data).all(axis=1)
-    if bad.any():
+    if not np.isfinite(data).all():  # (all() over every cell: axis=1 costs 10x more)
+        bad = ~np.isfinite(data).all(axis=1)
         first = int(np.argmax(bad))
         raise NonFiniteInputError(
             f"{int(bad.sum())} sample(s) contain NaN or infinity (first at row {first})"
@@ -121,28 +114,10 @@ def _validated_input(
     return data, prior
 
 
-def _studentized(
-    x: FloatArray, eps: FloatArray, outcome: LmOutcome, weights: FloatArray, model: ModelKind
-) -> FloatArray:
-    """eps_k / sqrt(1 - h_kk), h the leverage of sample k in the weighted fit.
-
-    With 20 samples and 9 parameters the fit pulls high-leverage samples towards
-    itself, so their raw residuals understate the noise and the MAD of all
-    residuals is too small; dividing by sqrt(1 - h) puts all residuals on one
-    scale. (With thousands of samples h ~ P / N and this changes nothing.)
-    """
-    _, J = jacobian_rows(x, outcome.theta, model)
-    try:
-        inv = np.linalg.inv(outcome.normal.gamma)
-    except np.linalg.LinAlgError:
-        return eps
-    h = np.clip(np.einsum("ij,jk,ik->i", J, inv, J) * np.maximum(weights, 1e-12), 0.0, 0.95)
-    result: FloatArray = eps / np.sqrt(1.0 - h)
-    return result
-
-
-def _check_not_planar(x: FloatArray) -> None:
-    values = np.linalg.eigvalsh(np.cov(x.T))
+def _check_not_planar(G: FloatArray) -> None:
+    """From the moment sums: G[1:4, 1:4] = sum w x x^T, G[0, 1:4] = sum w x, G[0, 0] = sum w."""
+    mean = G[0, 1:4] / G[0, 0]
+    values = np.linalg.eigvalsh(G[1:4, 1:4] / G[0, 0] - np.outer(mean, mean))
     if not values[0] > PLANAR_COVARIANCE_RATIO * values[-1]:
         raise InsufficientPoseDiversityError(
             "samples lie close to one plane (covariance eigenvalue ratio "
@@ -181,8 +156,9 @@ def fit(
     """Fit calibrated = K (raw + b) so that |calibrated| = reference for every sample.
 
     raw: (N, 3) samples in physical units. method: ``lm`` (plain LM), ``paper``
-    (IWLMA, eq. 21-24, mean/std weights), ``robust`` (median/MAD, flat-topped
-    kernel; see icocal.calibration.weighting). Outer iteration 1 is plain LM;
+    (IWLMA, eq. 21-24, mean/std weights), ``robust`` (keeps LM's fit unless its
+    residuals show outliers, then a robust start and median/MAD weights with a
+    flat-topped kernel; see icocal.calibration.robust). Outer iteration 1 is plain LM;
     each further one re-weights from the previous fit's residuals, until no
     weight moves by more than ``weight_tol`` or ``max_outer`` fits were made.
     sample_weights: optional prior weights (e.g. samples per face mean), multiplied
@@ -204,93 +180,49 @@ def fit(
     n_params = parameter_count(model)
     data, prior = _validated_input(raw, sample_weights, n_params)
 
-    centre = np.median(data[prior > 0], axis=0)
+    used = prior > 0
+    all_used = bool(used.all())
+    chosen = data if all_used else data[used]
+    centre = column_medians(chosen)
     x = (data - centre) / reference
-
-    def solver(
-        weights: FloatArray,
-    ) -> tuple[Callable[[FloatArray], NormalEquations], Callable[[FloatArray], float]]:
-        if accumulation == "moments":
-            sums = MomentSums(x, weights, chunk_rows)
-            return (
-                lambda t: sums.normal_equations(t, model, 1.0),
-                lambda t: sums.cost(t, model, 1.0),
-            )
-        return (
-            lambda t: direct_normal_equations(x, weights, t, model, 1.0, chunk_rows=chunk_rows),
-            lambda t: (
-                direct_normal_equations(x, weights, t, model, 1.0, chunk_rows=chunk_rows).cost
-            ),
-        )
 
     def to_physical(theta: FloatArray) -> SensorModel:
         fitted = SensorModel.from_theta(theta, model)
         return SensorModel(positive_root(fitted.K), reference * fitted.b - centre, model)
 
-    used = prior > 0
-    all_used = bool(used.all())
-    _check_not_planar(x if all_used else x[used])
+    problem = Problem(x, prior, used, model, accumulation, chunk_rows, max_iterations)
     start_sums = MomentSums(x, prior, chunk_rows)
-    evaluate: Callable[[FloatArray], NormalEquations]
-    cost: Callable[[FloatArray], float]
-    if accumulation == "moments":  # reuse the sums the starting point needs anyway
-
-        def evaluate(t: FloatArray) -> NormalEquations:
-            return start_sums.normal_equations(t, model, 1.0)
-
-        def cost(t: FloatArray) -> float:
-            return start_sums.cost(t, model, 1.0)
-    else:
-        evaluate, cost = solver(prior)
+    _check_not_planar(start_sums.G)
     start = algebraic_start(start_sums.G, model)
     if start is None:
         start = sphere_start(x if all_used else x[used], prior[used], model)
-    outer_w = np.where(used, 1.0, 0.0)
-    _check_diversity(evaluate(start), "at the starting point")
-
-    def run_lm(
-        theta0: FloatArray,
-        ev: Callable[[FloatArray], NormalEquations],
-        co: Callable[[FloatArray], float],
-    ) -> LmOutcome:
-        return levenberg_marquardt(theta0, ev, co, max_iterations=max_iterations)
-
-    outcome = run_lm(start, evaluate, cost)
-    lm_iterations = outcome.iterations
-    small = int(used.sum()) <= SMALL_SAMPLE_LIMIT
-    if method == "robust" and small:
-        lms = least_median_start(x, used, model, outcome.theta)
-        if lms is not outcome.theta:
-            # Re-weight from the least-median fit, then carry on with the outer loop.
-            eps0 = squared_norm_residuals(x, lms, model, 1.0, chunk_rows)
-            outer_w = np.zeros_like(outer_w)
-            outer_w[used] = robust_weights(eps0[used], kappa)
-            evaluate, cost = solver(prior * outer_w)
-            outcome = run_lm(lms, evaluate, cost)
-            lm_iterations += outcome.iterations
-    history: list[OuterIteration] = []
-    rule = paper_weights if method == "paper" else robust_weights
-    outer_iterations = 1
-    settled = method == "lm"
-    while True:
-        eps = squared_norm_residuals(x, outcome.theta, model, 1.0, chunk_rows)
-        if record_history:
-            history.append(OuterIteration(to_physical(outcome.theta), eps * reference**2, outer_w))
-        if method == "lm" or outer_iterations >= max_outer:
-            break
-        new_w = np.zeros_like(outer_w)
-        if small and method == "robust":
-            eps = _studentized(x, eps, outcome, prior * outer_w, model)
-        new_w[used] = rule(eps[used], kappa)
-        change = float(np.max(np.abs(new_w - outer_w)))
-        if change <= weight_tol:
-            settled = True
-            break
-        outer_w = new_w
-        evaluate, cost = solver(prior * outer_w)
-        outcome = run_lm(outcome.theta, evaluate, cost)
-        lm_iterations += outcome.iterations
-        outer_iterations += 1
+    first_cost = problem.cost_for(prior, start_sums)
+    normal0 = first_cost.evaluate(start)
+    _check_diversity(normal0, "at the starting point")
+    first_limit = max_iterations
+    if method == "robust":
+        first_limit = min(first_fit_iterations(int(used.sum())), max_iterations)
+    first = levenberg_marquardt(
+        start, first_cost.evaluate, first_cost.cost, max_iterations=first_limit, initial=normal0
+    )
+    if method == "lm":
+        eps = problem.residuals(first.theta) if record_history else None
+        ones = used.astype(np.float64)
+        history_raw = [(first.theta, eps, ones)] if eps is not None else []
+        outcome, outer_w = first, ones
+        outer_iterations, lm_iterations, settled = 1, first.iterations, method == "lm"
+    else:
+        loop = robust_loop if method == "robust" else paper_loop
+        settings = LoopSettings(kappa, max_outer, weight_tol, record_history)
+        result = loop(problem, first, first_cost, settings)
+        outcome, outer_w = result.outcome, result.weights
+        outer_iterations, lm_iterations = result.outer_iterations, result.lm_iterations
+        settled, history_raw = result.settled, result.history
+    history = [
+        OuterIteration(to_physical(theta), eps * reference**2, w)
+        for theta, eps, w in history_raw
+        if eps is not None
+    ]
     if not outcome.converged:
         _check_diversity(outcome.normal, "after the iteration limit")
         raise NoConvergenceError(

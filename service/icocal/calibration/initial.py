@@ -7,28 +7,29 @@ K^2 = A / s and b = -u0 in the paper's convention. The fit is not robust; it
 only has to land LM in the right basin, which it does for biases of half the
 reference and more. If the quadric is not an ellipsoid (too few or planar
 samples, wild outliers) a sphere through the mean radius is used instead.
+
+For a quadric p the geometric residual of sample x is exactly
+eps = 1 - |K (x + b)|^2 = (1 - p . t(x)) / s, t(x) the quadric's terms; the
+least-median subset search (icocal.calibration.subsets) scores its many
+subset quadrics that way without converting each to (K, b).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from icocal.calibration.models import FloatArray, ModelKind, positive_root, theta_from
+from icocal.calibration.models import FloatArray, ModelKind, theta_from
 
-# Monomial columns (see normal_equations.monomials) used by each quadric shape.
-_DIAGONAL_TERMS = (4, 5, 6, 1, 2, 3)
-_FULL_TERMS = (4, 5, 6, 7, 8, 9, 1, 2, 3)
+# Monomial columns (see normal_equations.monomials) used by each quadric shape:
+# squares first, then (full only) the cross terms xy, xz, yz, then x, y, z.
+QUADRIC_TERMS: dict[ModelKind, tuple[int, ...]] = {
+    "diagonal": (4, 5, 6, 1, 2, 3),
+    "full": (4, 5, 6, 7, 8, 9, 1, 2, 3),
+}
 
 
-def algebraic_start(G: FloatArray, kind: ModelKind) -> FloatArray | None:
-    """theta of the algebraic ellipsoid fit from monomial sums G, or None if not an ellipsoid."""
-    terms = list(_DIAGONAL_TERMS if kind == "diagonal" else _FULL_TERMS)
-    lhs = G[np.ix_(terms, terms)]
-    rhs = G[terms, 0]
-    try:
-        p = np.linalg.solve(lhs, rhs)
-    except np.linalg.LinAlgError:
-        return None
+def quadric_to_theta(p: FloatArray, kind: ModelKind) -> FloatArray | None:
+    """theta of the ellipsoid x^T A x + g^T x = 1 with coefficients p, or None if not one."""
     if not np.all(np.isfinite(p)):
         return None
     A = np.diag(p[:3])
@@ -36,19 +37,27 @@ def algebraic_start(G: FloatArray, kind: ModelKind) -> FloatArray | None:
         A[0, 1] = A[1, 0] = p[3] / 2.0
         A[0, 2] = A[2, 0] = p[4] / 2.0
         A[1, 2] = A[2, 1] = p[5] / 2.0
+    values, vectors = np.linalg.eigh(A)
+    if values[0] <= 0.0:
+        return None
     g = p[-3:]
-    if np.any(np.linalg.eigvalsh(A) <= 0.0):
+    gv = vectors.T @ g
+    u0 = -(vectors @ (gv / values)) / 2.0
+    s = 1.0 + float(gv @ (gv / values)) / 4.0  # 1 + u0^T A u0
+    if not s > 0.0:
         return None
-    u0 = -np.linalg.solve(A, g) / 2.0
-    s = 1.0 + float(u0 @ A @ u0)
-    if s <= 0.0:
-        return None
-    K = positive_root(
-        np.asarray(np.linalg.cholesky(A / s), dtype=np.float64)
-    )  # symmetric root of A / s
-    if kind == "diagonal":
-        K = np.diag(np.diag(K))
+    K = (vectors * np.sqrt(values / s)) @ vectors.T  # symmetric positive root of A / s
     return theta_from(K, -u0, kind)
+
+
+def algebraic_start(G: FloatArray, kind: ModelKind) -> FloatArray | None:
+    """theta of the algebraic ellipsoid fit from monomial sums G, or None if not an ellipsoid."""
+    terms = list(QUADRIC_TERMS[kind])
+    try:
+        p = np.asarray(np.linalg.solve(G[np.ix_(terms, terms)], G[terms, 0]), dtype=np.float64)
+    except np.linalg.LinAlgError:
+        return None
+    return quadric_to_theta(p, kind)
 
 
 def sphere_start(x: FloatArray, weights: FloatArray, kind: ModelKind) -> FloatArray:

@@ -6,6 +6,7 @@ the moment sums (O(1) per iteration) or on the direct chunked accumulation.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -19,6 +20,11 @@ LAMBDA_DOWN = 0.1
 LAMBDA_UP = 10.0
 LAMBDA_MAX = 1e12
 LAMBDA_MIN = 1e-12
+# Relative gain below which a step is not worth trying (the cost is then at its
+# minimum to about 8 significant digits of the parameters; rounding noise in
+# the cost is about 1e-16 relative). Without it a converged fit spent up to 15
+# rejected trials raising lambda to LAMBDA_MAX before stopping.
+PREDICTED_GAIN_FLOOR = 1e-15
 
 
 @dataclass(frozen=True)
@@ -37,25 +43,37 @@ def levenberg_marquardt(
     max_iterations: int = 100,
     xtol: float = 1e-10,
     ftol: float = 1e-14,
+    initial: NormalEquations | None = None,
 ) -> LmOutcome:
     """Minimise the cost from theta0; stops on a tiny step, a tiny relative cost gain,
-    or when no damping makes progress (a minimum within rounding)."""
+    or when no damping makes progress (a minimum within rounding).
+
+    initial: the normal equations at theta0 if the caller has them already.
+    An outcome with converged=False just ran out of iterations; it is still
+    the best point found and may be refined by another call."""
     theta = np.array(theta0, dtype=np.float64)
-    normal = evaluate(theta)
+    normal = evaluate(theta) if initial is None else initial
     lam = LAMBDA_START
+    n = theta.shape[0]
     for iteration in range(1, max_iterations + 1):
         gamma, phi, current = normal.gamma, normal.phi, normal.cost
-        diag = np.diag(gamma).copy()
-        diag[diag <= 0.0] = 1e-300
+        diag = np.maximum(gamma.diagonal(), 1e-300)
         while True:
+            damped = gamma.copy()
+            damped.flat[:: n + 1] += lam * diag
             try:
-                step = np.linalg.solve(gamma + lam * np.diag(diag), phi)
+                step = np.linalg.solve(damped, phi)
             except np.linalg.LinAlgError:
                 step = None
-            if step is not None and np.all(np.isfinite(step)):
+            if step is not None and np.isfinite(step).all():
+                # Gain the local quadratic model predicts: L - L(theta + step).
+                predicted = float(step @ (2.0 * phi - gamma @ step))
+                if predicted <= PREDICTED_GAIN_FLOOR * current:
+                    # Not even the model expects progress: a minimum within rounding.
+                    return LmOutcome(theta, normal, iteration, True)
                 trial = theta + step
                 trial_cost = cost(trial)
-                if np.isfinite(trial_cost) and trial_cost <= current:
+                if math.isfinite(trial_cost) and trial_cost <= current:
                     break
             lam *= LAMBDA_UP
             if lam > LAMBDA_MAX:
@@ -63,7 +81,9 @@ def levenberg_marquardt(
                 return LmOutcome(theta, normal, iteration, True)
         lam = max(lam * LAMBDA_DOWN, LAMBDA_MIN)
         theta = trial
-        small_step = float(np.linalg.norm(step)) <= xtol * (float(np.linalg.norm(theta)) + xtol)
+        small_step = math.sqrt(float(step @ step)) <= xtol * (
+            math.sqrt(float(theta @ theta)) + xtol
+        )
         small_gain = current - trial_cost <= ftol * max(current, 1e-300)
         normal = evaluate(theta)
         if small_step or small_gain:

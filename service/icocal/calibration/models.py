@@ -34,12 +34,21 @@ def parameter_count(kind: ModelKind) -> int:
     return len(PARAMETER_NAMES[kind])
 
 
+# Where each entry of K sits in theta (index n_k points at a zero appended to theta).
+_K_INDEX: dict[ModelKind, NDArray[np.intp]] = {
+    "diagonal": np.array([[0, 3, 3], [3, 1, 3], [3, 3, 2]]),
+    "full": np.array([[0, 3, 4], [3, 1, 5], [4, 5, 2]]),
+}
+
+
 def k_from_theta(theta: FloatArray, kind: ModelKind) -> FloatArray:
-    K = np.zeros((3, 3))
-    for value, (i, j) in zip(theta, K_ENTRIES[kind], strict=False):
-        K[i, j] = value
-        K[j, i] = value
-    return K
+    if kind == "full":
+        full: FloatArray = np.asarray(theta, dtype=np.float64)[:6][_K_INDEX["full"]]
+        return full
+    padded = np.zeros(4)
+    padded[:3] = theta[:3]
+    diagonal: FloatArray = padded[_K_INDEX["diagonal"]]
+    return diagonal
 
 
 def theta_from(K: FloatArray, b: FloatArray, kind: ModelKind) -> FloatArray:

@@ -1,70 +1,149 @@
-"""A least-median start for small sample sets (face means).
+"""Least-median search for small sample sets (face means), all subsets at once.
 
-With 20 face means and 6 parameters, plain LM can bend far enough towards a few
-large outliers that the residuals no longer single them out, and no re-weighting
-recovers. For small N the robust method therefore first fits many random
-subsets of P + 3 samples and keeps the fit with the smallest median |eps| over
-all samples (least median of squares, Rousseeuw 1984). With 3 outliers in 20,
-a subset of 9 is outlier-free with probability 14.5 %, so 40 subsets miss with
-probability 0.2 % (full model: see SUBSET_COUNT). The generator is seeded
-locally: same data, same result.
+With 20 face means and 6-9 parameters, plain LM bends towards a few large
+outliers so far that its residuals no longer single them out ("masking":
+with 2-4 outliers in 20 faces the largest studentised LM residual is often
+no larger than on clean data). So for small N the robust method also fits
+many random minimal subsets (P samples: the ellipsoid through them) and
+scores each by the h-th smallest distance of a sample from the ellipsoid
+over all samples, h = (N + P + 1) // 2 (least median of squares, Rousseeuw
+1984: up to N - h outliers cannot move that order statistic far).
+
+Each subset fit is the algebraic quadric q(x) = x^T A x + g^T x = 1 through
+its P samples, one batched P x P solve for all subsets. The distance is the
+first-order one in raw (normalised) units, |1 - q(x)| / |grad q(x)|, not
+|eps|: eps is relative to the ellipsoid's own size, so a huge, nearly flat
+ellipsoid through a few samples would score near zero on every sample. No
+per-subset LM or Python loop is needed.
+A minimal subset of 9 of 20 faces is outlier-free with probability 14.5 %
+for 3 outliers and 6.8 % for 4, so 60 subsets all miss with 8e-5 and 1.5 %
+(diagonal: 6 of 20, 32 % and 21 %; 30 subsets: 1e-5 and 1e-3). The batched
+solve costs about 1 us per subset, the bulk of the search.
+The subsets come from a fixed seed: same data, same result.
 """
 
 from __future__ import annotations
 
-from functools import partial
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
 
-from icocal.calibration.initial import algebraic_start
-from icocal.calibration.lm import levenberg_marquardt
-from icocal.calibration.models import FloatArray, ModelKind, parameter_count
-from icocal.calibration.normal_equations import MomentSums, squared_norm_residuals
+from icocal.calibration.initial import QUADRIC_TERMS
+from icocal.calibration.models import FloatArray, ModelKind, k_from_theta, parameter_count
+from icocal.calibration.normal_equations import monomials
 
-# Use the subset search up to this many samples (its cost does not grow with N,
-# but above this the plain LM start already has enough redundancy).
+# Use the subset search up to this many samples (above, the residual tests in
+# icocal.calibration.evidence have enough redundancy on their own).
 SMALL_SAMPLE_LIMIT = 64
-# Subsets per model: a 12-of-20 subset (full model) is outlier-free with 3 outliers
-# in 20 at 4.9 %, so 80 subsets miss with 2 %; 9-of-20 (diagonal) at 14.5 %.
-SUBSET_COUNT = {"diagonal": 40, "full": 80}
-SUBSET_EXTRA = 3  # samples beyond the parameter count in each subset
-ADOPT_RATIO = 0.2  # a subset fit must cut LM's median |eps| five-fold to replace it
+SUBSET_COUNT: dict[ModelKind, int] = {"diagonal": 30, "full": 60}
+SUBSET_SEED = 20220601
+BoolArray = NDArray[np.bool_]
 
 
-def least_median_start(
-    x: FloatArray, used: NDArray[np.bool_], kind: ModelKind, current: FloatArray
-) -> FloatArray:
-    """The subset fit with the smallest median |eps|, if it beats ``current`` clearly.
+@lru_cache(maxsize=16)
+def _subset_table(n: int, size: int, count: int) -> NDArray[np.intp]:
+    """``count`` random ``size``-subsets of range(n), one per row (a pure function, memoised)."""
+    rng = np.random.default_rng(SUBSET_SEED)
+    table = np.argsort(rng.random((count, n)), axis=1)[:, :size]
+    table.setflags(write=False)
+    return table
 
-    Clearly: by the factor ``ADOPT_RATIO``. On clean data some subset fit always
-    has a slightly smaller median residual than the full LM fit; adopting it
-    would only add variance. Outliers that drag LM inflate its median residual
-    several-fold, which is what this start is for.
+
+def coverage_rank(n: int, n_params: int) -> int:
+    """h of least median of squares: the order statistic that N - h outliers cannot reach."""
+    return min(n, (n + n_params + 1) // 2)
+
+
+def order_statistic(values: FloatArray, rank: int) -> FloatArray:
+    """The rank-th smallest entry (1-based) along the last axis."""
+    part: FloatArray = np.partition(values, rank - 1, axis=-1)[..., rank - 1]
+    return part
+
+
+def _solve_all(lhs: FloatArray) -> FloatArray:
+    """p with lhs[s] p[s] = 1 for every subset; exactly singular subsets get NaN."""
+    ones = np.ones((*lhs.shape[:2], 1))
+    try:
+        return np.asarray(np.linalg.solve(lhs, ones)[..., 0], dtype=np.float64)
+    except np.linalg.LinAlgError:  # one singular subset fails the whole batch: go one by one
+        out = np.full(lhs.shape[:2], np.nan)
+        for s in range(lhs.shape[0]):
+            try:
+                out[s] = np.asarray(np.linalg.solve(lhs[s], ones[s, :, 0]), dtype=np.float64)
+            except np.linalg.LinAlgError:
+                continue
+        return out
+
+
+def _is_ellipsoid(p: FloatArray, kind: ModelKind) -> BoolArray:
+    """Whether each quadric's A is positive definite (Sylvester's criterion)."""
+    if kind == "diagonal":
+        ok: BoolArray = np.all(p[:, :3] > 0.0, axis=1)
+        return ok
+    a, b, c = p[:, 0], p[:, 1], p[:, 2]
+    d, e, f = p[:, 3] / 2.0, p[:, 4] / 2.0, p[:, 5] / 2.0
+    minor = a * b - d * d
+    det = a * (b * c - f * f) - d * (d * c - e * f) + e * (d * f - b * e)
+    full: BoolArray = (a > 0.0) & (minor > 0.0) & (det > 0.0)
+    return full
+
+
+def _term_gradients(x: FloatArray, kind: ModelKind) -> FloatArray:
+    """d t(x) / d x_i for the quadric terms t, shape (3, n, P): grad q = p . that."""
+    n = x.shape[0]
+    one, zero = np.ones(n), np.zeros(n)
+    X, Y, Z = x[:, 0], x[:, 1], x[:, 2]
+    if kind == "diagonal":  # terms x^2, y^2, z^2, x, y, z
+        rows = [
+            [2 * X, zero, zero, one, zero, zero],
+            [zero, 2 * Y, zero, zero, one, zero],
+            [zero, zero, 2 * Z, zero, zero, one],
+        ]
+    else:  # terms x^2, y^2, z^2, xy, xz, yz, x, y, z
+        rows = [
+            [2 * X, zero, zero, Y, Z, zero, one, zero, zero],
+            [zero, 2 * Y, zero, X, zero, Z, zero, one, zero],
+            [zero, zero, 2 * Z, zero, X, Y, zero, zero, one],
+        ]
+    return np.array(rows).transpose(0, 2, 1)
+
+
+def distances(x: FloatArray, theta: FloatArray, kind: ModelKind) -> FloatArray:
+    """|eps| / |grad f| per sample: first-order distance from the fitted ellipsoid."""
+    n_k = 3 if kind == "diagonal" else 6
+    K = k_from_theta(theta, kind)
+    u = x + theta[n_k:]
+    c = u @ K
+    grad = 2.0 * (c @ K)
+    eps = 1.0 - np.einsum("ij,ij->i", c, c)
+    result: FloatArray = np.abs(eps) / np.maximum(np.linalg.norm(grad, axis=1), 1e-300)
+    return result
+
+
+def least_median_fit(
+    x: FloatArray, kind: ModelKind, m: FloatArray | None = None
+) -> tuple[FloatArray | None, float]:
+    """(p, score) of the best subset quadric by the h-th smallest distance, or (None, inf).
+
+    p: coefficients of x^T A x + g^T x = 1 (icocal.calibration.initial.quadric_to_theta).
+
+    x: the usable samples (normalised), at most SMALL_SAMPLE_LIMIT of them;
+    m: their monomials if the caller has them.
     """
-    index = np.flatnonzero(used)
-    size = parameter_count(kind) + SUBSET_EXTRA
-    if index.size < size + 2:
-        return current
-    rng = np.random.default_rng(20220601)  # local and fixed: reproducible fits
-
-    def score(theta: FloatArray) -> float:
-        return float(np.median(np.abs(squared_norm_residuals(x[index], theta, kind, 1.0))))
-
-    best, best_score = current, ADOPT_RATIO * score(current)
-    for _ in range(SUBSET_COUNT[kind]):
-        chosen = rng.choice(index, size=size, replace=False)
-        sums = MomentSums(x[chosen], np.ones(size))
-        start = algebraic_start(sums.G, kind)
-        if start is None:
-            continue
-        outcome = levenberg_marquardt(
-            start,
-            partial(sums.normal_equations, kind=kind, y=1.0),
-            partial(sums.cost, kind=kind, y=1.0),
-            max_iterations=15,
-        )
-        candidate = score(outcome.theta)
-        if np.all(np.isfinite(outcome.theta)) and candidate < best_score:
-            best, best_score = outcome.theta, candidate
-    return best
+    n = x.shape[0]
+    n_params = parameter_count(kind)
+    if n < n_params + 2:
+        return None, float("inf")
+    terms = (monomials(x) if m is None else m)[:, list(QUADRIC_TERMS[kind])]  # (n, P)
+    table = _subset_table(n, n_params, SUBSET_COUNT[kind])
+    p = _solve_all(terms[table])
+    gradients = _term_gradients(x, kind)
+    grad2 = sum((p @ gradients[i].T) ** 2 for i in range(3))  # |grad q|^2, (subsets, n)
+    dist = np.abs(1.0 - p @ terms.T) / np.sqrt(np.maximum(grad2, 1e-300))
+    scores = order_statistic(dist, coverage_rank(n, n_params))
+    scores[~(_is_ellipsoid(p, kind) & np.isfinite(scores))] = np.inf
+    best = int(np.argmin(scores))
+    if not np.isfinite(scores[best]):
+        return None, float("inf")
+    return p[best], float(scores[best])

@@ -109,6 +109,35 @@ def sphere_set(
     return SyntheticSet(raw, truth, reference, inlier, directions)
 
 
+def face_means_set(
+    truth: SensorModel,
+    reference: float,
+    normals: FloatArray,
+    noise_std: float,
+    rng: np.random.Generator,
+    *,
+    outlier_count: int = 0,
+    magnitude: tuple[float, float] = (0.2, 0.6),
+) -> SyntheticSet:
+    """Accelerometer face means: one sample per face normal (e.g. the icosahedron's 20,
+    from icocal.geometry), the fixture turned by a random rotation, ``noise_std`` on
+    each mean; ``outlier_count`` faces disturbed as in ``add_scattered_outliers``
+    (a knock or a tilt during that face's capture)."""
+    axis = random_directions(1, rng)[0]
+    angle = float(rng.uniform(0.0, 2.0 * np.pi))
+    # Rodrigues' rotation of the fixture, so faces do not sit on the sensor axes.
+    cross = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
+    rotation = np.eye(3) + np.sin(angle) * cross + (1.0 - np.cos(angle)) * cross @ cross
+    directions = np.asarray(normals, dtype=np.float64) @ rotation.T
+    raw = simulate(truth, reference, directions, noise_std, rng)
+    inlier = np.ones(raw.shape[0], dtype=bool)
+    if outlier_count:
+        raw, inlier = add_scattered_outliers(
+            raw, outlier_count / raw.shape[0], reference, rng, magnitude
+        )
+    return SyntheticSet(raw, truth, reference, inlier, directions)
+
+
 def paper_section4(rng: np.random.Generator, n: int = 2000) -> SyntheticSet:
     """The magnetometer scenario of Peng et al. 2022, Section IV (outlier model: module doc)."""
     truth = SensorModel(PAPER_K, PAPER_B)

@@ -1,5 +1,8 @@
 """Outer-loop weight rules of the iterative weighting (Peng et al. 2022, eq. 22-24).
 
+(The robust method uses its rule only once icocal.calibration.evidence has found
+outliers; on clean data it returns plain LM's fit.)
+
 ``paper``: mu = mean(eps), sigma = std(eps), w = exp(-(|eps - mu| / (kappa sigma))^2)
 (eq. 23-24). The outliers inflate mean and std, so they keep part of their weight.
 
@@ -43,10 +46,32 @@ def paper_weights(eps: FloatArray, kappa: float) -> FloatArray:
     return w
 
 
+def median(values: FloatArray) -> float:
+    """Median of a 1-D array by partition (np.median's overhead dominates at N = 20)."""
+    n = values.shape[0]
+    k = n // 2
+    if n % 2:
+        return float(np.partition(values, k)[k])
+    part = np.partition(values, (k - 1, k))
+    return 0.5 * float(part[k - 1] + part[k])
+
+
+def column_medians(values: FloatArray) -> FloatArray:
+    """Per-column medians of an (N, k) array, one partition for all columns."""
+    n = values.shape[0]
+    k = n // 2
+    if n % 2:
+        odd: FloatArray = np.partition(values, k, axis=0)[k]
+        return odd
+    part = np.partition(values, (k - 1, k), axis=0)
+    even: FloatArray = 0.5 * (part[k - 1] + part[k])
+    return even
+
+
 def robust_scale(eps: FloatArray) -> tuple[float, float]:
     """(median, 1.4826 MAD) of eps, with a tiny floor so exact data do not divide by zero."""
-    mu = float(np.median(eps))
-    sigma = MAD_TO_SIGMA * float(np.median(np.abs(eps - mu)))
+    mu = median(eps)
+    sigma = MAD_TO_SIGMA * median(np.abs(eps - mu))
     floor = 1e-12 * max(float(np.max(np.abs(eps))), 1e-300)
     return mu, max(sigma, floor)
 

@@ -1,0 +1,165 @@
+"""Is there evidence of outliers in a plain LM fit? (The robust method's first question.)
+
+Down-weighting costs efficiency whenever it touches a good sample, and with
+20 face means and 9 parameters (11 residual degrees of freedom) every cut
+good face shows: the weights alone made the full model 1.3x worse than LM on
+clean face means. So the robust method first tests LM's residuals against
+what Gaussian noise would give, and keeps LM's answer unless they disagree:
+on clean data the result then *is* LM's, except in the ``ALPHA`` share of
+fits where the test raises a false alarm.
+
+The tests, any one counts as evidence (rates measured on clean synthetic
+data: 1.3-2.3 % false alarms on 20 face means, 0-2.7 % at N = 65-2000):
+
+- small N (at most SMALL_SAMPLE_LIMIT samples): the largest externally
+  studentised residual t_k = r_k / (s_(k) sqrt(1 - h_kk)), h the leverage in
+  the (prior-)weighted fit and s_(k) the residual scale without sample k,
+  against the Bonferroni bound t_{N-P-1}(1 - ALPHA / 2N). It has N - P - 1
+  degrees of freedom and accounts for leverage, so its false-alarm rate holds
+  at N = 20 with P = 9. Alone it is blind to several outliers that drag the
+  fit together (masking), so it runs as a generalised ESD test (drop the worst
+  sample, refit, test again, SEQUENTIAL_STEPS rounds), and the least-median
+  search (icocal.calibration.subsets) adds a test of its own: its best subset
+  cutting LM's h-th smallest distance ADOPT_RATIO-fold is evidence too.
+- larger N: the largest |d - median| / (1.4826 MAD) of the signed distances
+  d = eps / |grad f| (normal_equations.geometric_residuals) against the Gaussian
+  Bonferroni bound Phi^-1(1 - ALPHA / 2N), widened by the MAD's own scatter
+  (relative standard deviation about 1.17 / sqrt(N)) so that the false-alarm
+  rate stays near ALPHA from N = 65 up. Median and MAD ignore up to half the
+  samples, so many outliers cannot hide each other the way they inflate a
+  standard deviation. Distances rather than eps, whose spread varies with
+  direction when K is anisotropic (that made the tail test too eager).
+
+Residuals are multiplied by sqrt(prior weight) first: a face mean over twice
+the samples has half the variance.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.special import ndtri, stdtrit
+
+from icocal.calibration.models import FloatArray
+from icocal.calibration.weighting import MAD_TO_SIGMA, median
+
+# Family-wise false-alarm probability of either test on clean Gaussian data
+# (design choice: 1 fit in 100 takes the robust path without need).
+ALPHA = 0.01
+# The least-median subset fit must cut LM's h-th smallest distance this many times
+# to count as evidence (and to replace the LM start): measured on 400 clean
+# face-mean sets per model the best subset reached 0.27-1 of LM's score (1 %
+# quantile 0.37), with 3 large outliers in 20 it was 0.01-0.07.
+ADOPT_RATIO = 0.2
+# Rounds of the sequential (ESD) test at small N: up to 4 of 20 faces.
+SEQUENTIAL_STEPS = 4
+# Widening of the large-N bound per robust sigma of MAD scatter (MAD relative
+# standard deviation 1.166 / sqrt(N) for Gaussian data, Hampel et al. 1986).
+MAD_SCATTER = 1.166
+MAD_SCATTER_MARGIN = 2.0
+
+
+def leverages(J: FloatArray, weights: FloatArray, gamma: FloatArray | None = None) -> FloatArray:
+    """h_kk of the weighted least-squares fit with Jacobian rows J (n, P), Gamma = J^T W J."""
+    if gamma is None:
+        gamma = (J * weights[:, None]).T @ J
+    try:
+        inverse = np.linalg.inv(gamma)
+    except np.linalg.LinAlgError:
+        return np.zeros(J.shape[0])
+    h: FloatArray = np.clip(np.einsum("ij,jk,ik->i", J, inverse, J) * weights, 0.0, 1.0)
+    return h
+
+
+def max_external_t(eps: FloatArray, weights: FloatArray, h: FloatArray, n_params: int) -> float:
+    """Largest |externally studentised residual| over samples with positive weight."""
+    used = weights > 0.0
+    n = int(used.sum())
+    dof = n - n_params - 1
+    if dof < 1:
+        return 0.0
+    r2 = weights[used] * eps[used] ** 2
+    one_minus_h = np.maximum(1.0 - h[used], 1e-12)
+    rss = float(r2.sum())
+    scale2 = np.maximum((rss - r2 / one_minus_h) / dof, 1e-300 + 1e-30 * rss)
+    return float(np.sqrt(np.max(r2 / (one_minus_h * scale2))))
+
+
+def sequential_t_excess(
+    J: FloatArray, eps: FloatArray, weights: FloatArray, n_params: int, steps: int
+) -> tuple[float, list[int]]:
+    """(max over k of R_k / bound_k, the samples flagged): generalised ESD (Rosner 1983).
+
+    R_1 is the largest |externally studentised residual|; its sample is then
+    dropped, the fit redone and R_2 taken from the remaining samples, and so
+    on for ``steps`` rounds. Two or three outliers that hide each other in
+    R_1 (masking) stand out once one of them is gone. The refits are linear
+    least squares around the given (LM) fit, each drop a rank-one downdate of
+    (J^T W J)^-1, residuals and leverages; residual scales and bounds use each
+    round's own sample count. Flagged: the samples dropped in
+    rounds 1..k for the last round k with R_k above its bound (indices into
+    the samples with positive weight).
+    """
+    used = np.flatnonzero(weights > 0.0)
+    root = np.sqrt(weights[used])
+    Jw = J[used] * root[:, None]
+    r = eps[used] * root
+    try:
+        inverse = np.linalg.inv(Jw.T @ Jw)
+    except np.linalg.LinAlgError:
+        return 0.0, []
+    r = r - Jw @ (inverse @ (Jw.T @ r))  # (zero change at LM's solution: J^T W eps = 0)
+    h = np.einsum("ij,jk,ik->i", Jw, inverse, Jw)
+    active = np.ones(used.size, dtype=bool)
+    worst = 0.0
+    dropped: list[int] = []
+    flagged: list[int] = []
+    for _ in range(steps):
+        n = int(active.sum())
+        bound = t_bound(n, n_params)
+        if not math.isfinite(bound):
+            break
+        one_minus_h = np.where(active, np.maximum(1.0 - h, 1e-12), 1.0)
+        rss = float(r[active] @ r[active])
+        scale2 = np.maximum((rss - r * r / one_minus_h) / (n - n_params - 1), 1e-300 + 1e-30 * rss)
+        t = np.where(active, np.abs(r) / np.sqrt(scale2 * one_minus_h), -1.0)
+        k = int(np.argmax(t))
+        excess = float(t[k]) / bound
+        worst = max(worst, excess)
+        active[k] = False
+        dropped.append(k)
+        if excess > 1.0:
+            flagged = list(dropped)
+        # Drop sample k (Sherman-Morrison): its influence leaves fit, residuals and leverages.
+        v = inverse @ Jw[k]
+        Jv = Jw @ v
+        c = 1.0 / one_minus_h[k]
+        r = r + Jv * (r[k] * c)
+        h = h + Jv * Jv * c
+        inverse = inverse + np.outer(v, v) * c
+    return worst, flagged
+
+
+def t_bound(n: int, n_params: int, alpha: float = ALPHA) -> float:
+    dof = n - n_params - 1
+    if dof < 1:
+        return math.inf
+    return float(stdtrit(dof, 1.0 - alpha / (2.0 * n)))
+
+
+def max_robust_z(eps: FloatArray, weights: FloatArray) -> float:
+    """Largest |r - median(r)| / (1.4826 MAD(r)), r = sqrt(w) eps over used samples."""
+    used = weights > 0.0
+    r = np.sqrt(weights[used]) * eps[used]
+    centre = median(r)
+    deviation = np.abs(r - centre)
+    sigma = MAD_TO_SIGMA * median(deviation)
+    if not sigma > 0.0:
+        return math.inf if float(deviation.max()) > 0.0 else 0.0
+    return float(deviation.max()) / sigma
+
+
+def z_bound(n: int, alpha: float = ALPHA) -> float:
+    widen = 1.0 + MAD_SCATTER_MARGIN * MAD_SCATTER / math.sqrt(n)
+    return float(ndtri(1.0 - alpha / (2.0 * n))) * widen

@@ -1,0 +1,197 @@
+"""The outer re-weighting loop around LM, and the paper's IWLMA on it.
+
+Both methods start from a plain LM fit (outer iteration 1). Each further
+outer iteration takes the previous fit's residuals eps = 1 - |K (x + b)|^2,
+turns them into weights and refits from there (warm start), until no weight
+moves by more than ``weight_tol`` or ``max_outer`` fits were made
+(Peng et al. 2022, eq. 21-24). The robust method's additions are in
+icocal.calibration.robust; it shares this loop with ``capped=True``: while
+the weights still move by more than 10 x weight_tol, each outer iteration runs
+only INNER_ITERATIONS LM steps (the next weights change the target anyway),
+then LM runs to convergence, so the result is a converged weighted fit as in
+the paper's loop. In both, the moment sums are updated from the samples whose
+weight changed only (icocal.calibration.normal_equations.MomentSums.reweighted).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icocal.calibration.lm import LmOutcome, levenberg_marquardt
+from icocal.calibration.models import FloatArray, ModelKind
+from icocal.calibration.normal_equations import (
+    MomentSums,
+    NormalEquations,
+    direct_normal_equations,
+    squared_norm_residuals,
+)
+from icocal.calibration.weighting import paper_weights
+
+BoolArray = NDArray[np.bool_]
+# LM steps per outer iteration while the weights still move (design choice:
+# measured at N = 2000 with 15 % outliers: 1, 2 and 3 give the same fits, 1
+# the fewest LM steps in total).
+INNER_ITERATIONS = 1
+# Rebuild the moment sums from scratch when more than this share of weights moved.
+REBUILD_SHARE = 0.3
+
+
+class WeightedCost:
+    """The weighted cost and its normal equations for one weight vector."""
+
+    def __init__(self, problem: Problem, weights: FloatArray, sums: MomentSums | None) -> None:
+        self.problem = problem
+        self.weights = weights
+        self.sums = sums
+
+    def evaluate(self, theta: FloatArray) -> NormalEquations:
+        p = self.problem
+        if self.sums is not None:
+            return self.sums.normal_equations(theta, p.model, 1.0)
+        return direct_normal_equations(
+            p.x, self.weights, theta, p.model, 1.0, chunk_rows=p.chunk_rows
+        )
+
+    def cost(self, theta: FloatArray) -> float:
+        if self.sums is not None:
+            return self.sums.cost(theta, self.problem.model, 1.0)
+        return self.evaluate(theta).cost
+
+    def reweighted(self, weights: FloatArray) -> WeightedCost:
+        """The cost for new weights; moment sums are updated from the changed rows only."""
+        p = self.problem
+        if self.sums is None:
+            return WeightedCost(p, weights, None)
+        change = weights - self.weights
+        moved = np.flatnonzero(change)
+        if moved.size > REBUILD_SHARE * weights.shape[0]:
+            return WeightedCost(p, weights, MomentSums(p.x, weights, p.chunk_rows))
+        return WeightedCost(p, weights, self.sums.reweighted(p.x[moved], change[moved]))
+
+
+@dataclass(frozen=True)
+class Problem:
+    x: FloatArray  # normalised samples (N, 3): reference magnitude 1
+    prior: FloatArray  # prior sample weights (N,)
+    used: BoolArray  # prior > 0
+    model: ModelKind
+    accumulation: Literal["moments", "direct"]
+    chunk_rows: int
+    max_iterations: int
+    # Every prior weight 1 (the common case): masking and scaling copies are skipped.
+    plain: bool = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "plain", bool(np.all(self.prior == 1.0)))
+
+    def prior_times(self, w: FloatArray) -> FloatArray:
+        return w if self.plain else self.prior * w
+
+    def on_used(self, values: FloatArray) -> FloatArray:
+        return values if self.plain else values[self.used]
+
+    def cost_for(self, weights: FloatArray, sums: MomentSums | None = None) -> WeightedCost:
+        if self.accumulation == "moments" and sums is None:
+            sums = MomentSums(self.x, weights, self.chunk_rows)
+        return WeightedCost(self, weights, sums if self.accumulation == "moments" else None)
+
+    def lm(
+        self,
+        theta: FloatArray,
+        cost: WeightedCost,
+        max_iterations: int,
+        initial: NormalEquations | None = None,
+    ) -> LmOutcome:
+        return levenberg_marquardt(
+            theta, cost.evaluate, cost.cost, max_iterations=max_iterations, initial=initial
+        )
+
+    def residuals(self, theta: FloatArray) -> FloatArray:
+        return squared_norm_residuals(self.x, theta, self.model, 1.0, self.chunk_rows)
+
+
+@dataclass
+class LoopResult:
+    outcome: LmOutcome  # the final (converged unless LM failed) weighted fit
+    weights: FloatArray  # outer weights per sample, in [0, 1]
+    outer_iterations: int
+    lm_iterations: int
+    settled: bool
+    history: list[tuple[FloatArray, FloatArray, FloatArray]] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class LoopSettings:
+    kappa: float
+    max_outer: int
+    weight_tol: float
+    record: bool
+
+
+WeightRule = Callable[[FloatArray, FloatArray, FloatArray], FloatArray]
+
+
+def paper_loop(
+    problem: Problem, first: LmOutcome, first_cost: WeightedCost, settings: LoopSettings
+) -> LoopResult:
+    used = problem.used
+    ones = used.astype(np.float64)
+    eps = problem.residuals(first.theta)
+    result = LoopResult(first, ones, 1, first.iterations, False)
+    if settings.record:
+        result.history.append((first.theta, eps, ones))
+
+    def rule(theta: FloatArray, e: FloatArray, weights: FloatArray) -> FloatArray:
+        return paper_weights(problem.on_used(e), settings.kappa)
+
+    return iterate(problem, settings, result, cost=first_cost, eps=eps, rule=rule, capped=False)
+
+
+def iterate(
+    problem: Problem,
+    settings: LoopSettings,
+    result: LoopResult,
+    *,
+    cost: WeightedCost,
+    eps: FloatArray,
+    rule: WeightRule,
+    capped: bool,
+) -> LoopResult:
+    """Re-weight and refit from result.outcome / result.weights until the weights settle.
+
+    rule(theta, eps, weights) gives the new weights of the used samples.
+    """
+    used = problem.used
+    outcome, w = result.outcome, result.weights
+    while result.outer_iterations < settings.max_outer:
+        if problem.plain:
+            new_w = rule(outcome.theta, eps, w)
+        else:
+            new_w = np.zeros_like(w)
+            new_w[used] = rule(outcome.theta, eps, w)
+        change = float(np.max(np.abs(new_w - w)))
+        if change <= settings.weight_tol:
+            result.settled = True
+            break
+        cost = cost.reweighted(problem.prior_times(new_w))
+        w = new_w
+        moving = change > 10.0 * settings.weight_tol
+        limit = INNER_ITERATIONS if capped and moving else problem.max_iterations
+        outcome = problem.lm(outcome.theta, cost, limit)
+        result.outer_iterations += 1
+        result.lm_iterations += outcome.iterations
+        eps = problem.residuals(outcome.theta)
+        if settings.record:
+            result.history.append((outcome.theta, eps, w))
+    if capped and not outcome.converged:
+        # The last fit was cut short while weights moved: finish it with these weights.
+        outcome = problem.lm(outcome.theta, cost, problem.max_iterations)
+        result.lm_iterations += outcome.iterations
+    result.outcome = outcome
+    result.weights = w
+    return result

@@ -1,0 +1,202 @@
+"""The robust default: test for outliers first, start robustly, then re-weight.
+
+``robust`` differs from ``paper`` (Peng et al. 2022, eq. 21-24) in four ways:
+
+1. it first asks whether the plain LM fit's residuals show outliers at all
+   (icocal.calibration.evidence) and returns LM's fit unchanged when they do
+   not, so clean data give LM's answer (except in the tests' false alarms);
+2. with evidence, for small N it starts from the least-median fit
+   (icocal.calibration.subsets) refined by LM on the h samples it fits best,
+   or from LM without the samples the sequential t-test flagged;
+3. its weights use median/MAD and a flat-topped kernel
+   (icocal.calibration.weighting) on residuals standardised for prior weight
+   and, for small N, for leverage;
+4. it is cheaper: the first LM fit stops early (first_fit_iterations) when it
+   already shows outliers, and the outer loop runs capped LM steps
+   (icocal.calibration.outer.iterate).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from icocal.calibration import evidence
+from icocal.calibration.initial import quadric_to_theta
+from icocal.calibration.lm import LmOutcome
+from icocal.calibration.models import FloatArray, parameter_count
+from icocal.calibration.normal_equations import (
+    coefficients_and_derivative,
+    geometric_residuals,
+    monomials,
+)
+from icocal.calibration.outer import (
+    INNER_ITERATIONS,
+    BoolArray,
+    LoopResult,
+    LoopSettings,
+    Problem,
+    WeightedCost,
+    iterate,
+)
+from icocal.calibration.subsets import (
+    SMALL_SAMPLE_LIMIT,
+    coverage_rank,
+    distances,
+    least_median_fit,
+    order_statistic,
+)
+from icocal.calibration.weighting import robust_weights
+
+# A capped first fit counts as evidence only this far above the bound, and only
+# if a Gauss-Newton step would remove less than SETTLED_GAIN of its cost: the
+# residuals of an unfinished fit are larger than LM's.
+STRONG_EVIDENCE = 2.0
+SETTLED_GAIN = 0.05
+
+
+def first_fit_iterations(n_used: int) -> int:
+    """LM steps of the first (plain) fit before the outlier test.
+
+    With outliers LM needs about 6 steps from the algebraic start, wasted since
+    the re-weighting moves the fit anyway; clean data 3-4, and an unfinished
+    fit that shows no outliers is finished before it is returned. Small N:
+    none; the least-median search is compared with the algebraic start itself
+    (as contaminated by outliers as LM), the t-test runs on the finished fit.
+    """
+    return 0 if n_used <= SMALL_SAMPLE_LIMIT else 3
+
+
+def _studentized(
+    problem: Problem, m: FloatArray, theta: FloatArray, eps: FloatArray, w: FloatArray
+) -> FloatArray:
+    """sqrt(prior) eps / sd factor, using the leverage of the weighted fit (small N only).
+
+    Noise variance sigma^2 / prior_k; for weight w_k in {0, 1} the residual's
+    variance is (sigma^2 / prior_k) (1 + prior_k q_k (1 - 2 w_k)), q_k =
+    j_k Gamma^-1 j_k^T: 1 - h_kk for a fitted sample, 1 + q for a left-out one
+    (a prediction error). Fractional weights use the same formula.
+    """
+    used = problem.used
+    J = m @ coefficients_and_derivative(theta, problem.model)[1]  # m: monomials of used samples
+    prior = problem.prior[used]
+    omega = prior * w[used]
+    try:
+        inverse = np.linalg.inv((J * omega[:, None]).T @ J)
+    except np.linalg.LinAlgError:
+        inverse = None
+    scaled = np.zeros_like(eps)
+    if inverse is None:
+        scaled[used] = np.sqrt(prior) * eps[used]
+        return scaled
+    q = np.einsum("ij,jk,ik->i", J, inverse, J)
+    factor = np.clip(1.0 + prior * q * (1.0 - 2.0 * w[used]), 0.05, None)
+    scaled[used] = np.sqrt(prior / factor) * eps[used]
+    return scaled
+
+
+def _evidence(
+    problem: Problem, first: LmOutcome, eps: FloatArray, search: bool
+) -> tuple[float, FloatArray | None, BoolArray | None]:
+    """(strength, least-median start, samples to start without) for the plain fit ``first``.
+
+    strength: the test statistic over its bound (above 1: outliers evident).
+    Small N: ``search`` runs the least-median search (compared with ``first``;
+    adopting it counts as infinitely strong); the sequential t-test needs a
+    converged fit, runs only on one and names the samples it flagged."""
+    used = problem.used
+    prior = problem.prior
+    n = int(used.sum())
+    kind = problem.model
+    n_params = parameter_count(kind)
+    if n > SMALL_SAMPLE_LIMIT:
+        distance = geometric_residuals(problem.x, first.theta, kind, problem.chunk_rows)
+        return evidence.max_robust_z(distance, prior) / evidence.z_bound(n), None, None
+    xu = problem.x[used]
+    m = monomials(xu)
+    if search:
+        quadric, score = least_median_fit(xu, kind, m)
+        rank = coverage_rank(n, n_params)
+        if quadric is not None and score < evidence.ADOPT_RATIO * order_statistic(
+            distances(xu, first.theta, kind), rank
+        ):
+            lms = quadric_to_theta(quadric, kind)
+            if lms is not None:
+                return math.inf, lms, None
+    if not first.converged:
+        return 0.0, None, None
+    # J = m D: f is linear in the monomials.
+    J = m @ coefficients_and_derivative(first.theta, kind)[1]
+    steps = min(evidence.SEQUENTIAL_STEPS, max(n - n_params - 2, 0))
+    strength, flagged = evidence.sequential_t_excess(J, eps[used], prior[used], n_params, steps)
+    drop = np.zeros(used.shape[0], dtype=bool)
+    drop[np.flatnonzero(used)[flagged]] = True
+    return strength, None, drop if flagged else None
+
+
+def _remaining_gain(outcome: LmOutcome) -> float:
+    """Share of the cost a full Gauss-Newton step from ``outcome`` would still remove."""
+    normal = outcome.normal
+    try:
+        gain = float(normal.phi @ np.linalg.solve(normal.gamma, normal.phi))
+    except np.linalg.LinAlgError:
+        return math.inf
+    return gain / max(normal.cost, 1e-300)
+
+
+def robust_loop(
+    problem: Problem, first: LmOutcome, first_cost: WeightedCost, settings: LoopSettings
+) -> LoopResult:
+    used = problem.used
+    ones = used.astype(np.float64)
+    eps = problem.residuals(first.theta)
+    lm_iterations = first.iterations
+    small = int(used.sum()) <= SMALL_SAMPLE_LIMIT
+    strength, lms, drop = 0.0, None, None
+    if small or first.converged or _remaining_gain(first) <= SETTLED_GAIN:
+        strength, lms, drop = _evidence(problem, first, eps, search=True)
+    if not (first.converged or strength > STRONG_EVIDENCE):
+        # No clear sign of outliers in the capped first fit: finish it and ask again.
+        first = problem.lm(first.theta, first_cost, problem.max_iterations, first.normal)
+        lm_iterations += first.iterations
+        eps = problem.residuals(first.theta)
+        strength, lms, drop = _evidence(problem, first, eps, search=False)
+    found = strength > 1.0
+    result = LoopResult(first, ones, 1, lm_iterations, not found)
+    if settings.record:
+        result.history.append((first.theta, eps, ones))
+    if not found or settings.max_outer < 2:
+        return result
+    cost = first_cost
+    if lms is not None or drop is not None:
+        if lms is not None:
+            # Concentration step: LM on the h samples the least-median fit explains best.
+            lms_distance = np.zeros(used.shape[0])
+            lms_distance[used] = distances(problem.x[used], lms, problem.model)
+            rank = coverage_rank(int(used.sum()), parameter_count(problem.model))
+            keep = used & (lms_distance <= order_statistic(lms_distance[used], rank))
+            theta0 = lms
+        else:
+            keep = used & ~drop  # type: ignore[operator]  # LM without the flagged samples
+            theta0 = first.theta
+        result.weights = keep.astype(np.float64)
+        cost = problem.cost_for(problem.prior_times(result.weights))
+        result.outcome = problem.lm(theta0, cost, INNER_ITERATIONS)
+        result.outer_iterations += 1
+        result.lm_iterations += result.outcome.iterations
+        eps = problem.residuals(result.outcome.theta)
+        if settings.record:
+            result.history.append((result.outcome.theta, eps, result.weights))
+    m = monomials(problem.x[used]) if small else problem.x[:0]
+
+    def rule(theta: FloatArray, residuals: FloatArray, weights: FloatArray) -> FloatArray:
+        if small:
+            scaled = _studentized(problem, m, theta, residuals, weights)
+        elif problem.plain:
+            scaled = residuals
+        else:
+            scaled = np.sqrt(problem.prior) * residuals
+        return robust_weights(problem.on_used(scaled), settings.kappa)
+
+    return iterate(problem, settings, result, cost=cost, eps=eps, rule=rule, capped=True)
