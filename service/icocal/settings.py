@@ -58,6 +58,10 @@ class _Section(BaseModel):
 class ServerSettings(_Section):
     host: str = "127.0.0.1"
     port: int = Field(default=8155, ge=1, le=65535)
+    # How long a unit's fetched calibration may be served from memory. Stores made by
+    # this daemon drop the entry at once; the limit bounds staleness when other
+    # benches write to a shared registry. 0 turns the cache off.
+    unit_cache_s: float = Field(default=1.0, ge=0.0, le=3600.0)
 
 
 class StoreSettings(_Section):

@@ -129,6 +129,9 @@ def test_an_unexpected_error_is_a_500_without_its_message_or_traceback(
     assert "hunter2" not in response.text and "Traceback" not in response.text
     assert "secret.toml" not in response.text and "RuntimeError" not in response.text
     assert body["error_id"] in body["detail"]
+    assert response.headers["API-Version"]
+    # The keep-alive connection survives the error: the next request on it is answered.
+    assert client.get("/v1/info").status_code == 200
 
 
 def test_openapi_declares_problem_documents_instead_of_fastapis_422(client: httpx.Client) -> None:

@@ -91,7 +91,14 @@ def test_serve_answers_health_and_stops_cleanly_on_sigterm(tmp_path: Path) -> No
         assert info is not None, process.stderr.read() if process.stderr else ""
         assert info["simulation"] == {"enabled": True, "devices": 4, "speed": 5.0}
         health = httpx.get(f"http://127.0.0.1:{port}/v1/health").json()
-        assert health["resources"] == ["registry", "workers", "hardware", "acquisition", "sessions"]
+        assert health["resources"] == [
+            "registry",
+            "unit_cache",
+            "workers",
+            "hardware",
+            "acquisition",
+            "sessions",
+        ]
         devices = httpx.get(f"http://127.0.0.1:{port}/v1/devices").json()
         assert [d["id"] for d in devices] == [
             "i2c-1/0x68",

@@ -90,9 +90,9 @@ def create_app(settings: Settings, *, runtime_factory: RuntimeFactory | None = N
     )
     app.state.icocal = state
     app.state.token_verifier = state.verifier
-    app.add_middleware(ApiVersionHeader)
     install_problem_handlers(app)
     install_domain_handlers(app)
+    app.add_middleware(ApiVersionHeader)  # outermost: every answer carries the version
     app.include_router(system.router, prefix=API_PREFIX)
     for module in (devices, sessions, units, simulation):
         app.include_router(module.router, prefix=API_PREFIX)

@@ -34,6 +34,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 PROBLEM_TYPE_BASE = "https://icocal.dev/problems/"
@@ -209,9 +210,9 @@ async def _on_problem_error(request: Request, exc: Exception) -> ProblemResponse
     return _problem_response(exc.to_problem(request.url.path), exc.headers)
 
 
-async def _on_unexpected_error(request: Request, exc: Exception) -> ProblemResponse:
+def _internal_error(method: str, path: str) -> Problem:
     error_id = uuid.uuid4().hex[:12]
-    log.error("unhandled error %s on %s %s", error_id, request.method, request.url.path)
+    log.exception("unhandled error %s on %s %s", error_id, method, path)
     problem = Problem(
         type=problem_type("internal-error"),
         title="Internal server error",
@@ -219,19 +220,50 @@ async def _on_unexpected_error(request: Request, exc: Exception) -> ProblemRespo
         code="internal-error",
         # Never the exception text or traceback: they can carry paths, SQL or secrets.
         detail=f"An unexpected error occurred; the server log has details (error id {error_id}).",
-        instance=request.url.path,
+        instance=path,
     )
     problem.error_id = error_id  # type: ignore[attr-defined]  # extension member
-    return _problem_response(problem)
+    return problem
+
+
+class UnexpectedErrorMiddleware:
+    """Answers an unhandled exception with a 500 problem document, and stops it there.
+
+    Starlette's own last-resort handler sends its response and then re-raises, and
+    the server then drops the keep-alive connection, so a client's next request on
+    it fails with a reset. Catching here, inside that handler, keeps the
+    connection usable; the traceback goes to the log once, under an error id.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        started = False
+
+        async def tracking_send(message: Message) -> None:
+            nonlocal started
+            if message["type"] == "http.response.start":
+                started = True
+            await send(message)
+
+        try:
+            await self.app(scope, receive, tracking_send)
+        except Exception:
+            if started:  # half a response is out; the server can only close the connection
+                raise
+            problem = _internal_error(scope.get("method", "?"), scope.get("path", "?"))
+            await _problem_response(problem)(scope, receive, send)
 
 
 def install_problem_handlers(app: FastAPI) -> None:
     app.add_exception_handler(StarletteHTTPException, _on_http_exception)
     app.add_exception_handler(RequestValidationError, _on_validation_error)
     app.add_exception_handler(ProblemError, _on_problem_error)
-    # Starlette's ServerErrorMiddleware sends this response and then re-raises, so the
-    # server still logs the traceback; the client only ever sees the problem document.
-    app.add_exception_handler(Exception, _on_unexpected_error)
+    app.add_middleware(UnexpectedErrorMiddleware)
 
 
 def problem_responses(*statuses: int) -> dict[int | str, dict[str, Any]]:

@@ -14,6 +14,7 @@ from pathlib import Path
 
 from icocal.api.app import open_worker_pool
 from icocal.api.state import AppState, Resource
+from icocal.api.unit_cache import UnitDocumentCache
 from icocal.calibration.reference import (
     STANDARD_GRAVITY,
     earth_field_magnitude_ut,
@@ -110,6 +111,11 @@ async def open_acquisition(state: AppState) -> AsyncIterator[Acquisition]:
 
 
 @asynccontextmanager
+async def open_unit_cache(state: AppState) -> AsyncIterator[UnitDocumentCache]:
+    yield UnitDocumentCache(state.settings.server.unit_cache_s)
+
+
+@asynccontextmanager
 async def open_sessions(state: AppState) -> AsyncIterator[SessionManager]:
     bench = state.resource("hardware", HardwareBench)
     manager = SessionManager(
@@ -119,6 +125,7 @@ async def open_sessions(state: AppState) -> AsyncIterator[SessionManager]:
         acquisition=state.resource("acquisition", Acquisition),
         workers=state.resource("workers", WorkerPool),
         references=resolve_references(state.settings, bench),
+        on_stored=state.resource("unit_cache", UnitDocumentCache).invalidate,
     )
     await manager.start()
     reporter = asyncio.create_task(_report_sessions(state, manager))
@@ -143,6 +150,7 @@ def daemon_runtime(settings: Settings) -> Sequence[Resource]:
     """Everything `icocal serve` runs, in acquisition order."""
     return [
         Resource("registry", open_registry),
+        Resource("unit_cache", open_unit_cache),
         Resource("workers", open_worker_pool),
         Resource("hardware", open_hardware),
         Resource("acquisition", open_acquisition),

@@ -7,6 +7,7 @@ from typing import Annotated
 from fastapi import Depends
 
 from icocal.api.deps import resource_dependency
+from icocal.api.unit_cache import UnitDocumentCache
 from icocal.daemon.bench import HardwareBench
 from icocal.daemon.sessions import SessionManager
 from icocal.store import Registry
@@ -14,3 +15,6 @@ from icocal.store import Registry
 SessionsDep = Annotated[SessionManager, Depends(resource_dependency("sessions", SessionManager))]
 BenchDep = Annotated[HardwareBench, Depends(resource_dependency("hardware", HardwareBench))]
 RegistryDep = Annotated[Registry, Depends(resource_dependency("registry", Registry))]
+UnitCacheDep = Annotated[
+    UnitDocumentCache, Depends(resource_dependency("unit_cache", UnitDocumentCache))
+]

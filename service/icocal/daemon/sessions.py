@@ -15,7 +15,7 @@ import logging
 import math
 import time
 import uuid
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
@@ -116,6 +116,7 @@ class SessionManager:
         acquisition: Acquisition,
         workers: WorkerPool,
         references: References,
+        on_stored: Callable[[str], None] | None = None,
     ) -> None:
         self.settings = settings
         self.registry = registry
@@ -127,6 +128,8 @@ class SessionManager:
         self._lock = asyncio.Lock()
         self._actors: dict[str, ProcessActor[SessionTracker]] = {}
         self.references = references
+        # Told the unit serial after each stored calibration (e.g. to drop a cached export).
+        self.on_stored = on_stored
         self.fit_seconds: list[tuple[str, float]] = []
 
     # ------------------------------------------------------------------ lifecycle
@@ -613,6 +616,8 @@ class SessionManager:
                 gyro_bias=gyro_bias,
             )
             calibration_id = await asyncio.to_thread(self.registry.store_calibration, record)
+            if self.on_stored is not None:
+                self.on_stored(run.serial)
             run.results.append(
                 SensorResult(
                     outcome.sensor,

@@ -17,6 +17,7 @@ from icocal.store.records import (
     CalibrationRecord,
     Provenance,
     StoredCalibration,
+    require_text,
     require_utc,
 )
 from icocal.store.schema import calibrations, units
@@ -149,6 +150,39 @@ def latest_accepted(
         query = query.where(calibrations.c.calibrated_at <= require_utc("when", before))
     row = c.execute(query.order_by(*_NEWEST_FIRST).limit(1)).one_or_none()
     return None if row is None else to_stored(row)
+
+
+def _latest_per_sensor_query() -> sa.Select[Any]:
+    rank = (
+        sa.func.row_number()
+        .over(partition_by=calibrations.c.sensor, order_by=_NEWEST_FIRST)
+        .label("rank")
+    )
+    ranked = (
+        sa.select(calibrations.c.calibration_id, rank)
+        .join(units, units.c.unit_id == calibrations.c.unit_id)
+        .where(units.c.serial == sa.bindparam("serial"), calibrations.c.accepted.is_(True))
+        .subquery()
+    )
+    newest = sa.select(ranked.c.calibration_id).where(ranked.c.rank == 1)
+    return _select().where(calibrations.c.calibration_id.in_(newest))
+
+
+# Built once: constructing the windowed statement costs more than running it.
+_LATEST_PER_SENSOR = _latest_per_sensor_query()
+
+
+def latest_accepted_per_sensor(c: sa.Connection, serial: str) -> dict[str, StoredCalibration]:
+    """The newest accepted calibration of each sensor of a unit, in one query.
+
+    The production line asks this for every unit it builds; one windowed query
+    instead of a unit look-up plus one query per sensor keeps it cheap.
+    """
+    require_text("serial", serial)
+    rows = c.execute(_LATEST_PER_SENSOR, {"serial": serial}).all()
+    if not rows:
+        get_unit(c, serial)  # an unknown serial is an error, not an empty answer
+    return {row.sensor: to_stored(row) for row in rows}
 
 
 def history(c: sa.Connection, serial: str, sensor: str | None) -> list[StoredCalibration]:

@@ -245,8 +245,8 @@ class Registry:
     def latest_accepted_all(self, serial: str) -> dict[str, StoredCalibration]:
         """Per sensor; sensors never accepted are absent."""
         with self._read() as c:
-            found = {s: _calibrations.latest_accepted(c, serial, s) for s in SENSORS}
-        return {s: cal for s, cal in found.items() if cal is not None}
+            found = _calibrations.latest_accepted_per_sensor(c, serial)
+        return {s: found[s] for s in SENSORS if s in found}
 
     def history(self, serial: str, *, sensor: str | None = None) -> list[StoredCalibration]:
         """Every calibration of the unit, accepted or not, oldest first."""

@@ -10,10 +10,10 @@ from fastapi import APIRouter, Path, Query, Response
 from icocal.api.auth import ReaderDep
 from icocal.api.domain_errors import UnitNotFoundProblemError
 from icocal.api.problems import problem_responses
-from icocal.api.runtime_deps import RegistryDep
+from icocal.api.runtime_deps import RegistryDep, UnitCacheDep
 from icocal.api.schemas import SERIAL_PATTERN, CalibrationOut, UnitCalibration
 from icocal.api.views import calibration_out
-from icocal.exports import MEDIA_TYPES, render, unit_document
+from icocal.exports import MEDIA_TYPES, unit_document
 
 router = APIRouter(tags=["units"])
 SerialPath = Annotated[str, Path(pattern=SERIAL_PATTERN, description="Unit serial number")]
@@ -36,13 +36,15 @@ async def get_unit_calibration(
     serial: SerialPath,
     _: ReaderDep,
     registry: RegistryDep,
+    cache: UnitCacheDep,
     format: Annotated[Literal["json", "yaml", "c"], Query(description="Export format")] = "json",
 ) -> Response:
-    latest = await asyncio.to_thread(registry.latest_accepted_all, serial)
-    if not latest:
-        await asyncio.to_thread(registry.get_unit, serial)  # 404 names an unknown serial
-        raise UnitNotFoundProblemError(f"unit {serial!r} has no accepted calibration")
-    body = render(unit_document(serial, latest), format)
+    body = cache.get(serial, format)
+    if body is None:
+        latest = await asyncio.to_thread(registry.latest_accepted_all, serial)
+        if not latest:
+            raise UnitNotFoundProblemError(f"unit {serial!r} has no accepted calibration")
+        body = cache.put(serial, unit_document(serial, latest), format)
     filename = f"{serial}-calibration.{'h' if format == 'c' else format}"
     return Response(
         body,

@@ -1,0 +1,63 @@
+"""A short-lived cache of rendered unit documents for the production line's fetches.
+
+A line fetches the same unit's parameters several times while it builds it, and
+the registry answer only changes when a calibration of that unit is stored. This
+daemon drops a unit's entry the moment it stores one; the time limit bounds how
+stale an entry can be when another bench writes to a shared PostgreSQL registry.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from collections.abc import Callable, Mapping
+from typing import Any
+
+from icocal.exports import ExportFormat, render
+
+MAX_ENTRIES = 4096  # units; about 4 kB each rendered in one format
+
+
+class UnitDocumentCache:
+    def __init__(self, ttl_s: float, *, clock: Callable[[], float] = time.monotonic) -> None:
+        self.ttl_s = ttl_s
+        self._clock = clock
+        self._entries: collections.OrderedDict[str, tuple[float, Mapping[str, Any], dict[str, str]]]
+        self._entries = collections.OrderedDict()
+        self._lock = threading.Lock()
+        self.hits = 0
+        self.misses = 0
+
+    @property
+    def enabled(self) -> bool:
+        return self.ttl_s > 0
+
+    def get(self, serial: str, fmt: ExportFormat) -> str | None:
+        if not self.enabled:
+            return None
+        with self._lock:
+            entry = self._entries.get(serial)
+            if entry is None or entry[0] <= self._clock():
+                self.misses += 1
+                return None
+            self._entries.move_to_end(serial)
+            _, document, rendered = entry
+            if fmt not in rendered:
+                rendered[fmt] = render(document, fmt)
+            self.hits += 1
+            return rendered[fmt]
+
+    def put(self, serial: str, document: Mapping[str, Any], fmt: ExportFormat) -> str:
+        body = render(document, fmt)
+        if self.enabled:
+            with self._lock:
+                self._entries[serial] = (self._clock() + self.ttl_s, document, {fmt: body})
+                self._entries.move_to_end(serial)
+                while len(self._entries) > MAX_ENTRIES:
+                    self._entries.popitem(last=False)
+        return body
+
+    def invalidate(self, serial: str) -> None:
+        with self._lock:
+            self._entries.pop(serial, None)
