@@ -34,7 +34,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 
@@ -47,8 +47,9 @@ from icocal.store import CalibrationRecord, Provenance, Registry, as_matrix3, as
 SERIAL = "BENCH-0001"
 DEVICES = 8
 TARGET_P99_MS = 25.0  # issue 6, "Shown by"
-MAX_IN_FLIGHT = 64  # bounds the load: beyond this, requests wait (and are charged for it)
-CLIENTS = 4  # independent connection pools, so one slow connection does not serialise all
+# Requests in flight at most: beyond this, scheduled requests wait (and are charged for it).
+CONNECTIONS = 16
+SERIALS = 400  # units of the many-units phase: most fetches miss the one-second cache
 
 
 @dataclass(frozen=True)
@@ -74,33 +75,42 @@ def free_port() -> int:
         return port
 
 
-def seed_registry(url: str) -> None:
-    """One accepted calibration per sensor for SERIAL, as a finished session would leave."""
+def unit_serials(count: int) -> list[str]:
+    return [SERIAL] + [f"BENCH-{i:04d}" for i in range(2, count + 1)]
+
+
+def seed_registry(url: str, serials: list[str]) -> None:
+    """One accepted calibration per sensor for each serial, as finished sessions would leave."""
     with Registry.open(url) as registry:
         registry.ensure_bench("benchmark")
-        registry.ensure_unit(SERIAL)
-        for sensor in ("accel", "gyro", "mag"):
-            registry.store_calibration(
-                CalibrationRecord(
-                    idempotency_key=f"bench/{sensor}",
-                    serial=SERIAL,
-                    sensor=sensor,
-                    model="full" if sensor != "gyro" else "bias",
-                    K=as_matrix3(np.eye(3) * 1.01),
-                    b=as_vector3(np.array([0.1, -0.2, 0.05])),
-                    accepted=True,
-                    reasons=(),
-                    quality={"residual_rms": 0.001, "faces": 20},
-                    provenance=Provenance(
-                        software_version=__version__,
-                        bench_id="benchmark",
-                        fixture_id="default",
-                        device_fingerprint="bench",
-                        input_digest="0" * 64,
-                    ),
-                    calibrated_at=datetime.now(UTC),
-                )
+        for serial in serials:
+            registry.ensure_unit(serial)
+            _seed_unit(registry, serial)
+
+
+def _seed_unit(registry: Registry, serial: str) -> None:
+    for sensor in ("accel", "gyro", "mag"):
+        registry.store_calibration(
+            CalibrationRecord(
+                idempotency_key=f"bench/{serial}/{sensor}",
+                serial=serial,
+                sensor=sensor,
+                model="full" if sensor != "gyro" else "bias",
+                K=as_matrix3(np.eye(3) * 1.01),
+                b=as_vector3(np.array([0.1, -0.2, 0.05])),
+                accepted=True,
+                reasons=(),
+                quality={"residual_rms": 0.001, "faces": 20},
+                provenance=Provenance(
+                    software_version=__version__,
+                    bench_id="benchmark",
+                    fixture_id="default",
+                    device_fingerprint="bench",
+                    input_digest="0" * 64,
+                ),
+                calibrated_at=datetime.now(UTC),
             )
+        )
 
 
 @contextlib.contextmanager
@@ -142,44 +152,67 @@ def overflow_total(url: str) -> int:
     )
 
 
-async def offer_load(url: str, path: str, rate: float, seconds: float) -> tuple[list[float], int]:
-    """Send rate*seconds GETs at fixed intervals; latency counted from the scheduled start."""
-    count = int(rate * seconds)
-    limits = httpx.Limits(max_connections=MAX_IN_FLIGHT // CLIENTS, max_keepalive_connections=16)
-    clients = [httpx.AsyncClient(base_url=url, limits=limits, timeout=10) for _ in range(CLIENTS)]
-    gate = asyncio.Semaphore(MAX_IN_FLIGHT)
-    latencies: list[float] = []
-    errors = 0
-    start = time.perf_counter() + 0.1
+@dataclass
+class LoadPlan:
+    """The schedule shared by the connections: request i is due at start + i / rate."""
 
-    async def one(i: int) -> None:
-        nonlocal errors
-        scheduled = start + i / rate
-        async with gate:
-            try:
-                response = await clients[i % CLIENTS].get(path)
-                ok = response.status_code == 200
-            except httpx.HTTPError:
-                ok = False
-            latencies.append(time.perf_counter() - scheduled)
-            errors += 0 if ok else 1
+    requests: list[bytes]
+    count: int
+    rate: float
+    start: float
+    next_index: int = 0
+    errors: int = 0
+    latencies: list[float] = field(default_factory=list)
 
-    tasks = []
-    for i in range(count):
-        delay = start + i / rate - time.perf_counter()
-        if delay > 0:
-            await asyncio.sleep(delay)
-        tasks.append(asyncio.create_task(one(i)))
-    await asyncio.gather(*tasks)
-    for client in clients:
-        await client.aclose()
-    return latencies, errors
+    def take(self) -> int | None:
+        if self.next_index >= self.count:
+            return None
+        self.next_index += 1
+        return self.next_index - 1
 
 
-def run_phase(url: str, name: str, path: str, rate: float, seconds: float) -> PhaseResult:
+async def _connection(host: str, port: int, plan: LoadPlan) -> None:
+    """One keep-alive connection taking the next scheduled request whenever it is free."""
+    reader, writer = await asyncio.open_connection(host, port)
+    try:
+        while (i := plan.take()) is not None:
+            scheduled = plan.start + i / plan.rate
+            delay = scheduled - time.perf_counter()
+            if delay > 0:
+                await asyncio.sleep(delay)
+            writer.write(plan.requests[i % len(plan.requests)])
+            await writer.drain()
+            head = await reader.readuntil(b"\r\n\r\n")
+            status = int(head.split(b" ", 2)[1])
+            length = re.search(rb"(?i)content-length: *(\d+)", head)
+            await reader.readexactly(int(length.group(1)) if length else 0)
+            plan.latencies.append(time.perf_counter() - scheduled)
+            if status != 200:
+                plan.errors += 1
+    finally:
+        writer.close()
+
+
+async def offer_load(
+    url: str, paths: list[str], rate: float, seconds: float
+) -> tuple[list[float], int]:
+    """Send rate*seconds GETs on a fixed schedule; latency counted from the scheduled start.
+
+    A small HTTP/1.1 client on raw asyncio streams: a general-purpose client costs
+    more CPU per request than the server under test, and on a 2-core machine the
+    load generator would measure itself.
+    """
+    host, port = url.removeprefix("http://").split(":")
+    requests = [f"GET {p} HTTP/1.1\r\nHost: {host}\r\nAccept: */*\r\n\r\n".encode() for p in paths]
+    plan = LoadPlan(requests, int(rate * seconds), rate, time.perf_counter() + 0.2)
+    await asyncio.gather(*(_connection(host, int(port), plan) for _ in range(CONNECTIONS)))
+    return plan.latencies, plan.errors
+
+
+def run_phase(url: str, name: str, paths: list[str], rate: float, seconds: float) -> PhaseResult:
     before = overflow_total(url)
     t0 = time.perf_counter()
-    latencies, errors = asyncio.run(offer_load(url, path, rate, seconds))
+    latencies, errors = asyncio.run(offer_load(url, paths, rate, seconds))
     elapsed = time.perf_counter() - t0
     overflows = overflow_total(url) - before
     ms = np.array(latencies) * 1000.0
@@ -254,17 +287,25 @@ def main() -> int:
     )
     with tempfile.TemporaryDirectory(prefix="icocal-bench-") as tmp:
         state = Path(tmp)
-        seed_registry(f"sqlite:///{state / 'registry.sqlite3'}")
+        serials = unit_serials(SERIALS)
+        seed_registry(f"sqlite:///{state / 'registry.sqlite3'}", serials)
+        rng = np.random.default_rng(0)
+        many = [f"/v1/units/{s}/calibration" for s in rng.choice(serials, 4096)]
         with daemon(state, free_port()) as url:
             time.sleep(2.0)  # let acquisition settle past start-up
             path = f"/v1/units/{SERIAL}/calibration"
             assert httpx.get(url + path).status_code == 200
-            results = [run_phase(url, "calibration, idle", path, args.rate, args.seconds)]
+            results = [run_phase(url, "calibration, idle", [path], args.rate, args.seconds)]
             session_id = start_session(url)
             results.append(
-                run_phase(url, "health, collecting", "/v1/health", args.rate, args.seconds)
+                run_phase(url, "health, collecting", ["/v1/health"], args.rate, args.seconds)
             )
-            results.append(run_phase(url, "calibration, collecting", path, args.rate, args.seconds))
+            results.append(
+                run_phase(url, "calibration, collecting", [path], args.rate, args.seconds)
+            )
+            results.append(
+                run_phase(url, f"{SERIALS} units, collecting", many, args.rate, args.seconds)
+            )
             state_now = httpx.get(f"{url}/v1/sessions/{session_id}").json()["state"]
             httpx.post(f"{url}/v1/sessions/{session_id}/cancel", timeout=30)
             devices = httpx.get(f"{url}/v1/devices").json()

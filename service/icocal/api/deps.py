@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Awaitable, Callable
 from typing import Annotated, TypeVar
 
 from fastapi import Depends, Request
@@ -15,25 +15,29 @@ from icocal.settings import Settings
 T = TypeVar("T")
 
 
-def get_app_state(request: Request) -> AppState:
+async def get_app_state(request: Request) -> AppState:
     state = getattr(request.app.state, "icocal", None)
     if not isinstance(state, AppState):
         raise RuntimeError("app was not built by icocal.api.app.create_app")
     return state
 
 
-def get_settings(state: Annotated[AppState, Depends(get_app_state)]) -> Settings:
+async def get_settings(state: Annotated[AppState, Depends(get_app_state)]) -> Settings:
     return state.settings
 
 
-def get_metrics(state: Annotated[AppState, Depends(get_app_state)]) -> Metrics:
+async def get_metrics(state: Annotated[AppState, Depends(get_app_state)]) -> Metrics:
     return state.metrics
 
 
-def resource_dependency(name: str, kind: type[T]) -> Callable[[AppState], T]:
-    """A dependency returning the lifespan resource `name` (503 problem while absent)."""
+def resource_dependency(name: str, kind: type[T]) -> Callable[[AppState], Awaitable[T]]:
+    """A dependency returning the lifespan resource `name` (503 problem while absent).
 
-    def dependency(state: Annotated[AppState, Depends(get_app_state)]) -> T:
+    Async on purpose: FastAPI runs a plain `def` dependency in a worker thread, and a
+    thread hop per dependency per request costs more than everything else these do.
+    """
+
+    async def dependency(state: Annotated[AppState, Depends(get_app_state)]) -> T:
         return state.resource(name, kind)
 
     dependency.__name__ = f"get_{name}"

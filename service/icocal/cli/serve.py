@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 from icocal.cli import CliError
+
+SWITCH_INTERVAL_S = 0.001
 
 
 def register(subparsers: Any) -> None:
@@ -75,6 +78,10 @@ def run(args: argparse.Namespace) -> int:
         timeout_graceful_shutdown=10,
     )
     server = uvicorn.Server(config)
+    # The bus threads and the event loop share one interpreter lock. At the default
+    # 5 ms switch interval a request can wait several intervals behind busy bus
+    # threads; 1 ms bounds that wait at a cost of more, cheaper, switches.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     server.run()
     # uvicorn returns normally after SIGTERM/SIGINT; a failed startup leaves started False.
     return 0 if server.started else 1

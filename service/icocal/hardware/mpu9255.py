@@ -276,6 +276,7 @@ class Mpu9255:
         try:
             self._select()
             self._reset_fifo()
+            self._read(reg.INT_STATUS)  # clear the overflow flag the full FIFO latched
         except HardwareError as exc:
             self._mark_faulty(str(exc))
 
