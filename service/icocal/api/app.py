@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 import logging
 from collections.abc import AsyncIterator, Sequence
 from contextlib import AbstractAsyncContextManager, AsyncExitStack, asynccontextmanager
@@ -57,6 +58,11 @@ def _lifespan(state: AppState, resources: Sequence[Resource]) -> AbstractAsyncCo
                 # Unpublished before it closes (LIFO), so late requests get a 503, not
                 # a half-closed object.
                 stack.callback(state.resources.pop, resource.name, None)
+            # Everything built so far (modules, numpy, the runtime) lives as long as the
+            # daemon; moving it out of the collector's reach keeps full collections from
+            # scanning it, which otherwise pause every request for tens of milliseconds.
+            gc.collect()
+            gc.freeze()
             state.ready = True
             notify(READY)
             try:
