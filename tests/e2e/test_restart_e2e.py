@@ -93,8 +93,18 @@ def test_a_restart_keeps_stored_calibrations_and_marks_the_interrupted_session(
             response = client.get(f"/v1/units/{serial}/calibration")
             assert response.status_code == 200
             assert response.json() == document
-        # The new daemon keeps sessions in memory only: the old one is not among them.
-        assert client.get(f"/v1/sessions/{interrupted_id}").status_code == 404
+        # The new daemon answers for the old sessions from the registry.
+        lost = client.get(f"/v1/sessions/{interrupted_id}").json()
+        assert lost["state"] == "interrupted" and "restart" in lost["reason"]
+        assert all(d["state"] == "failed" and not d["results"] for d in lost["devices"])
+        assert all(len(d["faces_captured"]) >= 2 for d in lost["devices"])
+        kept = client.get(f"/v1/sessions/{completed_id}").json()
+        assert kept["state"] == "completed"
+        assert all(
+            sorted(r["sensor"] for r in d["results"]) == SENSORS and d["state"] == "done"
+            for d in kept["devices"]
+        )
+        assert client.get("/v1/sessions/no-such-session").status_code == 404
         # The devices are free for a new session.
         fresh = client.post("/v1/sessions", json=session_body(devices, "NEW", sensors=SENSORS))
         assert fresh.status_code == 201

@@ -118,8 +118,17 @@ def test_device_busy_in_another_session_is_409(client: httpx.Client) -> None:
         ({"devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}], "colour": "red"}, "colour"),
         ({"devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}], "hold_s": -1}, "hold_s"),
         ({"devices": [{"device_id": "i2c-1/0x68", "serial": "bad serial!"}]}, "serial"),
+        # a serial with a slash could be stored but never fetched under /v1/units/{serial}
+        ({"devices": [{"device_id": "i2c-1/0x68", "serial": "A/B"}]}, "serial"),
     ],
-    ids=["empty-devices", "duplicate-serial", "unknown-field", "negative-hold", "bad-serial"],
+    ids=[
+        "empty-devices",
+        "duplicate-serial",
+        "unknown-field",
+        "negative-hold",
+        "bad-serial",
+        "slash-serial",
+    ],
 )
 def test_invalid_session_bodies_are_422_naming_the_problem(
     client: httpx.Client, body: dict[str, Any], where: str

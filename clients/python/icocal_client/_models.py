@@ -158,6 +158,8 @@ class Session(_Response):
     sensors: list[Sensor]
     hold_s: float
     faces_required: int
+    # Optional, so that this client still reads a daemon that does not report it.
+    mag_coverage_required: float | None = None
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None

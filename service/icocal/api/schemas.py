@@ -9,7 +9,9 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 Sensor = Literal["accel", "gyro", "mag"]
 ALL_SENSORS: tuple[Sensor, ...] = ("accel", "gyro", "mag")
-SERIAL_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._:/-]{0,99}$"
+# No "/": a serial is a path segment of /v1/units/{serial}/..., and one with a slash
+# could be stored but never fetched back.
+SERIAL_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._:-]{0,99}$"
 
 
 class _Body(BaseModel):
@@ -141,6 +143,7 @@ class SessionOut(BaseModel):
     sensors: list[Sensor]
     hold_s: float
     faces_required: int
+    mag_coverage_required: float
     created_at: datetime
     started_at: datetime | None
     finished_at: datetime | None

@@ -81,6 +81,7 @@ def session_out(session: CalibrationSession) -> SessionOut:
         sensors=list(spec.sensors),
         hold_s=spec.hold_s,
         faces_required=spec.faces_required,
+        mag_coverage_required=spec.mag_coverage_required,
         created_at=session.created_at,
         started_at=session.started_at,
         finished_at=session.finished_at,

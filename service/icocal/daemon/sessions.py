@@ -473,13 +473,14 @@ class SessionManager:
                 }
             elif isinstance(event, FaceCaptured):
                 stats = _capture_stats(event.capture)
-                run.faces[event.capture.face] = stats
+                # Stored first: a face the API reports as captured survives a crash.
                 await asyncio.to_thread(
                     self.registry.add_face_capture,
                     StoredCapture(
                         session.session_id, run.registry_id, event.capture.face, stats, _now()
                     ),
                 )
+                run.faces[event.capture.face] = stats
                 session.events.append(
                     "face",
                     {

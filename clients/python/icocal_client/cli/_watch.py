@@ -91,7 +91,7 @@ class SessionView:
             s.faces_required,
             "mag" in s.sensors,
             {d.device_id: DeviceView.of(d) for d in s.devices},
-            mag_coverage_required,
+            mag_coverage_required if mag_coverage_required is not None else s.mag_coverage_required,
         )
 
     @property

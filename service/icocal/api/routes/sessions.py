@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 from collections.abc import AsyncIterator
 from typing import Annotated
@@ -21,7 +22,9 @@ from icocal.api.schemas import (
     SessionSummary,
 )
 from icocal.api.views import session_out
+from icocal.daemon.errors import SessionNotFoundError
 from icocal.daemon.session_model import SessionSpec
+from icocal.daemon.stored_sessions import load_stored_session
 
 router = APIRouter(tags=["sessions"])
 SSE_MEDIA_TYPE = "text/event-stream"
@@ -72,7 +75,12 @@ async def list_sessions(_: OperatorDep, sessions: SessionsDep) -> list[SessionSu
 
 @router.get("/sessions/{session_id}", responses=problem_responses(401, 403, 404, 503))
 async def get_session(session_id: str, _: OperatorDep, sessions: SessionsDep) -> SessionOut:
-    return session_out(sessions.get(session_id))
+    try:
+        return session_out(sessions.get(session_id))
+    except SessionNotFoundError:
+        # Not held in memory (e.g. from before a restart): what the registry kept.
+        stored = await asyncio.to_thread(load_stored_session, sessions.registry, session_id)
+        return session_out(stored)
 
 
 @router.post(

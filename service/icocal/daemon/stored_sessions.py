@@ -1,0 +1,103 @@
+"""Sessions this daemon no longer holds in memory, rebuilt from the registry.
+
+After a restart, `GET /v1/sessions/{id}` still answers for the sessions the
+registry knows: the interrupted one shows as interrupted, finished ones with
+their stored face captures and calibrations.
+"""
+
+from __future__ import annotations
+
+from typing import Any, cast
+
+from icocal.daemon.errors import SessionNotFoundError
+from icocal.daemon.session_model import (
+    CalibrationSession,
+    DeviceRun,
+    DeviceState,
+    Sensor,
+    SensorResult,
+    SessionSpec,
+    SessionState,
+)
+from icocal.store import InvalidRecord, NotFound, Registry
+
+# The registry's coarser states, seen from the API (store.records.SESSION_STATES).
+_API_STATE = {
+    "pending": SessionState.CREATED,
+    "running": SessionState.COLLECTING,
+    "completed": SessionState.COMPLETED,
+    "failed": SessionState.FAILED,
+    "cancelled": SessionState.CANCELLED,
+    "interrupted": SessionState.INTERRUPTED,
+}
+
+
+def load_stored_session(registry: Registry, session_id: str) -> CalibrationSession:
+    """Blocking (registry reads): call it from a worker thread."""
+    try:
+        stored = registry.get_session(session_id)
+    except (NotFound, InvalidRecord):  # malformed ids name no session either
+        raise SessionNotFoundError(session_id) from None
+    settings: dict[str, Any] = stored.settings
+    serials: dict[str, str] = dict(settings.get("serials", {}))
+    spec = SessionSpec(
+        serials=serials,
+        sensors=cast(tuple[Sensor, ...], tuple(settings.get("sensors", ()))),
+        mode=settings.get("mode", "auto"),
+        hold_s=float(settings.get("hold_s", 0.0)),
+        faces_required=int(settings.get("faces_required", 20)),
+        mag_coverage_required=float(settings.get("mag_coverage_required", 0.0)),
+        timeout_s=settings.get("timeout_s"),
+    )
+    slot_of: dict[int, str] = {}
+    runs: dict[str, DeviceRun] = {}
+    for dev, serial in serials.items():
+        runs[dev] = DeviceRun(dev, serial, fingerprint="", registry_id=-1)
+    for capture in registry.face_captures(session_id):
+        device_id = capture.capture.device_id
+        if device_id not in slot_of:
+            slot_of[device_id] = registry.get_device(device_id).slot
+        run = runs.get(slot_of[device_id])
+        if run is not None:
+            run.faces[capture.capture.face] = capture.capture.stats
+    for cal in registry.by_session(session_id):
+        rec = cal.record
+        if rec.device_id is None:
+            continue
+        if rec.device_id not in slot_of:
+            slot_of[rec.device_id] = registry.get_device(rec.device_id).slot
+        run = runs.get(slot_of[rec.device_id])
+        if run is None:
+            continue
+        fitted = "error" not in rec.quality
+        run.results.append(
+            SensorResult(
+                sensor=cast(Sensor, rec.sensor),
+                model=rec.model,
+                K=[list(row) for row in rec.K] if fitted else None,
+                b=list(rec.b) if fitted else None,
+                accepted=rec.accepted,
+                reasons=rec.reasons,
+                quality=rec.quality,
+                error=rec.quality.get("error"),
+                calibration_id=cal.calibration_id,
+            )
+        )
+    state = _API_STATE[stored.state]
+    for run in runs.values():
+        run.next_face = None
+        if run.results:
+            run.state = DeviceState.DONE
+        elif state.terminal:
+            run.state = DeviceState.FAILED
+            run.reason = stored.state_reason or f"session {state.value}"
+    return CalibrationSession(
+        session_id,
+        spec,
+        runs,
+        created_at=stored.created_at,
+        state=state,
+        reason=stored.state_reason,
+        started_at=stored.started_at,
+        finished_at=stored.finished_at,
+    )
