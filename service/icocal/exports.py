@@ -7,6 +7,7 @@ x_cal = M (x_raw - o) with M = K and o = -b.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from collections.abc import Mapping
@@ -14,7 +15,7 @@ from typing import Any, Literal
 
 import yaml
 
-from icocal.store import StoredCalibration
+from icocal.store import Provenance, StoredCalibration
 
 FORMAT_VERSION = 1
 ExportFormat = Literal["json", "yaml", "c"]
@@ -45,17 +46,12 @@ def sensor_entry(stored: StoredCalibration) -> dict[str, Any]:
         "calibrated_at": rec.calibrated_at.isoformat(),
         "session_id": rec.session_id,
         "quality": rec.quality,
-        "provenance": {
-            "software_version": rec.provenance.software_version,
-            "bench_id": rec.provenance.bench_id,
-            "fixture_id": rec.provenance.fixture_id,
-            "device_fingerprint": rec.provenance.device_fingerprint,
-            "input_digest": rec.provenance.input_digest,
-            "temp_min_c": rec.provenance.temp_min_c,
-            "temp_max_c": rec.provenance.temp_max_c,
-            "reference_magnitude": rec.provenance.reference_magnitude,
-        },
+        "provenance": provenance_dict(rec.provenance),
     }
+
+
+def provenance_dict(provenance: Provenance) -> dict[str, Any]:
+    return dataclasses.asdict(provenance)
 
 
 def unit_document(serial: str, calibrations: Mapping[str, StoredCalibration]) -> dict[str, Any]:

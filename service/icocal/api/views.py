@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from icocal.api.schemas import (
     CalibrationOut,
     DeviceCounters,
@@ -15,6 +13,7 @@ from icocal.api.schemas import (
 )
 from icocal.daemon.bench import HardwareBench
 from icocal.daemon.session_model import CalibrationSession, DeviceRun
+from icocal.exports import provenance_dict
 from icocal.hardware import DeviceInfo
 from icocal.store import StoredCalibration
 
@@ -91,16 +90,6 @@ def session_out(session: CalibrationSession) -> SessionOut:
 
 def calibration_out(stored: StoredCalibration) -> CalibrationOut:
     rec = stored.record
-    provenance: dict[str, Any] = {
-        "software_version": rec.provenance.software_version,
-        "bench_id": rec.provenance.bench_id,
-        "fixture_id": rec.provenance.fixture_id,
-        "device_fingerprint": rec.provenance.device_fingerprint,
-        "input_digest": rec.provenance.input_digest,
-        "temp_min_c": rec.provenance.temp_min_c,
-        "temp_max_c": rec.provenance.temp_max_c,
-        "reference_magnitude": rec.provenance.reference_magnitude,
-    }
     return CalibrationOut(
         calibration_id=stored.calibration_id,
         serial=rec.serial,
@@ -113,5 +102,5 @@ def calibration_out(stored: StoredCalibration) -> CalibrationOut:
         calibrated_at=rec.calibrated_at,
         session_id=rec.session_id,
         quality=rec.quality,
-        provenance=provenance,
+        provenance=provenance_dict(rec.provenance),
     )

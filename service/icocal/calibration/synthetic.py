@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from icocal.calibration.models import FloatArray, SensorModel
+from icocal.geometry import rotation_about
 
 # Peng et al. 2022, Section IV-A: reference magnetometer parameters and field.
 PAPER_K = np.diag([1.2306, 0.9927, 1.1609])
@@ -125,9 +126,8 @@ def face_means_set(
     (a knock or a tilt during that face's capture)."""
     axis = random_directions(1, rng)[0]
     angle = float(rng.uniform(0.0, 2.0 * np.pi))
-    # Rodrigues' rotation of the fixture, so faces do not sit on the sensor axes.
-    cross = np.array([[0.0, -axis[2], axis[1]], [axis[2], 0.0, -axis[0]], [-axis[1], axis[0], 0.0]])
-    rotation = np.eye(3) + np.sin(angle) * cross + (1.0 - np.cos(angle)) * cross @ cross
+    # The fixture turned at random, so faces do not sit on the sensor axes.
+    rotation = rotation_about(axis, angle)
     directions = np.asarray(normals, dtype=np.float64) @ rotation.T
     raw = simulate(truth, reference, directions, noise_std, rng)
     inlier = np.ones(raw.shape[0], dtype=bool)

@@ -82,30 +82,39 @@ def _failed(sensor: Sensor, model: str, code: str, message: str, t0: float) -> S
     )
 
 
-def _fit_accel(job: FitJob, thresholds: Thresholds) -> SensorOutcome:
+@dataclass(frozen=True)
+class _VectorFit:
+    """One norm-constrained fit (accelerometer or magnetometer) and how to judge it."""
+
+    sensor: Literal["accel", "mag"]
+    model: ModelKind
+    samples: FloatArray
+    reference: float
+    weights: FloatArray | None
+    coverage: float
+    coverage_required: float
+
+
+def _fit_vector(job: FitJob, spec: _VectorFit, thresholds: Thresholds) -> SensorOutcome:
     t0 = time.perf_counter()
-    if len(job.face_accel) < job.faces_required:
-        message = f"{len(job.face_accel)} faces captured, {job.faces_required} required"
-        return _failed("accel", job.accel_model, "too_few_faces", message, t0)
     try:
         result = fit(
-            job.face_accel,
-            sensor="accel",
-            reference=job.accel_reference,
-            model=job.accel_model,
+            spec.samples,
+            sensor=spec.sensor,
+            reference=spec.reference,
+            model=spec.model,
             method=job.method,
             kappa=job.kappa,
-            sample_weights=job.face_counts / max(float(job.face_counts.max()), 1.0),
+            sample_weights=spec.weights,
         )
     except CalibrationError as exc:
-        return _failed("accel", job.accel_model, exc.code, str(exc), t0)
-    coverage = len(job.face_accel) / 20.0  # share of the icosahedron's faces visited
-    # The session decides how many faces are enough; the verdict holds it to that.
-    limits = dataclasses.replace(thresholds, min_coverage=job.faces_required / 20.0)
-    verdict = judge(result, sensor="accel", thresholds=limits, coverage=coverage)
+        return _failed(spec.sensor, spec.model, exc.code, str(exc), t0)
+    # The session decides how much coverage is enough; the verdict holds it to that.
+    limits = dataclasses.replace(thresholds, min_coverage=spec.coverage_required)
+    verdict = judge(result, sensor=spec.sensor, thresholds=limits, coverage=spec.coverage)
     return SensorOutcome(
-        "accel",
-        job.accel_model,
+        spec.sensor,
+        spec.model,
         np.array(result.model.K),
         np.array(result.model.b),
         verdict.accepted,
@@ -114,37 +123,41 @@ def _fit_accel(job: FitJob, thresholds: Thresholds) -> SensorOutcome:
         None,
         time.perf_counter() - t0,
     )
+
+
+def _fit_accel(job: FitJob, thresholds: Thresholds) -> SensorOutcome:
+    faces = len(job.face_accel)
+    if faces < job.faces_required:
+        message = f"{faces} faces captured, {job.faces_required} required"
+        return _failed("accel", job.accel_model, "too_few_faces", message, time.perf_counter())
+    # Faces with fewer still samples (bumps excluded) count for less.
+    weights = job.face_counts / max(float(job.face_counts.max()), 1.0)
+    spec = _VectorFit(
+        "accel",
+        job.accel_model,
+        job.face_accel,
+        job.accel_reference,
+        weights,
+        coverage=faces / 20.0,
+        coverage_required=job.faces_required / 20.0,
+    )
+    return _fit_vector(job, spec, thresholds)
 
 
 def _fit_mag(job: FitJob, thresholds: Thresholds) -> SensorOutcome:
-    t0 = time.perf_counter()
     if job.mag_reference is None:
         message = "no magnetometer reference magnitude configured"
-        return _failed("mag", job.mag_model, "no_reference", message, t0)
-    try:
-        result = fit(
-            job.mag_samples,
-            sensor="mag",
-            reference=job.mag_reference,
-            model=job.mag_model,
-            method=job.method,
-            kappa=job.kappa,
-        )
-    except CalibrationError as exc:
-        return _failed("mag", job.mag_model, exc.code, str(exc), t0)
-    limits = dataclasses.replace(thresholds, min_coverage=job.mag_coverage_required)
-    verdict = judge(result, sensor="mag", thresholds=limits, coverage=job.mag_coverage)
-    return SensorOutcome(
+        return _failed("mag", job.mag_model, "no_reference", message, time.perf_counter())
+    spec = _VectorFit(
         "mag",
         job.mag_model,
-        np.array(result.model.K),
-        np.array(result.model.b),
-        verdict.accepted,
-        verdict.reasons,
-        result.quality.to_dict(),
+        job.mag_samples,
+        job.mag_reference,
         None,
-        time.perf_counter() - t0,
+        coverage=job.mag_coverage,
+        coverage_required=job.mag_coverage_required,
     )
+    return _fit_vector(job, spec, thresholds)
 
 
 def _gyro_bias(job: FitJob) -> SensorOutcome:
@@ -171,9 +184,16 @@ def _gyro_bias(job: FitJob) -> SensorOutcome:
         "standard_errors": (np.std(job.face_gyro, axis=0) / math.sqrt(n)).tolist(),
     }
     return SensorOutcome(
-        "gyro", "bias", np.eye(3), -bias, not reasons, tuple(reasons), quality, None,
+        "gyro",
+        "bias",
+        np.eye(3),
+        -bias,
+        not reasons,
+        tuple(reasons),
+        quality,
+        None,
         time.perf_counter() - t0,
-    )  # fmt: skip
+    )
 
 
 def run_fit_job(job: FitJob, thresholds: Thresholds | None = None) -> list[SensorOutcome]:
