@@ -37,6 +37,7 @@ the samples has half the variance.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 from scipy.special import ndtri, stdtrit
@@ -141,6 +142,7 @@ def sequential_t_excess(
     return worst, flagged
 
 
+@lru_cache(maxsize=256)  # a pure function of small integers; stdtrit costs ~10 us a call
 def t_bound(n: int, n_params: int, alpha: float = ALPHA) -> float:
     dof = n - n_params - 1
     if dof < 1:
@@ -148,10 +150,15 @@ def t_bound(n: int, n_params: int, alpha: float = ALPHA) -> float:
     return float(stdtrit(dof, 1.0 - alpha / (2.0 * n)))
 
 
-def max_robust_z(eps: FloatArray, weights: FloatArray) -> float:
-    """Largest |r - median(r)| / (1.4826 MAD(r)), r = sqrt(w) eps over used samples."""
-    used = weights > 0.0
-    r = np.sqrt(weights[used]) * eps[used]
+def max_robust_z(eps: FloatArray, weights: FloatArray | None) -> float:
+    """Largest |r - median(r)| / (1.4826 MAD(r)), r = sqrt(w) eps over used samples.
+
+    weights None: every weight is 1 (r = eps, no masking copies)."""
+    if weights is None:
+        r = eps
+    else:
+        used = weights > 0.0
+        r = np.sqrt(weights[used]) * eps[used]
     centre = median(r)
     deviation = np.abs(r - centre)
     sigma = MAD_TO_SIGMA * median(deviation)
@@ -160,6 +167,7 @@ def max_robust_z(eps: FloatArray, weights: FloatArray) -> float:
     return float(deviation.max()) / sigma
 
 
+@lru_cache(maxsize=256)
 def z_bound(n: int, alpha: float = ALPHA) -> float:
     widen = 1.0 + MAD_SCATTER_MARGIN * MAD_SCATTER / math.sqrt(n)
     return float(ndtri(1.0 - alpha / (2.0 * n))) * widen

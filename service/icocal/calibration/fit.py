@@ -38,9 +38,9 @@ from icocal.calibration.outer import LoopSettings, Problem, paper_loop
 from icocal.calibration.quality import (
     OUTLIER_WEIGHT,
     QualityReport,
+    condition_and_standard_errors,
     equilibrated_condition,
-    magnitude_errors,
-    standard_errors,
+    magnitude_errors_from_residuals,
 )
 from icocal.calibration.robust import first_fit_iterations, robust_loop
 from icocal.calibration.weighting import column_medians
@@ -126,8 +126,9 @@ def _check_not_planar(G: FloatArray) -> None:
         )
 
 
-def _check_diversity(normal: NormalEquations, stage: str) -> float:
-    cond = equilibrated_condition(normal.gamma)
+def _check_diversity(normal: NormalEquations, stage: str, cond: float | None = None) -> float:
+    if cond is None:
+        cond = equilibrated_condition(normal.gamma)
     if not cond <= DIVERSITY_CONDITION_LIMIT:
         raise InsufficientPoseDiversityError(
             f"samples do not determine every parameter ({stage}: condition number of J^T W J "
@@ -184,7 +185,8 @@ def fit(
     all_used = bool(used.all())
     chosen = data if all_used else data[used]
     centre = column_medians(chosen)
-    x = (data - centre) / reference
+    x = data - centre
+    x /= reference
 
     def to_physical(theta: FloatArray) -> SensorModel:
         fitted = SensorModel.from_theta(theta, model)
@@ -209,7 +211,7 @@ def fit(
         eps = problem.residuals(first.theta) if record_history else None
         ones = used.astype(np.float64)
         history_raw = [(first.theta, eps, ones)] if eps is not None else []
-        outcome, outer_w = first, ones
+        outcome, outer_w, final_eps = first, ones, eps
         outer_iterations, lm_iterations, settled = 1, first.iterations, method == "lm"
     else:
         loop = robust_loop if method == "robust" else paper_loop
@@ -218,6 +220,7 @@ def fit(
         outcome, outer_w = result.outcome, result.weights
         outer_iterations, lm_iterations = result.outer_iterations, result.lm_iterations
         settled, history_raw = result.settled, result.history
+        final_eps = result.residuals
     history = [
         OuterIteration(to_physical(theta), eps * reference**2, w)
         for theta, eps, w in history_raw
@@ -230,13 +233,17 @@ def fit(
             f"(outer iteration {outer_iterations}); the data may not lie on an ellipsoid"
         )
     final_w = prior * outer_w
-    condition = _check_diversity(outcome.normal, "at the solution")
+    total = float(final_w.sum())
+    condition, se = condition_and_standard_errors(outcome.normal, total)
+    _check_diversity(outcome.normal, "at the solution", condition)
     fitted = to_physical(outcome.theta)
-    se = standard_errors(outcome.normal, float(final_w.sum()))
     se[-3:] *= reference  # biases back to sensor units; scales are unit-free
     inlier = used & (outer_w >= OUTLIER_WEIGHT)
-    residual_rms, rms_pct, max_pct = magnitude_errors(data, fitted, reference, final_w, inlier)
-    total = float(final_w.sum())
+    if final_eps is None:
+        final_eps = problem.residuals(outcome.theta)
+    residual_rms, rms_pct, max_pct = magnitude_errors_from_residuals(
+        final_eps, reference, final_w, inlier
+    )
     quality = QualityReport(
         sensor=sensor,
         model=model,

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -27,12 +26,34 @@ LAMBDA_MIN = 1e-12
 PREDICTED_GAIN_FLOOR = 1e-15
 
 
-@dataclass(frozen=True)
 class LmOutcome:
-    theta: FloatArray
-    normal: NormalEquations  # at theta
-    iterations: int
-    converged: bool
+    """LM's result: theta, the normal equations there, iterations used, convergence.
+
+    normal is evaluated on first use when LM stopped at its iteration limit: the
+    outer loop's capped one-step fits discard it (the next fit has new weights)."""
+
+    __slots__ = ("_evaluate", "_normal", "converged", "iterations", "theta")
+
+    def __init__(
+        self,
+        theta: FloatArray,
+        normal: NormalEquations | None,
+        iterations: int,
+        converged: bool,
+        evaluate: Callable[[FloatArray], NormalEquations] | None = None,
+    ) -> None:
+        self.theta = theta
+        self.iterations = iterations
+        self.converged = converged
+        self._normal = normal
+        self._evaluate = evaluate
+
+    @property
+    def normal(self) -> NormalEquations:  # at theta
+        if self._normal is None:
+            assert self._evaluate is not None
+            self._normal = self._evaluate(self.theta)
+        return self._normal
 
 
 def levenberg_marquardt(
@@ -85,7 +106,11 @@ def levenberg_marquardt(
             math.sqrt(float(theta @ theta)) + xtol
         )
         small_gain = current - trial_cost <= ftol * max(current, 1e-300)
-        normal = evaluate(theta)
         if small_step or small_gain:
-            return LmOutcome(theta, normal, iteration, True)
-    return LmOutcome(theta, normal, max_iterations, False)
+            return LmOutcome(theta, evaluate(theta), iteration, True)
+        if iteration == max_iterations:
+            break
+        normal = evaluate(theta)
+    else:
+        return LmOutcome(theta, normal, max_iterations, False)  # max_iterations == 0
+    return LmOutcome(theta, None, max_iterations, False, evaluate)

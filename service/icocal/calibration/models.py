@@ -56,12 +56,18 @@ def theta_from(K: FloatArray, b: FloatArray, kind: ModelKind) -> FloatArray:
     return np.array([*k_part, *b], dtype=np.float64)
 
 
+_OFF_DIAGONAL = ~np.eye(3, dtype=bool)
+
+
 def positive_root(K: FloatArray) -> FloatArray:
     """The symmetric positive-definite K' with K'^2 = K K^T.
 
     The cost only sees K^T K, so any K with the same square fits equally well;
     the positive root is the physically meaningful one (no axis flips).
     """
+    if not np.any(K[_OFF_DIAGONAL]):  # diagonal K: the root is |K| (no eigh needed)
+        diagonal: FloatArray = np.abs(K)
+        return diagonal
     values, vectors = np.linalg.eigh(K @ K.T)
     root: FloatArray = (vectors * np.sqrt(np.clip(values, 0.0, None))) @ vectors.T
     return root

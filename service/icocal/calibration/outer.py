@@ -62,12 +62,15 @@ class WeightedCost:
             return self.sums.cost(theta, self.problem.model, 1.0)
         return self.evaluate(theta).cost
 
-    def reweighted(self, weights: FloatArray) -> WeightedCost:
-        """The cost for new weights; moment sums are updated from the changed rows only."""
+    def reweighted(self, weights: FloatArray, change: FloatArray | None = None) -> WeightedCost:
+        """The cost for new weights; moment sums are updated from the changed rows only.
+
+        change: weights - self.weights if the caller has it already."""
         p = self.problem
         if self.sums is None:
             return WeightedCost(p, weights, None)
-        change = weights - self.weights
+        if change is None:
+            change = weights - self.weights
         moved = np.flatnonzero(change)
         if moved.size > REBUILD_SHARE * weights.shape[0]:
             return WeightedCost(p, weights, MomentSums(p.x, weights, p.chunk_rows))
@@ -123,6 +126,9 @@ class LoopResult:
     lm_iterations: int
     settled: bool
     history: list[tuple[FloatArray, FloatArray, FloatArray]] = field(default_factory=list)
+    # Normalised residuals at outcome.theta when the loop has them (saves the
+    # quality report a pass over the samples); None if the last fit came after them.
+    residuals: FloatArray | None = None
 
 
 @dataclass(frozen=True)
@@ -174,11 +180,12 @@ def iterate(
         else:
             new_w = np.zeros_like(w)
             new_w[used] = rule(outcome.theta, eps, w)
-        change = float(np.max(np.abs(new_w - w)))
+        delta = new_w - w
+        change = float(np.max(np.abs(delta)))
         if change <= settings.weight_tol:
             result.settled = True
             break
-        cost = cost.reweighted(problem.prior_times(new_w))
+        cost = cost.reweighted(problem.prior_times(new_w), delta if problem.plain else None)
         w = new_w
         moving = change > 10.0 * settings.weight_tol
         limit = INNER_ITERATIONS if capped and moving else problem.max_iterations
@@ -188,10 +195,12 @@ def iterate(
         eps = problem.residuals(outcome.theta)
         if settings.record:
             result.history.append((outcome.theta, eps, w))
+    result.residuals = eps
     if capped and not outcome.converged:
         # The last fit was cut short while weights moved: finish it with these weights.
         outcome = problem.lm(outcome.theta, cost, problem.max_iterations)
         result.lm_iterations += outcome.iterations
+        result.residuals = None
     result.outcome = outcome
     result.weights = w
     return result

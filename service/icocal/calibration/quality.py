@@ -82,6 +82,31 @@ def equilibrated_condition(gamma: FloatArray) -> float:
     return float(values[-1] / values[0])
 
 
+def condition_and_standard_errors(
+    normal: NormalEquations, total_weight: float
+) -> tuple[float, FloatArray]:
+    """equilibrated_condition and standard_errors from one eigendecomposition.
+
+    With Gamma = D S D (S unit-diagonal, S = V diag(l) V^T), Gamma^-1 has the
+    diagonal sum_j V_ij^2 / l_j / d_i^2: no separate inverse."""
+    gamma = normal.gamma
+    p = gamma.shape[0]
+    d = np.sqrt(np.clip(np.diag(gamma), 0.0, None))
+    nan = np.full(p, math.nan)
+    if np.any(d == 0.0):
+        return math.inf, nan
+    values, vectors = np.linalg.eigh(gamma / np.outer(d, d))
+    if values[0] <= 0.0:
+        return math.inf, nan
+    condition = float(values[-1] / values[0])
+    dof = total_weight - p
+    if dof <= 0.0:
+        return condition, nan
+    inverse_diagonal = ((vectors * vectors) @ (1.0 / values)) / (d * d)
+    se: FloatArray = np.sqrt(np.clip(inverse_diagonal * (normal.cost / dof), 0.0, None))
+    return condition, se
+
+
 def standard_errors(normal: NormalEquations, total_weight: float) -> FloatArray:
     """Parameter standard errors in the fit's (normalised) coordinates."""
     p = normal.gamma.shape[0]
@@ -110,4 +135,22 @@ def magnitude_errors(
             max_rel = max(max_rel, float(chosen.max()))
     total = float(weights.sum())
     rms_rel = math.sqrt(sq / total) if total > 0 else math.nan
+    return rms_rel * reference, 100.0 * rms_rel, 100.0 * max_rel
+
+
+def magnitude_errors_from_residuals(
+    eps: FloatArray, reference: float, weights: FloatArray, inlier: BoolArray
+) -> tuple[float, float, float]:
+    """magnitude_errors from the fit's normalised residuals eps = 1 - |K (x + b)|^2.
+
+    |calibrated| / reference = sqrt(1 - eps), so the relative error is
+    sqrt(1 - eps) - 1 = -eps / (1 + sqrt(1 - eps)) (the form without
+    cancellation): no second pass calibrating every raw sample.
+    """
+    root = np.sqrt(np.clip(1.0 - eps, 0.0, None))
+    rel = eps / (1.0 + root)  # sign dropped: only squares and |.| are used
+    total = float(weights.sum())
+    rms_rel = math.sqrt(float(weights @ (rel * rel)) / total) if total > 0 else math.nan
+    chosen = np.abs(rel[inlier])
+    max_rel = float(chosen.max()) if chosen.size else 0.0
     return rms_rel * reference, 100.0 * rms_rel, 100.0 * max_rel

@@ -112,7 +112,8 @@ def _evidence(
     n_params = parameter_count(kind)
     if n > SMALL_SAMPLE_LIMIT:
         distance = geometric_residuals(problem.x, first.theta, kind, problem.chunk_rows)
-        return evidence.max_robust_z(distance, prior) / evidence.z_bound(n), None, None
+        weights = None if problem.plain else prior
+        return evidence.max_robust_z(distance, weights) / evidence.z_bound(n), None, None
     xu = problem.x[used]
     m = monomials(xu)
     if search:
@@ -163,7 +164,7 @@ def robust_loop(
         eps = problem.residuals(first.theta)
         strength, lms, drop = _evidence(problem, first, eps, search=False)
     found = strength > 1.0
-    result = LoopResult(first, ones, 1, lm_iterations, not found)
+    result = LoopResult(first, ones, 1, lm_iterations, not found, residuals=eps)
     if settings.record:
         result.history.append((first.theta, eps, ones))
     if not found or settings.max_outer < 2:
@@ -183,6 +184,7 @@ def robust_loop(
         result.weights = keep.astype(np.float64)
         cost = problem.cost_for(problem.prior_times(result.weights))
         result.outcome = problem.lm(theta0, cost, INNER_ITERATIONS)
+        result.residuals = None
         result.outer_iterations += 1
         result.lm_iterations += result.outcome.iterations
         eps = problem.residuals(result.outcome.theta)
