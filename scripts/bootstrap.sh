@@ -5,9 +5,20 @@ ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 VENV="${ICOCAL_VENV:-$ROOT/.venv}"
 PY="${PYTHON:-python3}"
 
-if [ ! -x "$VENV/bin/python" ]; then
+if ! "$PY" -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; then
+    echo "bootstrap: icocal needs Python 3.11 or newer; '$PY' is $("$PY" --version 2>&1)." >&2
+    echo "bootstrap: set PYTHON=/path/to/python3.11 (or newer) and run again." >&2
+    exit 2
+fi
+if [ ! -x "$VENV/bin/pip" ]; then
+    # A half-made venv (e.g. python3-venv missing on Debian) would fail every later run.
+    rm -rf "$VENV"
     echo "bootstrap: creating virtual environment in $VENV" >&2
-    "$PY" -m venv "$VENV"
+    if ! "$PY" -m venv "$VENV"; then
+        rm -rf "$VENV"
+        echo "bootstrap: '$PY -m venv' failed; on Debian/Ubuntu install python3-venv." >&2
+        exit 2
+    fi
     "$VENV/bin/python" -m pip install --quiet --upgrade pip
 fi
 

@@ -111,6 +111,9 @@ class SessionSettings(_Section):
     # hold samples. MotionCal asks for a sphere "well covered" before it trusts a fit;
     # 0.8 leaves room for a fixture that cannot reach every orientation by hand.
     mag_coverage_required: float = Field(default=0.8, ge=0.0, le=1.0)
+    # Wall-clock limit on collection when a request names none: a bench left alone
+    # must not hold its devices forever. 20 faces at 10 s with handling fit in minutes.
+    timeout_s: float = Field(default=3600.0, gt=0.0, le=86400.0)
 
 
 class CalibrationSettings(_Section):
@@ -171,6 +174,11 @@ class AuthSettings(_Section):
         dupes = sorted({n for n in names if names.count(n) > 1})
         if dupes:
             raise ValueError(f"duplicate token names: {', '.join(dupes)}")
+        hashes = [t.sha256 for t in tokens]
+        shared = sorted({t.name for t in tokens if hashes.count(t.sha256) > 1})
+        if shared:
+            # One token would match several entries with possibly different scopes.
+            raise ValueError(f"tokens {', '.join(shared)} have the same sha256")
         return tokens
 
     @property

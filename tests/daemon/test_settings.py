@@ -185,6 +185,16 @@ def test_duplicate_token_names_are_refused(tmp_path: Path) -> None:
         load_settings(write(tmp_path / "c.toml", entry * 2))
 
 
+def test_two_tokens_with_one_hash_are_refused(tmp_path: Path) -> None:
+    # One presented token would match both entries, each with its own scopes.
+    entries = (
+        f'[[auth.tokens]]\nname = "line"\nsha256 = "{HASH_A}"\nscopes = ["reader"]\n'
+        f'[[auth.tokens]]\nname = "boss"\nsha256 = "{HASH_A}"\nscopes = ["admin"]\n'
+    )
+    with pytest.raises(SettingsError, match="tokens boss, line have the same sha256"):
+        load_settings(write(tmp_path / "c.toml", entries))
+
+
 def test_settings_import_without_fastapi() -> None:
     code = "import sys, icocal.settings; sys.exit('fastapi' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0

@@ -37,3 +37,15 @@ def worker_pids(directory: Path, device_id: str) -> list[int]:
     if not path.exists():
         return []
     return [int(line) for line in path.read_text().split()]
+
+
+@dataclass(frozen=True)
+class RaisingFit:
+    """The real fit, except that one device's job raises as a bug in the math would."""
+
+    device_id: str
+
+    def __call__(self, job: FitJob) -> list[SensorOutcome]:
+        if job.device_id == self.device_id:
+            raise ValueError(f"simulated defect fitting {job.device_id}")
+        return run_fit_job(job)

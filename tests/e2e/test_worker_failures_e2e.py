@@ -20,7 +20,7 @@ from tests.e2e.harness import (
     wait_for,
     wait_until,
 )
-from tests.e2e.hooks import SlowFit, worker_pids
+from tests.e2e.hooks import RaisingFit, SlowFit, worker_pids
 
 FIT_DELAY_S = 3.0  # long enough to find and kill the worker, short enough for the suite
 SENSORS = ["accel", "gyro"]  # the fit pool's behaviour does not depend on the sensor
@@ -133,3 +133,39 @@ def test_the_segmenter_actor_killed_mid_collection_restarts_from_its_snapshot(
         assert device["faces_captured"] == list(range(1, 21)), device["reason"]
         assert device["state"] == "done"
         assert all(r["accepted"] for r in device["results"]), device["results"]
+
+
+def test_a_fit_that_raises_fails_only_its_device_and_the_others_are_stored(
+    daemon: LiveDaemon, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    with daemon.client() as client:
+        devices = device_ids(client)
+        victim, survivor = devices
+        monkeypatch.setattr(sessions_module, "run_fit_job", RaisingFit(victim))
+        response = client.post("/v1/sessions", json=session_body(devices, "RAISE", sensors=SENSORS))
+        session = wait_for(client, response.json()["id"], TERMINAL)
+        victim_history = client.get("/v1/units/RAISE-0/calibrations").json()
+        survivor_doc = client.get("/v1/units/RAISE-1/calibration").json()
+    assert session["state"] == "completed", session["reason"]
+    by_id = {d["device_id"]: d for d in session["devices"]}
+    assert by_id[victim]["state"] == "failed"
+    assert "ValueError" in by_id[victim]["reason"] and "simulated defect" in by_id[victim]["reason"]
+    assert victim_history == []
+    assert by_id[survivor]["state"] == "done"
+    assert sorted(survivor_doc["sensors"]) == SENSORS
+
+
+def test_a_session_cannot_be_cancelled_while_it_stores_its_fits(
+    daemon: LiveDaemon, slow_fits: Path
+) -> None:
+    with daemon.client() as client:
+        devices = device_ids(client)
+        response = client.post("/v1/sessions", json=session_body(devices, "LATE", sensors=SENSORS))
+        session_id = response.json()["id"]
+        wait_until(lambda: worker_pids(slow_fits, devices[0]), 60, "the fit to start")
+        refused = client.post(f"/v1/sessions/{session_id}/cancel")
+        session = wait_for(client, session_id, TERMINAL)
+    assert refused.status_code == 409
+    assert refused.json()["code"] == "session-state" and "fitting" in refused.json()["detail"]
+    assert session["state"] == "completed"
+    assert all(d["state"] == "done" for d in session["devices"])

@@ -192,3 +192,15 @@ def test_feed_many_gives_the_same_captures_as_feeding_one_by_one() -> None:
         assert np.allclose(cap.accel.mean, other.accel.mean, rtol=0, atol=1e-12)
         assert np.allclose(cap.mag.mean, other.mag.mean, rtol=0, atol=1e-12)
     assert np.array_equal(one.mag_samples(), many.mag_samples())
+
+
+def test_a_constant_channel_has_zero_variance_not_a_negative_one() -> None:
+    # Found by search: this value in batches of 8 leaves the running m2 at -6e-29 by
+    # rounding, and a negative variance would make the standard error NaN.
+    stats = RunningStats(1)
+    samples = np.full((54, 1), -56.60163946254444)
+    for i in range(0, 54, 8):
+        stats.add(samples[i : i + 8])
+    result = stats.result()
+    assert result.var[0] >= 0.0
+    assert np.isfinite(result.std_error).all()

@@ -137,12 +137,11 @@ async def open_sessions(state: AppState) -> AsyncIterator[SessionManager]:
 
 
 async def _report_sessions(state: AppState, manager: SessionManager) -> None:
-    reported = 0
     while True:
         state.metrics.set_sessions(manager.counts())
-        for sensor, seconds in manager.fit_seconds[reported:]:
+        while manager.fit_seconds:
+            sensor, seconds = manager.fit_seconds.popleft()
             state.metrics.observe_fit(sensor, seconds)
-        reported = len(manager.fit_seconds)
         await asyncio.sleep(METRICS_INTERVAL_S)
 
 

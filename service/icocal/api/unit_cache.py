@@ -26,12 +26,19 @@ class UnitDocumentCache:
         self._entries: collections.OrderedDict[str, tuple[float, Mapping[str, Any], dict[str, str]]]
         self._entries = collections.OrderedDict()
         self._lock = threading.Lock()
+        # Bumped by every invalidate: a document read before a store (its reader saw an
+        # older generation) must not be cached after that store.
+        self._generation: dict[str, int] = collections.defaultdict(int)
         self.hits = 0
         self.misses = 0
 
     @property
     def enabled(self) -> bool:
         return self.ttl_s > 0
+
+    def generation(self, serial: str) -> int:
+        with self._lock:
+            return self._generation[serial]
 
     def get(self, serial: str, fmt: ExportFormat) -> str | None:
         if not self.enabled:
@@ -48,10 +55,15 @@ class UnitDocumentCache:
             self.hits += 1
             return rendered[fmt]
 
-    def put(self, serial: str, document: Mapping[str, Any], fmt: ExportFormat) -> str:
+    def put(
+        self, serial: str, document: Mapping[str, Any], fmt: ExportFormat, generation: int
+    ) -> str:
+        """Render `document`; keep it if no store of the unit happened since `generation`."""
         body = render(document, fmt)
         if self.enabled:
             with self._lock:
+                if self._generation[serial] != generation:
+                    return body
                 self._entries[serial] = (self._clock() + self.ttl_s, document, {fmt: body})
                 self._entries.move_to_end(serial)
                 while len(self._entries) > MAX_ENTRIES:
@@ -60,4 +72,5 @@ class UnitDocumentCache:
 
     def invalidate(self, serial: str) -> None:
         with self._lock:
+            self._generation[serial] += 1
             self._entries.pop(serial, None)

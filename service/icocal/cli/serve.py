@@ -83,5 +83,8 @@ def run(args: argparse.Namespace) -> int:
     # threads; 1 ms bounds that wait at a cost of more, cheaper, switches.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     server.run()
-    # uvicorn returns normally after SIGTERM/SIGINT; a failed startup leaves started False.
+    # After a graceful stop on SIGTERM/SIGINT, uvicorn re-raises the signal, so the
+    # process ends by it (systemd and Docker count that as a clean stop) and this line
+    # is reached only when the server stopped otherwise: a failed start-up leaves
+    # `started` False.
     return 0 if server.started else 1

@@ -28,6 +28,9 @@ DEFAULT_POLL_INTERVAL_S = 0.010
 # A subscriber that stops reading keeps at most this many blocks (about 20 s at 10 ms);
 # older blocks are dropped and the next one is flagged as a discontinuity.
 MAX_QUEUED_BLOCKS = 2000
+# On a paced clock every bus thread meets the others once per cycle; one that has
+# not arrived after this long is stuck, and waiting on would freeze simulated time.
+BARRIER_TIMEOUT_S = 10.0
 
 
 class BlockQueue:
@@ -105,8 +108,11 @@ class BusOwner(threading.Thread):
                 self._acq.drain_one(driver)
             if self._barrier is not None:
                 try:
-                    self._barrier.wait()
+                    self._barrier.wait(BARRIER_TIMEOUT_S)
                 except threading.BrokenBarrierError:
+                    if not self._acq.stopping.is_set():
+                        log.error("bus %s: paced clock stalled, acquisition stops", self.bus_name)
+                        self._acq.stopping.set()
                     return
                 continue
             next_due += self._interval
@@ -195,13 +201,13 @@ class Acquisition:
             return
         try:
             block = driver.read_block()
-        except Exception:  # a driver bug must not kill the bus thread for its neighbours
+            if self._on_block is not None:
+                self._on_block(driver, block)
+        except Exception:  # a bug here must not kill the bus thread for its neighbours
             log.exception("reading %s failed", driver.device_id)
             return
         counters = self.counters[driver.device_id]
         counters.last_read_wall = time.monotonic()
-        if self._on_block is not None:
-            self._on_block(driver, block)
         if len(block) == 0:
             return
         counters.blocks += 1

@@ -113,10 +113,13 @@ class SessionEvent:
 class EventLog:
     """Every event of one session, in order, for SSE readers that join at any time.
 
-    Bounded: a session emits a few events per second per device, and the log keeps
-    the newest `limit`; a reader that resumes from an id older than that starts at
-    the oldest kept event.
+    Bounded: past `limit` events the oldest pose and coverage updates go first
+    (the next one says the same thing newer); state, face, refused, declared,
+    device and result events are kept, so a reader resuming from any id still
+    sees every capture and outcome.
     """
+
+    TRANSIENT = frozenset({"pose", "coverage"})
 
     def __init__(self, limit: int = 20_000) -> None:
         self._events: list[SessionEvent] = []
@@ -134,9 +137,15 @@ class EventLog:
         self._next_id += 1
         self._events.append(event)
         if len(self._events) > self._limit:
-            del self._events[: len(self._events) - self._limit]
+            self._trim()
         self._wake()
         return event
+
+    def _trim(self) -> None:
+        # Drop the oldest half of the transient events at once, so trimming is rare.
+        transient = [i for i, e in enumerate(self._events) if e.type in self.TRANSIENT]
+        drop = set(transient[: max(1, len(transient) // 2)])
+        self._events = [e for i, e in enumerate(self._events) if i not in drop]
 
     def close(self) -> None:
         self._closed = True

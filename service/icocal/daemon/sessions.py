@@ -10,6 +10,7 @@ fit job per device in the worker pool. The event loop never waits on I2C or math
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import logging
 import math
@@ -68,6 +69,12 @@ POSE_EVENT_INTERVAL_S = 0.25  # at most 4 pose events per second per device (SSE
 SIM_GRACE_S = 3.0
 # The simulated operator ends its script with a hand-held rotation for the magnetometer.
 SIM_DANCE_S = 20.0
+# Finished sessions held in memory (with their event logs) for GET and SSE; older
+# ones are answered from the registry (icocal.daemon.stored_sessions).
+FINISHED_SESSIONS_KEPT = 50
+# A segmenter call that takes longer than this has hung: the actor is killed and
+# restarted from its snapshot (one poll's blocks take milliseconds).
+SEGMENTER_CALL_TIMEOUT_S = 60.0
 
 
 @dataclass(frozen=True)
@@ -130,7 +137,8 @@ class SessionManager:
         self.references = references
         # Told the unit serial after each stored calibration (e.g. to drop a cached export).
         self.on_stored = on_stored
-        self.fit_seconds: list[tuple[str, float]] = []
+        # (sensor, seconds) of finished fits, drained by the metrics reporter.
+        self.fit_seconds: collections.deque[tuple[str, float]] = collections.deque(maxlen=10_000)
 
     # ------------------------------------------------------------------ lifecycle
     async def start(self) -> None:
@@ -149,6 +157,13 @@ class SessionManager:
             with contextlib.suppress(asyncio.CancelledError, Exception):
                 await session.task  # type: ignore[misc]
             await self._finish(session, SessionState.INTERRUPTED, session.reason)
+
+    def _forget_old_sessions(self) -> None:
+        """Keep only the newest finished sessions in memory; GET rebuilds older ones."""
+        finished = [s for s in self.sessions.values() if s.state.terminal]
+        finished.sort(key=lambda s: s.finished_at or s.created_at)
+        for session in finished[: max(0, len(finished) - FINISHED_SESSIONS_KEPT)]:
+            del self.sessions[session.session_id]
 
     def busy_devices(self) -> dict[str, str]:
         """Device id -> the session it is busy in."""
@@ -215,6 +230,12 @@ class SessionManager:
             raise SessionStateError(
                 f"session {session_id} is already {session.state.value}; nothing to cancel"
             )
+        if session.state is SessionState.FITTING:
+            # The data is collected and results are being stored; a cancel now would
+            # leave some units stored and others not. Fits take seconds.
+            raise SessionStateError(
+                f"session {session_id} is fitting; it cannot be cancelled, wait for its results"
+            )
         session.cancel_requested = True
         if session.task is not None:
             session.task.cancel()
@@ -251,7 +272,12 @@ class SessionManager:
                     "reason": f"device {dev} is {session.devices[dev].state.value}",
                 }
                 continue
-            result = await actor.call("declare", dev, face)
+            try:
+                result = await actor.call("declare", dev, face)
+            except WorkerError as exc:  # collection ended (or the actor died) meanwhile
+                raise SessionStateError(
+                    f"session {session_id} is no longer collecting: {exc}"
+                ) from None
             out[dev] = {
                 "status": result.status.value,
                 "code": result.code.value if result.code is not None else None,
@@ -317,14 +343,16 @@ class SessionManager:
         try:
             await self._set_state(session, state, reason)
         except Exception:  # the registry may be closing; the in-memory state still ends
+            log.exception("could not record the end of session %s", session.session_id)
+        finally:
+            # Also when cancelled mid-way: the devices are freed and SSE readers released.
             session.state = state
             session.reason = reason
-            log.exception("could not record the end of session %s", session.session_id)
-        async with self._lock:
             for dev in session.devices:
                 if self._busy.get(dev) == session.session_id:
                     del self._busy[dev]
-        session.events.close()
+            session.events.close()
+            self._forget_old_sessions()
 
     async def _run(self, session: CalibrationSession) -> None:
         try:
@@ -356,6 +384,7 @@ class SessionManager:
             tracker,
             name=f"segmenter-{session.session_id[:8]}",
             snapshot_every=self.settings.workers.snapshot_every,
+            call_timeout_s=SEGMENTER_CALL_TIMEOUT_S,
         )
         async with actor:
             self._actors[session.session_id] = actor
@@ -555,16 +584,23 @@ class SessionManager:
         )
         for (dev, job), outcome in zip(jobs.items(), outcomes, strict=True):
             run = session.devices[dev]
-            if isinstance(outcome, WorkerError):
+            if isinstance(outcome, asyncio.CancelledError):
+                raise outcome
+            try:
+                if isinstance(outcome, BaseException):
+                    raise outcome
+                # Shielded: a cancel arriving now must not leave half a device stored.
+                await asyncio.shield(self._store_results(session, run, job, inputs[dev], outcome))
+            except asyncio.CancelledError:
+                raise
+            except Exception as exc:  # one device's failure never fails its neighbours
+                if not isinstance(exc, WorkerError):
+                    log.exception("fit or store of %s in %s failed", dev, session.session_id)
                 run.state = DeviceState.FAILED
-                run.reason = f"fit_failed: {outcome}"
+                run.reason = f"fit_failed: {type(exc).__name__}: {exc}"
                 session.events.append(
                     "device", {"device_id": dev, "state": "failed", "reason": run.reason}
                 )
-                continue
-            if isinstance(outcome, BaseException):
-                raise outcome
-            await self._store_results(session, run, job, inputs[dev], outcome)
 
     async def _store_results(
         self,

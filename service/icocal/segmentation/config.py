@@ -20,8 +20,10 @@ ACCEL_NOISE_DENSITY_UG = 300.0
 # MPU-9255 product specification rev 1.0, gyroscope table: rate noise spectral
 # density 0.01 dps/sqrt(Hz).
 GYRO_NOISE_DENSITY_DPS = 0.01
-# MPU-9255 register map, CONFIG / ACCEL_CONFIG2: DLPF_CFG = 1 gives 184 Hz,
-# the filter the driver selects at 500 Hz output rate.
+# MPU-9255 register map, CONFIG / ACCEL_CONFIG2: DLPF_CFG = 1 gives 184 Hz, the
+# widest filter below the 250 Hz Nyquist limit at 500 Hz. The default errs on the
+# noisy (permissive) side; the daemon passes the bandwidth its driver actually set
+# (DLPF_CFG = 2, 92 Hz, by default).
 DEFAULT_DLPF_BANDWIDTH_HZ = 184.0
 # MPU-9255 product specification rev 1.0, gyroscope table: initial zero-rate
 # output tolerance +-5 dps per axis; before any face has measured the bias the

@@ -62,5 +62,9 @@ class RunningStats:
     def result(self, columns: slice = slice(None)) -> ChannelStats:
         mean = self.mean[columns].copy()
         # ddof = 1; undefined for a single sample.
-        var = self.m2[columns] / (self.n - 1) if self.n >= 2 else np.full_like(mean, np.nan)
+        # The update subtracts two nearly equal sums; for a channel that barely moves
+        # (a quantised magnetometer axis, the temperature) rounding can leave m2 a hair
+        # below zero, and a variance is never negative.
+        m2 = np.maximum(self.m2[columns], 0.0)
+        var = m2 / (self.n - 1) if self.n >= 2 else np.full_like(mean, np.nan)
         return ChannelStats(mean, var, self.n)

@@ -52,7 +52,7 @@ async def create_session(
             if body.mag_coverage_required is not None
             else defaults.mag_coverage_required
         ),
-        timeout_s=body.timeout_s,
+        timeout_s=body.timeout_s if body.timeout_s is not None else defaults.timeout_s,
     )
     session = await sessions.create(spec)
     response.headers["Location"] = f"/v1/sessions/{session.session_id}"

@@ -41,10 +41,11 @@ async def get_unit_calibration(
 ) -> Response:
     body = cache.get(serial, format)
     if body is None:
+        generation = cache.generation(serial)
         latest = await asyncio.to_thread(registry.latest_accepted_all, serial)
         if not latest:
             raise UnitNotFoundProblemError(f"unit {serial!r} has no accepted calibration")
-        body = cache.put(serial, unit_document(serial, latest), format)
+        body = cache.put(serial, unit_document(serial, latest), format, generation)
     filename = f"{serial}-calibration.{'h' if format == 'c' else format}"
     return Response(
         body,
