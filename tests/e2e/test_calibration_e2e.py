@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections import Counter, defaultdict
+from collections import defaultdict
 from collections.abc import Iterator
 from typing import Any
 
@@ -179,17 +179,21 @@ def test_resume_with_last_event_id_gives_exactly_the_later_events(
     assert by_query.text.count("\nevent: ") == len(expected)
 
 
-def test_pose_events_stay_within_a_few_per_second_per_device(run: dict[str, Any]) -> None:
-    events: list[Sse] = run["events"]
+def test_pose_events_stay_within_a_few_per_second_per_device(
+    daemon: LiveDaemon, run: dict[str, Any]
+) -> None:
+    # Timed where they are made (the session's event log), not where the test's client
+    # happens to read them: the client shares this process with the daemon.
+    logged = daemon.sessions.get(run["id"]).events.since(0)
+    assert [e.id for e in logged if e.type == "pose"] == [
+        e.id for e in run["events"] if e.type == "pose"
+    ]
     poses: dict[str, list[float]] = defaultdict(list)
-    for event in events:
+    for event in logged:
         if event.type == "pose":
-            poses[event.data["device_id"]].append(event.received)
+            poses[event.data["device_id"]].append(event.at)
     assert len(poses) == DEVICES
     for device, times in poses.items():
-        span = times[-1] - times[0]
-        # The daemon sends at most 4 per second (one per 0.25 s of wall time); allow for
-        # the network bunching a few when measured at the client.
-        assert len(times) / span <= 4.5, f"{device}: {len(times)} pose events in {span:.1f} s"
-        busiest = max(Counter(int(t - times[0]) for t in times).values())
-        assert busiest <= 6, f"{device}: {busiest} pose events within one second"
+        gaps = np.diff(times)
+        # At most one pose event per device per 0.25 s of wall time (4 per second).
+        assert gaps.min() >= 0.25 - 1e-3, f"{device}: pose events {gaps.min():.3f} s apart"
