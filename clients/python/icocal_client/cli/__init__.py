@@ -8,6 +8,7 @@ unreachable, 6 auth, 7 conflict (busy, wrong state, not finished), 130 Ctrl-C.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 
@@ -17,6 +18,8 @@ from icocal_client._exceptions import ApiError, IcocalError
 from icocal_client._version import __version__
 from icocal_client.cli import _commands, _demo
 from icocal_client.cli._exit import CtlError, ExitCode, exit_code_for
+
+PIPED_WIDTH = 160  # columns for tables written to a file or a pipe
 
 __all__ = ["ExitCode", "build_parser", "main"]
 
@@ -69,7 +72,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     if run is None:
         parser.print_help()
         return ExitCode.USAGE
-    out = Console(highlight=False)
+    # Piped into a file or a CI log, rich would assume 80 columns and cut the tables;
+    # there is no terminal to fit, so give them room (COLUMNS still wins when set).
+    piped = not sys.stdout.isatty() and "COLUMNS" not in os.environ
+    out = Console(highlight=False, width=PIPED_WIDTH if piped else None)
     err = Console(stderr=True, highlight=False)
     prefix = f"icocal-ctl {args.command}"
     try:
