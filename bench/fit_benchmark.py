@@ -85,7 +85,7 @@ def make_set(n: int, kind: str, outliers: bool, rng: np.random.Generator) -> syn
 
 
 def run_method(method: str, data: syn.SyntheticSet, kind: str) -> tuple[SensorModel, float, bool]:
-    """(model, CPU seconds, whether a robust fit kept plain LM's answer)."""
+    """(model, CPU seconds, whether a robust fit found no outliers: one outer iteration)."""
     ref = data.reference
     call: Callable[[], tuple[SensorModel, bool]]
     if method.startswith("scipy-"):
@@ -211,7 +211,7 @@ def main(argv: list[str] | None = None) -> int:
     print(
         "| N | outliers | model | err / oracle | err / lm | err / paper | cauchy time / robust "
         "| soft_l1 time / robust | best scipy: err / robust err | robust us per sample "
-        "| robust kept LM's fit |"
+        "| robust found no outliers |"
     )
     print("|---:|---|---|---:|---:|---:|---:|---:|---|---:|---:|")
     print("\n".join(summary))

@@ -4,13 +4,18 @@ The fit runs on normalised data x = (raw - c) / reference (c: per-axis median),
 where the reference magnitude is 1 and every moment is O(1); the minimiser is
 the same as in physical units because the cost only changes by a constant
 factor. Back in physical units: K is unchanged and b = reference * b_n - c.
+
+Two engines run the same steps: the compiled one (icocal.calibration.compiled,
+the default) and the numpy modules imported here, its readable reference, which
+also serve the direct accumulation and recorded histories. Both raise the
+errors defined here and fill the same report.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -23,8 +28,10 @@ from icocal.calibration.errors import (
     TooFewPointsError,
 )
 from icocal.calibration.initial import algebraic_start, sphere_start
+from icocal.calibration.limits import DIVERSITY_CONDITION_LIMIT, PLANAR_COVARIANCE_RATIO
 from icocal.calibration.lm import levenberg_marquardt
 from icocal.calibration.models import (
+    K_ENTRIES,
     MODEL_KINDS,
     PARAMETER_NAMES,
     FloatArray,
@@ -46,20 +53,11 @@ from icocal.calibration.robust import first_fit_iterations, robust_loop
 from icocal.calibration.weighting import column_medians
 
 Method = Literal["robust", "paper", "lm"]
+Engine = Literal["compiled", "numpy"]
 Sensor = Literal["accel", "mag"]
 METHODS: tuple[Method, ...] = ("robust", "paper", "lm")
+ENGINES: tuple[Engine, ...] = ("compiled", "numpy")
 SENSORS: tuple[Sensor, ...] = ("accel", "mag")
-
-# Above this equilibrated condition number of J^T W J some parameter combination is
-# not determined by the data. Measured with icocal.calibration.synthetic: a full
-# sphere gives 2.6, 20 face means 2.5, the worst 12-of-20 face subset (full
-# model) 450, a dense hemisphere 300-380, a 75-degree cap 1.6e3 at the start and
-# 5e7 after LM has wandered off; the limit separates those.
-DIVERSITY_CONDITION_LIMIT = 1e3
-# Smallest / largest eigenvalue of the sample covariance below which the samples
-# lie in one plane (a plane with 2 uT noise on 32 uT gives 4e-4, a 45-degree cap
-# 0.03, a full sphere through scales 0.5..2 at least 0.03).
-PLANAR_COVARIANCE_RATIO = 1e-2
 
 
 @dataclass(frozen=True)
@@ -81,7 +79,8 @@ class FitResult:
 
 def _validated_input(
     raw: ArrayLike, sample_weights: ArrayLike | None, n_params: int
-) -> tuple[FloatArray, FloatArray]:
+) -> tuple[FloatArray, FloatArray, int]:
+    """(samples, prior weights, how many samples have a positive weight), or a typed error."""
     try:
         data = np.asarray(raw, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -96,6 +95,7 @@ def _validated_input(
         )
     if sample_weights is None:
         prior = np.ones(data.shape[0])
+        used = data.shape[0]  # (no count over the weights needed)
     else:
         prior = np.asarray(sample_weights, dtype=np.float64).reshape(-1)
         if prior.shape[0] != data.shape[0]:
@@ -106,12 +106,35 @@ def _validated_input(
             raise NonFiniteInputError("sample_weights contain NaN or infinity")
         if (prior < 0).any():
             raise InvalidArgumentError("sample_weights must be non-negative")
-    used = int(np.count_nonzero(prior > 0))
+        used = int(np.count_nonzero(prior > 0))
     if used < n_params:
         raise TooFewPointsError(
             f"{used} usable sample(s) for {n_params} parameters; need at least {n_params}"
         )
-    return data, prior
+    return data, prior, used
+
+
+def _planar_error(ratio: float) -> InsufficientPoseDiversityError:
+    return InsufficientPoseDiversityError(
+        "samples lie close to one plane (covariance eigenvalue ratio "
+        f"{ratio:.2g} < {PLANAR_COVARIANCE_RATIO:g}); "
+        "add poses that tilt the sensor out of that plane"
+    )
+
+
+def _diversity_error(stage: str, cond: float) -> InsufficientPoseDiversityError:
+    return InsufficientPoseDiversityError(
+        f"samples do not determine every parameter ({stage}: condition number of J^T W J "
+        f"{cond:.3g} > {DIVERSITY_CONDITION_LIMIT:.0e}); they cover too few orientations, "
+        "e.g. one plane or one small cap; add poses that point the sensor in other directions"
+    )
+
+
+def _no_convergence_error(max_iterations: int, outer_iterations: int) -> NoConvergenceError:
+    return NoConvergenceError(
+        f"Levenberg-Marquardt did not converge within {max_iterations} iterations "
+        f"(outer iteration {outer_iterations}); the data may not lie on an ellipsoid"
+    )
 
 
 def _check_not_planar(G: FloatArray) -> None:
@@ -119,23 +142,173 @@ def _check_not_planar(G: FloatArray) -> None:
     mean = G[0, 1:4] / G[0, 0]
     values = np.linalg.eigvalsh(G[1:4, 1:4] / G[0, 0] - np.outer(mean, mean))
     if not values[0] > PLANAR_COVARIANCE_RATIO * values[-1]:
-        raise InsufficientPoseDiversityError(
-            "samples lie close to one plane (covariance eigenvalue ratio "
-            f"{max(values[0], 0.0) / values[-1]:.2g} < {PLANAR_COVARIANCE_RATIO:g}); "
-            "add poses that tilt the sensor out of that plane"
-        )
+        raise _planar_error(max(values[0], 0.0) / values[-1])
 
 
 def _check_diversity(normal: NormalEquations, stage: str, cond: float | None = None) -> float:
     if cond is None:
         cond = equilibrated_condition(normal.gamma)
     if not cond <= DIVERSITY_CONDITION_LIMIT:
-        raise InsufficientPoseDiversityError(
-            f"samples do not determine every parameter ({stage}: condition number of J^T W J "
-            f"{cond:.3g} > {DIVERSITY_CONDITION_LIMIT:.0e}); they cover too few orientations, "
-            "e.g. one plane or one small cap; add poses that point the sensor in other directions"
-        )
+        raise _diversity_error(stage, cond)
     return cond
+
+
+class _Request(NamedTuple):  # (a named tuple: cheaper to build than a dataclass)
+    """One fit's validated samples and settings, as both engines take them."""
+
+    data: FloatArray  # raw samples (N, 3), physical units
+    prior: FloatArray
+    n_used: int  # samples with prior weight > 0
+    reference: float
+    model: ModelKind
+    method: Method
+    settings: LoopSettings
+    max_iterations: int
+    accumulation: Literal["moments", "direct"]
+    chunk_rows: int
+
+    def first_limit(self) -> int:
+        """LM steps of the first fit: capped for robust (robust.first_fit_iterations)."""
+        if self.method != "robust":
+            return self.max_iterations
+        return min(first_fit_iterations(self.n_used), self.max_iterations)
+
+
+class _Core(NamedTuple):
+    """What an engine hands back: the fit in sensor units and the report's figures."""
+
+    model: SensorModel
+    weights: FloatArray  # outer weights per sample
+    outer_iterations: int
+    lm_iterations: int
+    settled: bool
+    condition: float
+    standard_errors: FloatArray  # normalised units
+    magnitude_rms: float  # weighted RMS of |cal| / ref - 1
+    magnitude_max: float  # largest among inliers
+    outliers: int  # used samples with outer weight below OUTLIER_WEIGHT
+    total_weight: float  # sum of prior x outer weights
+    weight_squares: float  # sum of their squares
+    history: tuple[OuterIteration, ...] = ()
+
+
+def _compiled_core(req: _Request) -> _Core:
+    from icocal.calibration import compiled  # noqa: PLC0415  # numba loads on the first fit
+
+    s = req.settings
+    out = compiled.run(
+        np.ascontiguousarray(req.data),
+        req.prior,
+        req.n_used,
+        req.reference,
+        req.model,
+        req.method,
+        s.kappa,
+        s.max_outer,
+        s.weight_tol,
+        req.max_iterations,
+        req.first_limit(),
+    )
+    status = compiled.engine
+    if out.status == status.PLANAR:
+        raise _planar_error(out.detail)
+    if out.status == status.DIVERSITY_AT_START:
+        raise _diversity_error("at the starting point", out.detail)
+    if out.status == status.DIVERSITY_AFTER_LIMIT:
+        raise _diversity_error("after the iteration limit", out.detail)
+    if out.status == status.NO_CONVERGENCE:
+        raise _no_convergence_error(req.max_iterations, out.outer_iterations)
+    if out.status == status.DIVERSITY_AT_SOLUTION:
+        raise _diversity_error("at the solution", out.detail)
+    return _Core(
+        SensorModel(out.K, out.b, req.model),
+        out.weights,
+        out.outer_iterations,
+        out.lm_iterations,
+        out.settled,
+        out.condition,
+        out.standard_errors,
+        out.magnitude_rms,
+        out.magnitude_max,
+        out.outliers,
+        out.total_weight,
+        out.weight_squares,
+    )
+
+
+def _numpy_core(req: _Request) -> _Core:
+    data, prior, model, settings = req.data, req.prior, req.model, req.settings
+    reference, max_iterations = req.reference, req.max_iterations
+    used = prior > 0
+    all_used = bool(used.all())
+    centre = column_medians(data if all_used else data[used])
+    x = data - centre
+    x /= reference
+
+    def to_physical(theta: FloatArray) -> SensorModel:
+        fitted = SensorModel.from_theta(theta, model)
+        return SensorModel(positive_root(fitted.K), reference * fitted.b - centre, model)
+
+    problem = Problem(x, prior, used, model, req.accumulation, req.chunk_rows, max_iterations)
+    start_sums = MomentSums(x, prior, req.chunk_rows)
+    _check_not_planar(start_sums.G)
+    start = algebraic_start(start_sums.G, model)
+    if start is None:
+        start = sphere_start(x if all_used else x[used], prior[used], model)
+    first_cost = problem.cost_for(prior, start_sums)
+    normal0 = first_cost.evaluate(start)
+    _check_diversity(normal0, "at the starting point")
+    first = levenberg_marquardt(
+        start,
+        first_cost.evaluate,
+        first_cost.cost,
+        max_iterations=req.first_limit(),
+        initial=normal0,
+    )
+    if req.method == "lm":
+        eps = problem.residuals(first.theta) if settings.record else None
+        ones = used.astype(np.float64)
+        history_raw = [(first.theta, eps, ones)] if eps is not None else []
+        outcome, outer_w, final_eps = first, ones, eps
+        outer_iterations, lm_iterations, settled = 1, first.iterations, True
+    else:
+        loop = robust_loop if req.method == "robust" else paper_loop
+        result = loop(problem, first, first_cost, settings)
+        outcome, outer_w = result.outcome, result.weights
+        outer_iterations, lm_iterations = result.outer_iterations, result.lm_iterations
+        settled, history_raw = result.settled, result.history
+        final_eps = result.residuals
+    if not outcome.converged:
+        _check_diversity(outcome.normal, "after the iteration limit")
+        raise _no_convergence_error(max_iterations, outer_iterations)
+    final_w = prior * outer_w
+    total = float(final_w.sum())
+    condition, se = condition_and_standard_errors(outcome.normal, total)
+    _check_diversity(outcome.normal, "at the solution", condition)
+    if final_eps is None:
+        final_eps = problem.residuals(outcome.theta)
+    inlier = used & (outer_w >= OUTLIER_WEIGHT)
+    rms_rel, _, max_pct = magnitude_errors_from_residuals(final_eps, 1.0, final_w, inlier)
+    history = tuple(
+        OuterIteration(to_physical(theta), eps * reference**2, w)
+        for theta, eps, w in history_raw
+        if eps is not None
+    )
+    return _Core(
+        to_physical(outcome.theta),
+        outer_w,
+        outer_iterations,
+        lm_iterations,
+        settled,
+        condition,
+        se,
+        rms_rel,
+        max_pct / 100.0,
+        int(np.count_nonzero(used & (outer_w < OUTLIER_WEIGHT))),
+        total,
+        float(final_w @ final_w),
+        history,
+    )
 
 
 def fit(
@@ -153,6 +326,7 @@ def fit(
     accumulation: Literal["moments", "direct"] = "moments",
     record_history: bool = False,
     chunk_rows: int = CHUNK_ROWS,
+    engine: Engine = "compiled",
 ) -> FitResult:
     """Fit calibrated = K (raw + b) so that |calibrated| = reference for every sample.
 
@@ -165,6 +339,9 @@ def fit(
     sample_weights: optional prior weights (e.g. samples per face mean), multiplied
     into the outer weights. ``accumulation="direct"`` uses the paper's per-row
     Gamma/Phi recursion instead of the (equivalent, faster) moment sums.
+    engine: ``compiled`` (icocal.calibration.compiled, the default) or ``numpy``
+    (the reference implementation); the direct accumulation and
+    ``record_history`` always run on ``numpy``. Both give the same fit.
     """
     if sensor not in SENSORS:
         raise InvalidArgumentError(f"sensor must be one of {SENSORS}, got {sensor!r}")
@@ -172,6 +349,8 @@ def fit(
         raise InvalidArgumentError(f"model must be one of {MODEL_KINDS}, got {model!r}")
     if method not in METHODS:
         raise InvalidArgumentError(f"method must be one of {METHODS}, got {method!r}")
+    if engine not in ENGINES:
+        raise InvalidArgumentError(f"engine must be one of {ENGINES}, got {engine!r}")
     if not (math.isfinite(reference) and reference > 0):
         raise InvalidArgumentError(f"reference must be a positive finite number, got {reference}")
     if not (math.isfinite(kappa) and kappa > 0):
@@ -179,71 +358,25 @@ def fit(
     if max_outer < 1 or max_iterations < 1:
         raise InvalidArgumentError("max_outer and max_iterations must be at least 1")
     n_params = parameter_count(model)
-    data, prior = _validated_input(raw, sample_weights, n_params)
-
-    used = prior > 0
-    all_used = bool(used.all())
-    chosen = data if all_used else data[used]
-    centre = column_medians(chosen)
-    x = data - centre
-    x /= reference
-
-    def to_physical(theta: FloatArray) -> SensorModel:
-        fitted = SensorModel.from_theta(theta, model)
-        return SensorModel(positive_root(fitted.K), reference * fitted.b - centre, model)
-
-    problem = Problem(x, prior, used, model, accumulation, chunk_rows, max_iterations)
-    start_sums = MomentSums(x, prior, chunk_rows)
-    _check_not_planar(start_sums.G)
-    start = algebraic_start(start_sums.G, model)
-    if start is None:
-        start = sphere_start(x if all_used else x[used], prior[used], model)
-    first_cost = problem.cost_for(prior, start_sums)
-    normal0 = first_cost.evaluate(start)
-    _check_diversity(normal0, "at the starting point")
-    first_limit = max_iterations
-    if method == "robust":
-        first_limit = min(first_fit_iterations(int(used.sum())), max_iterations)
-    first = levenberg_marquardt(
-        start, first_cost.evaluate, first_cost.cost, max_iterations=first_limit, initial=normal0
+    data, prior, n_used = _validated_input(raw, sample_weights, n_params)
+    settings = LoopSettings(kappa, max_outer, weight_tol, record_history)
+    req = _Request(
+        data,
+        prior,
+        n_used,
+        float(reference),
+        model,
+        method,
+        settings,
+        max_iterations,
+        accumulation,
+        chunk_rows,
     )
-    if method == "lm":
-        eps = problem.residuals(first.theta) if record_history else None
-        ones = used.astype(np.float64)
-        history_raw = [(first.theta, eps, ones)] if eps is not None else []
-        outcome, outer_w, final_eps = first, ones, eps
-        outer_iterations, lm_iterations, settled = 1, first.iterations, method == "lm"
-    else:
-        loop = robust_loop if method == "robust" else paper_loop
-        settings = LoopSettings(kappa, max_outer, weight_tol, record_history)
-        result = loop(problem, first, first_cost, settings)
-        outcome, outer_w = result.outcome, result.weights
-        outer_iterations, lm_iterations = result.outer_iterations, result.lm_iterations
-        settled, history_raw = result.settled, result.history
-        final_eps = result.residuals
-    history = [
-        OuterIteration(to_physical(theta), eps * reference**2, w)
-        for theta, eps, w in history_raw
-        if eps is not None
-    ]
-    if not outcome.converged:
-        _check_diversity(outcome.normal, "after the iteration limit")
-        raise NoConvergenceError(
-            f"Levenberg-Marquardt did not converge within {max_iterations} iterations "
-            f"(outer iteration {outer_iterations}); the data may not lie on an ellipsoid"
-        )
-    final_w = prior * outer_w
-    total = float(final_w.sum())
-    condition, se = condition_and_standard_errors(outcome.normal, total)
-    _check_diversity(outcome.normal, "at the solution", condition)
-    fitted = to_physical(outcome.theta)
-    se[-3:] *= reference  # biases back to sensor units; scales are unit-free
-    inlier = used & (outer_w >= OUTLIER_WEIGHT)
-    if final_eps is None:
-        final_eps = problem.residuals(outcome.theta)
-    residual_rms, rms_pct, max_pct = magnitude_errors_from_residuals(
-        final_eps, reference, final_w, inlier
-    )
+    compiled = engine == "compiled" and accumulation == "moments" and not record_history
+    core = _compiled_core(req) if compiled else _numpy_core(req)
+    se = [float(v) for v in core.standard_errors]
+    for i in range(len(K_ENTRIES[model]), len(se)):
+        se[i] *= reference  # biases back to sensor units; scales are unit-free
     quality = QualityReport(
         sensor=sensor,
         model=model,
@@ -251,18 +384,17 @@ def fit(
         reference=float(reference),
         kappa=float(kappa),
         n_samples=int(data.shape[0]),
-        residual_rms=residual_rms,
-        magnitude_error_rms_pct=rms_pct,
-        magnitude_error_max_pct=max_pct,
-        outlier_fraction=float(np.count_nonzero(used & (outer_w < OUTLIER_WEIGHT)))
-        / max(int(used.sum()), 1),
-        effective_sample_count=total * total / float(final_w @ final_w),
-        condition_number=condition,
+        residual_rms=core.magnitude_rms * reference,
+        magnitude_error_rms_pct=100.0 * core.magnitude_rms,
+        magnitude_error_max_pct=100.0 * core.magnitude_max,
+        outlier_fraction=core.outliers / max(n_used, 1),
+        effective_sample_count=core.total_weight**2 / core.weight_squares,
+        condition_number=core.condition,
         parameter_names=PARAMETER_NAMES[model],
-        standard_errors=tuple(float(v) for v in se),
-        outer_iterations=outer_iterations,
-        lm_iterations=lm_iterations,
-        weights_settled=settled,
-        weights=outer_w,
+        standard_errors=tuple(se),
+        outer_iterations=core.outer_iterations,
+        lm_iterations=core.lm_iterations,
+        weights_settled=core.settled,
+        weights=core.weights,
     )
-    return FitResult(fitted, quality, outer_w, tuple(history))
+    return FitResult(core.model, quality, core.weights, core.history)

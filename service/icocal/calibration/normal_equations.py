@@ -24,6 +24,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from icocal.calibration.models import K_ENTRIES, FloatArray, ModelKind, k_from_theta
 
@@ -274,4 +275,25 @@ def geometric_residuals(
         out[sl] = (1.0 - np.einsum("ij,ij->i", c, c)) / np.maximum(
             2.0 * np.sqrt(np.einsum("ij,ij->i", grad, grad)), 1e-300
         )
+    return out
+
+
+def gradient_weights(
+    x: FloatArray,
+    theta: FloatArray,
+    kind: ModelKind,
+    used: NDArray[np.bool_],
+    chunk_rows: int = CHUNK_ROWS,
+) -> FloatArray:
+    """1 / |grad f_k|^2 scaled to mean 1 over the used samples (robust.geometric_refinement).
+
+    grad f = 2 K K (x + b); the factor 4 cancels in the scaling."""
+    n_k = len(K_ENTRIES[kind])
+    K = k_from_theta(theta[:n_k], kind)
+    b = theta[n_k:]
+    out = np.empty(x.shape[0])
+    for sl in chunks(x.shape[0], chunk_rows):
+        grad = ((x[sl] + b) @ K) @ K
+        out[sl] = 1.0 / np.maximum(np.einsum("ij,ij->i", grad, grad), 1e-300)
+    out /= float(np.mean(out[used]))
     return out

@@ -42,7 +42,7 @@ BoolArray = NDArray[np.bool_]
 
 
 @lru_cache(maxsize=16)
-def _subset_table(n: int, size: int, count: int) -> NDArray[np.intp]:
+def subset_table(n: int, size: int, count: int) -> NDArray[np.intp]:
     """``count`` random ``size``-subsets of range(n), one per row (a pure function, memoised)."""
     rng = np.random.default_rng(SUBSET_SEED)
     table = np.argsort(rng.random((count, n)), axis=1)[:, :size]
@@ -136,7 +136,7 @@ def least_median_fit(
     if n < n_params + 2:
         return None, float("inf")
     terms = (monomials(x) if m is None else m)[:, list(QUADRIC_TERMS[kind])]  # (n, P)
-    table = _subset_table(n, n_params, SUBSET_COUNT[kind])
+    table = subset_table(n, n_params, SUBSET_COUNT[kind])
     p = _solve_all(terms[table])
     gradients = _term_gradients(x, kind)
     grad2 = sum((p @ gradients[i].T) ** 2 for i in range(3))  # |grad q|^2, (subsets, n)
