@@ -40,8 +40,8 @@ from icocal.calibration import CalibrationError, SensorModel, fit  # noqa: E402
 from icocal.calibration import synthetic as syn  # noqa: E402
 from icocal.calibration.initial import algebraic_start, sphere_start  # noqa: E402
 from icocal.calibration.normal_equations import MomentSums, jacobian_rows  # noqa: E402
-from icocal.calibration.reference import STANDARD_GRAVITY  # noqa: E402
 from icocal.geometry import Icosahedron  # noqa: E402
+from icocal.units import STANDARD_GRAVITY  # noqa: E402
 
 MAG_REF = 32.0  # uT, the paper's field (Peng et al. 2022, Sec. IV-A)
 MAG_NOISE = 0.6  # uT, roughly one AK8963 sample's noise at 0.15 uT/LSB

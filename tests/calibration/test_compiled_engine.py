@@ -21,9 +21,9 @@ from icocal.calibration import synthetic as syn
 from icocal.calibration.compiled import weights as compiled_weights
 from icocal.calibration.compiled.jit import cache_directory, source_fingerprint
 from icocal.calibration.fit import FitResult
-from icocal.calibration.reference import STANDARD_GRAVITY
 from icocal.calibration.weighting import median as reference_median
 from icocal.geometry import Icosahedron
+from icocal.units import STANDARD_GRAVITY
 
 CASES = [
     (kind, method, n, outliers)

@@ -4,9 +4,10 @@ import numpy as np
 import pytest
 
 from icocal.calibration import CalibrationError, SensorModel, fit
-from icocal.calibration.reference import STANDARD_GRAVITY, earth_field_magnitude_ut, normal_gravity
+from icocal.calibration.reference import earth_field_magnitude_ut, normal_gravity
 from icocal.calibration.synthetic import add_scattered_outliers, random_directions, simulate
 from icocal.calibration.verdict import Thresholds, judge
+from icocal.units import STANDARD_GRAVITY
 
 
 def test_normal_gravity_matches_wgs84_published_values() -> None:

@@ -7,10 +7,10 @@ import math
 import numpy as np
 
 from icocal.calibration import SensorModel
-from icocal.calibration.reference import STANDARD_GRAVITY
 from icocal.calibration.synthetic import face_means_set, random_model, sphere_set
 from icocal.daemon.fitjob import GYRO_BIAS_MAX_RAD_S, FitJob, run_fit_job
 from icocal.geometry import Icosahedron
+from icocal.units import STANDARD_GRAVITY
 
 FIELD_UT = 47.4
 

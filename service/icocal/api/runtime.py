@@ -16,7 +16,6 @@ from icocal.api.app import open_worker_pool
 from icocal.api.state import AppState, Resource
 from icocal.api.unit_cache import UnitDocumentCache
 from icocal.calibration.reference import (
-    STANDARD_GRAVITY,
     earth_field_magnitude_ut,
     normal_gravity,
 )
@@ -28,6 +27,7 @@ from icocal.hardware import Mpu9255
 from icocal.samples import SampleBlock
 from icocal.settings import Settings
 from icocal.store import Registry
+from icocal.units import STANDARD_GRAVITY
 
 log = logging.getLogger(__name__)
 METRICS_INTERVAL_S = 1.0

@@ -61,32 +61,6 @@ MAD_SCATTER = 1.166
 MAD_SCATTER_MARGIN = 2.0
 
 
-def leverages(J: FloatArray, weights: FloatArray, gamma: FloatArray | None = None) -> FloatArray:
-    """h_kk of the weighted least-squares fit with Jacobian rows J (n, P), Gamma = J^T W J."""
-    if gamma is None:
-        gamma = (J * weights[:, None]).T @ J
-    try:
-        inverse = np.linalg.inv(gamma)
-    except np.linalg.LinAlgError:
-        return np.zeros(J.shape[0])
-    h: FloatArray = np.clip(np.einsum("ij,jk,ik->i", J, inverse, J) * weights, 0.0, 1.0)
-    return h
-
-
-def max_external_t(eps: FloatArray, weights: FloatArray, h: FloatArray, n_params: int) -> float:
-    """Largest |externally studentised residual| over samples with positive weight."""
-    used = weights > 0.0
-    n = int(used.sum())
-    dof = n - n_params - 1
-    if dof < 1:
-        return 0.0
-    r2 = weights[used] * eps[used] ** 2
-    one_minus_h = np.maximum(1.0 - h[used], 1e-12)
-    rss = float(r2.sum())
-    scale2 = np.maximum((rss - r2 / one_minus_h) / dof, 1e-300 + 1e-30 * rss)
-    return float(np.sqrt(np.max(r2 / (one_minus_h * scale2))))
-
-
 def sequential_t_excess(
     J: FloatArray, eps: FloatArray, weights: FloatArray, n_params: int, steps: int
 ) -> tuple[float, list[int]]:

@@ -9,8 +9,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from icocal.calibration.models import FloatArray, SensorModel
-from icocal.calibration.normal_equations import NormalEquations, chunks
+from icocal.calibration.models import FloatArray
+from icocal.calibration.normal_equations import NormalEquations
 
 BoolArray = NDArray[np.bool_]
 
@@ -105,37 +105,6 @@ def condition_and_standard_errors(
     inverse_diagonal = ((vectors * vectors) @ (1.0 / values)) / (d * d)
     se: FloatArray = np.sqrt(np.clip(inverse_diagonal * (normal.cost / dof), 0.0, None))
     return condition, se
-
-
-def standard_errors(normal: NormalEquations, total_weight: float) -> FloatArray:
-    """Parameter standard errors in the fit's (normalised) coordinates."""
-    p = normal.gamma.shape[0]
-    dof = total_weight - p
-    if dof <= 0.0:
-        return np.full(p, math.nan)
-    try:
-        cov = np.linalg.inv(normal.gamma) * (normal.cost / dof)
-    except np.linalg.LinAlgError:
-        return np.full(p, math.nan)
-    se: FloatArray = np.sqrt(np.clip(np.diag(cov), 0.0, None))
-    return se
-
-
-def magnitude_errors(
-    raw: FloatArray, model: SensorModel, reference: float, weights: FloatArray, inlier: BoolArray
-) -> tuple[float, float, float]:
-    """(weighted RMS of |cal| - ref, weighted RMS relative error %, max inlier error %)."""
-    sq = 0.0
-    max_rel = 0.0
-    for sl in chunks(raw.shape[0]):
-        rel = np.linalg.norm(model.apply(raw[sl]), axis=1) / reference - 1.0
-        sq += float(weights[sl] @ (rel * rel))
-        chosen = np.abs(rel[inlier[sl]])
-        if chosen.size:
-            max_rel = max(max_rel, float(chosen.max()))
-    total = float(weights.sum())
-    rms_rel = math.sqrt(sq / total) if total > 0 else math.nan
-    return rms_rel * reference, 100.0 * rms_rel, 100.0 * max_rel
 
 
 def magnitude_errors_from_residuals(

@@ -11,9 +11,6 @@ from pygeomag import GeoMag, decimal_year_from_date
 
 from icocal.calibration.errors import InvalidArgumentError, ReferenceUnavailableError
 
-# Conventional standard gravity, m/s^2 (CGPM 1901; ISO 80000-3).
-STANDARD_GRAVITY = 9.80665
-
 # WGS84 constants, NIMA TR8350.2 (3rd ed., 2000), tables 3.1-3.3 and eq. 4-1.
 WGS84_A = 6378137.0  # semi-major axis, m
 WGS84_F = 1.0 / 298.257223563  # flattening

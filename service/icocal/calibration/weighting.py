@@ -79,12 +79,6 @@ def _robust_scale_and_deviation(eps: FloatArray) -> tuple[float, float, FloatArr
     return mu, max(sigma, floor), deviation
 
 
-def robust_scale(eps: FloatArray) -> tuple[float, float]:
-    """(median, 1.4826 MAD) of eps, with a tiny floor so exact data do not divide by zero."""
-    mu, sigma, _ = _robust_scale_and_deviation(eps)
-    return mu, sigma
-
-
 def robust_weights(eps: FloatArray, kappa: float) -> FloatArray:
     _, sigma, deviation = _robust_scale_and_deviation(eps)
     c = SMALL_SAMPLE_HALF_WIDTH if eps.size <= SMALL_SAMPLE_COUNT else INLIER_HALF_WIDTH

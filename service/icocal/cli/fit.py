@@ -18,8 +18,8 @@ from typing import Any
 import numpy as np
 
 from icocal.calibration import CalibrationError, fit
-from icocal.calibration.reference import STANDARD_GRAVITY
 from icocal.cli import CliError
+from icocal.units import STANDARD_GRAVITY
 
 AXES = ("x", "y", "z")
 

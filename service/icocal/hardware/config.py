@@ -6,8 +6,7 @@ import math
 from dataclasses import dataclass
 
 from icocal.hardware import registers as reg
-
-STANDARD_GRAVITY = 9.80665  # m/s^2, the unit the chip's LSB/g refers to
+from icocal.units import STANDARD_GRAVITY
 
 # Full-scale code -> LSB per unit (MPU-9255 DS 3.1 and 3.2)
 ACCEL_LSB_PER_G = {2: 16384.0, 4: 8192.0, 8: 4096.0, 16: 2048.0}

@@ -35,6 +35,11 @@ CLOCK_WAIT_S = 0.01  # PLL settle after CLKSEL (kernel inv_mpu6050_set_power_itg
 MASTER_OFF_WAIT_S = 0.01  # let aux-bus slaves finish before reset (ArduPilot _hardware_init)
 SENSOR_START_S = 0.07  # gyro start-up for the MPU-6500 class (kernel hw_info startup_time)
 SMBUS_BLOCK_MAX = 32  # smbus2 I2C_SMBUS_BLOCK_MAX
+# Escalation when no FIFO frame arrives for stuck_timeout_s (design choice): each
+# strike resets the FIFO, except this one, which re-initialises the chip, and the
+# last, which marks the device faulty.
+STUCK_REINIT_STRIKE = 2
+STUCK_FAULT_STRIKE = 4
 
 
 class Mpu9255:
@@ -387,12 +392,12 @@ class Mpu9255:
         if now - self._last_frame < self.config.stuck_timeout_s:
             return
         self._stuck_strikes += 1
-        if self._stuck_strikes >= 4:
+        if self._stuck_strikes >= STUCK_FAULT_STRIKE:
             raise HardwareError(
                 f"{self.device_id}: FIFO stuck, no frame for "
                 f"{now - self._last_drain:.2f} s despite resets and re-initialisation"
             )
-        if self._stuck_strikes == 2:
+        if self._stuck_strikes == STUCK_REINIT_STRIKE:
             self.reinitialisations += 1
             self._configure()
         else:

@@ -11,7 +11,7 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
-STANDARD_GRAVITY = 9.80665  # m/s^2, CGPM 1901 conventional value
+from icocal.units import STANDARD_GRAVITY
 
 # MPU-9255 product specification rev 1.0, accelerometer table: noise power
 # spectral density 300 ug/sqrt(Hz). (Our driver notes quote 250 ug/sqrt(Hz);

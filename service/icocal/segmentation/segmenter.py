@@ -217,16 +217,6 @@ class FaceSegmenter:
         self._flush_mag()
         return self._mag.samples()[1]
 
-    def mag_sample_times(self) -> FloatArray:
-        self._flush_mag()
-        return self._mag.samples()[0]
-
-    @property
-    def mag_cell_counts(self) -> IntArray:
-        """Magnetometer samples seen per HEALPix cell over the run."""
-        self._flush_mag()
-        return self._mag.cell_counts()
-
     @property
     def gyro_bias(self) -> FloatArray | None:
         """Gyro mean of the latest capture (rad/s), None before the first one."""

@@ -19,7 +19,7 @@ from multiprocessing.connection import wait
 from multiprocessing.context import BaseContext
 from typing import Any
 
-from icocal.daemon.workers.errors import WorkerClosedError, describe_exit
+from icocal.daemon.workers.errors import describe_exit
 
 Reply = tuple[bool, bytes, bytes | None]  # ok, pickled body, pickled snapshot
 
@@ -163,7 +163,3 @@ class ChildChannel:
                 future.set_exception(ChildDiedError(self.exit_reason, exitcode))
         if self._exited is not None and not self._exited.done():
             self._exited.set_result(None)
-
-
-def closed_error(what: str) -> WorkerClosedError:
-    return WorkerClosedError(f"{what} is shut down")

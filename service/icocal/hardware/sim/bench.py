@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 from icocal.geometry import Icosahedron
 from icocal.hardware import registers as reg
 from icocal.hardware.bus import I2CBus
-from icocal.hardware.config import STANDARD_GRAVITY, DriverConfig
+from icocal.hardware.config import DriverConfig
 from icocal.hardware.mpu9255 import Mpu9255
 from icocal.hardware.mux import MuxPath, device_id
 from icocal.hardware.sim.bus import SimMux, SimulatedBus
@@ -23,6 +23,7 @@ from icocal.hardware.sim.operator import FIXTURE_INRADIUS_M, Operator
 from icocal.hardware.sim.perturbations import PerturbationTrack
 from icocal.hardware.sim.sensor import Environment
 from icocal.hardware.sim.truth import GroundTruth, TruthSpread, random_truth
+from icocal.units import STANDARD_GRAVITY
 
 FloatArray = NDArray[np.float64]
 # Earth's field (world frame, z up, x magnetic north): 20 uT horizontal, 43 uT down,

@@ -18,14 +18,14 @@ from icocal.hardware import registers as reg
 from icocal.hardware.config import (
     ACCEL_LSB_PER_G,
     GYRO_LSB_PER_DPS,
-    STANDARD_GRAVITY,
     TEMP_LSB_PER_DEGC,
     TEMP_OFFSET_DEGC,
 )
 from icocal.hardware.sim.ak8963 import AK_IMAGE_REGISTERS, SimAk8963
 from icocal.hardware.sim.faults import Faults
-from icocal.hardware.sim.sensor import Environment, TrueReadings, apply_errors, true_readings
+from icocal.hardware.sim.sensor import Environment, apply_errors, true_readings
 from icocal.hardware.sim.truth import GroundTruth
+from icocal.units import STANDARD_GRAVITY
 
 FloatArray = NDArray[np.float64]
 _MAG_CHIP_FROM_ACCEL = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -444,8 +444,3 @@ class SimMpu9255:
         else:
             self.ak.write(register, self.regs[reg.I2C_SLV4_DO], now)
         self.regs[reg.I2C_MST_STATUS] |= reg.I2C_MST_STATUS_SLV4_DONE
-
-    def snapshot_truth(self) -> TrueReadings:
-        """Noise-free truth at the latest tick (for inspection)."""
-        t = np.array([self._tick_t0 + self._ticks / self.rate_hz])
-        return true_readings(self.env, self.truth, t)

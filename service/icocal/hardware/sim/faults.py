@@ -42,6 +42,3 @@ class Faults:
 
     def absence_ended_between(self, t_prev: float, t_now: float) -> bool:
         return any(t_prev < b <= t_now for _, b in self.absent)
-
-    def mag_overflowing(self, t: float) -> bool:
-        return _inside(t, self.mag_overflow)

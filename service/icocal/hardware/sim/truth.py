@@ -53,23 +53,6 @@ class GroundTruth:
         )
         return out
 
-    def as_dict(self) -> dict[str, object]:
-        def arr(a: FloatArray) -> list[object]:
-            out: list[object] = a.tolist()
-            return out
-
-        return {
-            "device_id": self.device_id,
-            "accel": {"K": arr(self.accel_K), "b": arr(self.accel_b)},
-            "gyro": {"K": arr(self.gyro_K), "b": arr(self.gyro_b), "bias": arr(self.gyro_bias)},
-            "mag": {"K": arr(self.mag_K), "b": arr(self.mag_b)},
-            "noise": {"accel": self.accel_noise, "gyro": self.gyro_noise, "mag": self.mag_noise},
-            "mounting": arr(self.mounting),
-            "offset_m": arr(self.offset_m),
-            "rate_error_ppm": self.rate_error_ppm,
-            "asa": list(self.asa),
-        }
-
 
 @dataclass(frozen=True, slots=True)
 class TruthSpread:
