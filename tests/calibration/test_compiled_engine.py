@@ -5,11 +5,16 @@ LU against LAPACK), which can move LM's stopping point by an iteration at the
 convergence tolerance. So parameters are compared to well below what any
 verdict could notice (1e-7 relative), weights to the outer loop's own
 tolerance, and the loop's discrete decisions (outer iterations, settled,
-which samples are outliers) exactly.
+which samples are outliers) exactly. That holds at the default iteration limit;
+with a limit just below what LM needs, rounding can decide whether its last
+step lands inside it, so such a fit may converge in one engine only.
 """
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -138,3 +143,19 @@ def test_cache_is_keyed_on_the_sources_and_its_base_follows_numba_cache_dir(
     assert where.parent == tmp_path
     assert where.name == source_fingerprint()
     assert len(where.name) == 16
+
+
+def test_an_unwritable_cache_directory_falls_back_to_a_private_one(tmp_path: Path) -> None:
+    # numba alone would fall back, silently, to its per-file cache beside the sources.
+    blocker = tmp_path / "not-a-directory"
+    blocker.write_text("")
+    probe = subprocess.run(
+        [sys.executable, "-c", "from icocal.calibration.compiled.jit import CACHE_DIR; "
+         "print(CACHE_DIR)"],
+        capture_output=True, text=True, check=True, timeout=60,
+        env={**os.environ, "NUMBA_CACHE_DIR": str(blocker)},
+    )  # fmt: skip
+    chosen = Path(probe.stdout.strip())
+    assert not chosen.is_relative_to(blocker)
+    assert chosen.name == source_fingerprint() and chosen.is_dir()
+    assert "not writable" in probe.stderr

@@ -3,7 +3,7 @@
 import subprocess
 import sys
 
-from icocal.calibration.compiled.jit import cache_directory
+from icocal.calibration.compiled.jit import CACHE_DIR
 
 
 def _run(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
@@ -20,8 +20,8 @@ def _run(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedP
 def test_compile_reports_the_cache_it_filled_and_a_later_fit_uses_it() -> None:
     done = _run()
     assert done.returncode == 0, done.stderr
-    assert f"(cache: {cache_directory()})" in done.stdout
-    assert cache_directory().is_dir() and any(cache_directory().rglob("*.nbi"))
+    assert f"(cache: {CACHE_DIR})" in done.stdout
+    assert CACHE_DIR.is_dir() and any(CACHE_DIR.rglob("*.nbi"))
     # With the cache in place a fresh process loads rather than compiles: well under 40 s.
     again = _run("--quiet")
     assert again.returncode == 0, again.stderr

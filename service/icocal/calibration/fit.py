@@ -57,6 +57,9 @@ Engine = Literal["compiled", "numpy"]
 Sensor = Literal["accel", "mag"]
 METHODS: tuple[Method, ...] = ("robust", "paper", "lm")
 ENGINES: tuple[Engine, ...] = ("compiled", "numpy")
+# Samples further than this many reference magnitudes from the origin are not readings
+# of that reference (wrong units or reference); their squares would overflow first.
+MAX_SAMPLE_TO_REFERENCE = 1e4
 SENSORS: tuple[Sensor, ...] = ("accel", "mag")
 
 
@@ -142,7 +145,9 @@ def _check_not_planar(G: FloatArray) -> None:
     mean = G[0, 1:4] / G[0, 0]
     values = np.linalg.eigvalsh(G[1:4, 1:4] / G[0, 0] - np.outer(mean, mean))
     if not values[0] > PLANAR_COVARIANCE_RATIO * values[-1]:
-        raise _planar_error(max(values[0], 0.0) / values[-1])
+        # (all samples equal: every eigenvalue 0, ratio 0 rather than 0 / 0)
+        ratio = max(values[0], 0.0) / values[-1] if values[-1] > 0.0 else 0.0
+        raise _planar_error(ratio)
 
 
 def _check_diversity(normal: NormalEquations, stage: str, cond: float | None = None) -> float:
@@ -197,7 +202,7 @@ def _compiled_core(req: _Request) -> _Core:
 
     s = req.settings
     out = compiled.run(
-        np.ascontiguousarray(req.data),
+        req.data,
         req.prior,
         req.n_used,
         req.reference,
@@ -359,6 +364,12 @@ def fit(
         raise InvalidArgumentError("max_outer and max_iterations must be at least 1")
     n_params = parameter_count(model)
     data, prior, n_used = _validated_input(raw, sample_weights, n_params)
+    largest = float(np.abs(data).max())
+    if not largest <= MAX_SAMPLE_TO_REFERENCE * reference:
+        raise InvalidArgumentError(
+            f"raw samples reach {largest:.3g}, {largest / reference:.3g} times the reference "
+            f"magnitude {reference:g}; check their units and the reference"
+        )
     settings = LoopSettings(kappa, max_outer, weight_tol, record_history)
     req = _Request(
         data,
@@ -373,7 +384,12 @@ def fit(
         chunk_rows,
     )
     compiled = engine == "compiled" and accumulation == "moments" and not record_history
-    core = _compiled_core(req) if compiled else _numpy_core(req)
+    try:
+        core = _compiled_core(req) if compiled else _numpy_core(req)
+    except np.linalg.LinAlgError as exc:  # an eigen-decomposition that did not converge
+        raise NoConvergenceError(
+            f"the fit failed numerically ({exc}); the data may not lie on an ellipsoid"
+        ) from exc
     se = [float(v) for v in core.standard_errors]
     for i in range(len(K_ENTRIES[model]), len(se)):
         se[i] *= reference  # biases back to sensor units; scales are unit-free

@@ -24,6 +24,9 @@ LAMBDA_MIN = 1e-12
 # the cost is about 1e-16 relative). Without it a converged fit spent up to 15
 # rejected trials raising lambda to LAMBDA_MAX before stopping.
 PREDICTED_GAIN_FLOOR = 1e-15
+# Stop on a step below XTOL relative to theta or a relative cost gain below FTOL.
+XTOL = 1e-10
+FTOL = 1e-14
 
 
 class LmOutcome:
@@ -62,8 +65,8 @@ def levenberg_marquardt(
     cost: Callable[[FloatArray], float],
     *,
     max_iterations: int = 100,
-    xtol: float = 1e-10,
-    ftol: float = 1e-14,
+    xtol: float = XTOL,
+    ftol: float = FTOL,
     initial: NormalEquations | None = None,
 ) -> LmOutcome:
     """Minimise the cost from theta0; stops on a tiny step, a tiny relative cost gain,

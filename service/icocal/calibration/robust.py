@@ -1,10 +1,11 @@
 """The robust default: test for outliers first, start robustly, then re-weight.
 
-``robust`` differs from ``paper`` (Peng et al. 2022, eq. 21-24) in four ways:
+``robust`` differs from ``paper`` (Peng et al. 2022, eq. 21-24) in five ways:
 
 1. it first asks whether the plain LM fit's residuals show outliers at all
-   (icocal.calibration.evidence) and returns LM's fit unchanged when they do
-   not, so clean data give LM's answer (except in the tests' false alarms);
+   (icocal.calibration.evidence) and keeps LM's fit when they do not, so clean
+   face means give LM's answer (except in the tests' false alarms; larger
+   sets then only get step 5);
 2. with evidence, for small N it starts from the least-median fit
    (icocal.calibration.subsets) refined by LM on the h samples it fits best,
    or from LM without the samples the sequential t-test flagged;
@@ -172,7 +173,13 @@ def robust_loop(
     if settings.record:
         result.history.append((first.theta, eps, ones))
     if not found or settings.max_outer < 2:
-        return geometric_refinement(problem, result)
+        if found and not first.converged:  # capped, outliers found, no outer iteration left
+            result.outcome = problem.lm(
+                first.theta, first_cost, problem.max_iterations, first.normal
+            )
+            result.lm_iterations += result.outcome.iterations
+            result.residuals = None
+        return geometric_refinement(problem, result, settings)
     cost = first_cost
     if lms is not None or drop is not None:
         if lms is not None:
@@ -206,10 +213,12 @@ def robust_loop(
         return robust_weights(problem.on_used(scaled), settings.kappa)
 
     result = iterate(problem, settings, result, cost=cost, eps=eps, rule=rule, capped=True)
-    return geometric_refinement(problem, result)
+    return geometric_refinement(problem, result, settings)
 
 
-def geometric_refinement(problem: Problem, result: LoopResult) -> LoopResult:
+def geometric_refinement(
+    problem: Problem, result: LoopResult, settings: LoopSettings
+) -> LoopResult:
     """One more LM fit with each sample's weight divided by |grad f_k|^2 (step 5).
 
     The squared-norm residual eps_k = 1 - f_k has a spread proportional to
@@ -221,7 +230,9 @@ def geometric_refinement(problem: Problem, result: LoopResult) -> LoopResult:
     third digit). Measured on synthetic sphere sets against the truth: 0.94-0.97x
     the error at N = 200, 0.70-0.75x at N = 2000, 0.42-0.53x at N = 20 000,
     clean or with 15 % outliers. Below SMALL_SAMPLE_LIMIT (face means: low
-    noise, 1 % gain measured) it is skipped, as for a fit that did not converge.
+    noise, 1 % gain measured) it is skipped, as for a fit that did not converge;
+    a refit that does not converge within max_iterations is dropped (the fit
+    before it stands).
     """
     outcome = result.outcome
     n_used = int(problem.used.sum())
@@ -229,7 +240,12 @@ def geometric_refinement(problem: Problem, result: LoopResult) -> LoopResult:
         return result
     spread = gradient_weights(problem.x, outcome.theta, problem.model, problem.used)
     cost = problem.cost_for(problem.prior_times(result.weights) * spread)
-    result.outcome = problem.lm(outcome.theta, cost, problem.max_iterations)
-    result.lm_iterations += result.outcome.iterations
+    refined = problem.lm(outcome.theta, cost, problem.max_iterations)
+    result.lm_iterations += refined.iterations
+    if not refined.converged:
+        return result
+    result.outcome = refined
     result.residuals = None
+    if settings.record:
+        result.history.append((refined.theta, problem.residuals(refined.theta), result.weights))
     return result

@@ -16,15 +16,15 @@ from icocal.cli import CliError
 
 
 def run(args: argparse.Namespace) -> int:
-    from icocal.calibration import compiled  # noqa: PLC0415  # loads numba
-    from icocal.calibration.compiled.jit import cache_directory  # noqa: PLC0415
-
     try:
+        from icocal.calibration import compiled  # noqa: PLC0415  # loads numba
+        from icocal.calibration.compiled.jit import CACHE_DIR  # noqa: PLC0415
+
         seconds = compiled.warm()
-    except OSError as exc:  # an unwritable cache directory, typically
-        raise CliError(f"cannot compile the fit engine into {cache_directory()}: {exc}") from None
+    except OSError as exc:  # no writable cache directory, typically
+        raise CliError(f"cannot compile the fit engine: {exc}") from None
     if not args.quiet:
-        print(f"fit engine ready in {seconds:.1f} s (cache: {cache_directory()})")
+        print(f"fit engine ready in {seconds:.1f} s (cache: {CACHE_DIR})")
     return 0
 
 

@@ -37,7 +37,6 @@ IntArray = NDArray[np.intp]
 class EngineOutput(NamedTuple):
     status: int  # engine.OK or what stopped the fit
     detail: float  # the figure the error message quotes (ratio or condition number)
-    theta: FloatArray  # normalised parameters
     K: FloatArray  # the positive root of K (status OK only)
     b: FloatArray  # bias in sensor units (status OK only)
     weights: FloatArray
@@ -51,6 +50,13 @@ class EngineOutput(NamedTuple):
     outliers: int  # used samples with outer weight below OUTLIER_WEIGHT
     total_weight: float  # sum of prior x outer weights
     weight_squares: float  # sum of their squares
+
+
+@lru_cache(maxsize=8)
+def _all_rows(n: int) -> IntArray:
+    # Shared between fits; the kernels only read it. (Not flagged read-only: that is
+    # another array type for numba, a second compilation of every kernel.)
+    return np.arange(n, dtype=np.intp)
 
 
 @lru_cache(maxsize=64)
@@ -67,6 +73,15 @@ def _search_inputs(n: int, kind: ModelKind) -> tuple[IntArray, IntArray, int, Fl
     return terms, table, coverage_rank(n, n_params), bounds, z_limit
 
 
+def _as_kernel_array(values: FloatArray) -> FloatArray:
+    """values as a C-contiguous, writable float64 array (a copy only where it is not one):
+    another layout would be a new type for numba, compiled on the spot, not loaded."""
+    flags = values.flags
+    if values.dtype == np.float64 and flags.c_contiguous and flags.writeable:
+        return values
+    return np.array(values, dtype=np.float64, order="C")
+
+
 def run(
     data: FloatArray,
     prior: FloatArray,
@@ -80,11 +95,15 @@ def run(
     max_iterations: int,
     first_limit: int,
 ) -> EngineOutput:
-    """One fit of raw samples data (N, 3), C-contiguous; n_used: samples with prior > 0."""
+    """One fit of raw samples data (N, 3) with prior weights (N,), n_used of them positive."""
+    data = _as_kernel_array(data)
+    prior = _as_kernel_array(prior)
+    rows = _all_rows(n_used) if n_used == data.shape[0] else np.flatnonzero(prior > 0.0)
     terms, table, rank, bounds, z_limit = _search_inputs(n_used, kind)
     out = engine.run(
         data,
         prior,
+        rows,
         float(reference),
         KIND_CODES[kind],
         METHOD_CODES[method],
@@ -111,6 +130,7 @@ def warm() -> float:
     waits for the compiler."""
     import time  # noqa: PLC0415  # only the warm-up needs a clock
 
+    from icocal.calibration.robust import first_fit_iterations  # noqa: PLC0415
     from icocal.calibration.synthetic import random_model, sphere_set  # noqa: PLC0415
 
     started = time.perf_counter()
@@ -122,6 +142,6 @@ def warm() -> float:
             data = sphere_set(truth, 1.0, n, 0.01, rng, outlier_fraction=0.15)
             raw = np.ascontiguousarray(data.raw)
             for method in METHOD_CODES:
-                first = 0 if method == "robust" and n <= SMALL_SAMPLE_LIMIT else 100
+                first = first_fit_iterations(n) if method == "robust" else 100
                 run(raw, np.ones(n), n, 1.0, kind, method, 2.0, 20, 1e-3, 100, first)
     return time.perf_counter() - started

@@ -17,15 +17,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icocal.calibration.compiled.jit import kernel
-from icocal.calibration.models import FloatArray
+from icocal.calibration.initial import QUADRIC_TERMS
+from icocal.calibration.models import K_ENTRIES, FloatArray
 
 IntArray = NDArray[np.intp]
 DIAGONAL = 0
 FULL = 1
 MONOMIAL_COUNT = 10
-# Unique entries of symmetric K in theta order (models.K_ENTRIES["full"]).
-_ENTRY_I = np.array([0, 1, 2, 0, 0, 1])
-_ENTRY_J = np.array([0, 1, 2, 1, 2, 2])
+# Unique entries of symmetric K in theta order, and the quadric's monomial columns
+# (numba freezes these module arrays into the machine code as constants).
+_ENTRY_I = np.array([i for i, _ in K_ENTRIES["full"]])
+_ENTRY_J = np.array([j for _, j in K_ENTRIES["full"]])
+_DIAGONAL_TERMS = np.array(QUADRIC_TERMS["diagonal"])
+_FULL_TERMS = np.array(QUADRIC_TERMS["full"])
 
 
 @kernel
@@ -326,6 +330,16 @@ def moments_normal_equations(
 
 
 @kernel
+def calibrated(K: FloatArray, u0: float, u1: float, u2: float) -> tuple[float, float, float]:
+    """c = K u for one sample u = x + b."""
+    return (
+        K[0, 0] * u0 + K[0, 1] * u1 + K[0, 2] * u2,
+        K[1, 0] * u0 + K[1, 1] * u1 + K[1, 2] * u2,
+        K[2, 0] * u0 + K[2, 1] * u1 + K[2, 2] * u2,
+    )
+
+
+@kernel
 def residuals(xt: FloatArray, theta: FloatArray, kind: int) -> FloatArray:
     """normal_equations.squared_norm_residuals with y = 1: eps = 1 - |K (x + b)|^2."""
     n_k = k_count(kind)
@@ -335,9 +349,7 @@ def residuals(xt: FloatArray, theta: FloatArray, kind: int) -> FloatArray:
     eps = np.empty(xt.shape[1])
     for k in range(xt.shape[1]):
         u0, u1, u2 = X[k] + bx, Y[k] + by, Z[k] + bz
-        c0 = K[0, 0] * u0 + K[0, 1] * u1 + K[0, 2] * u2
-        c1 = K[1, 0] * u0 + K[1, 1] * u1 + K[1, 2] * u2
-        c2 = K[2, 0] * u0 + K[2, 1] * u1 + K[2, 2] * u2
+        c0, c1, c2 = calibrated(K, u0, u1, u2)
         eps[k] = 1.0 - (c0 * c0 + c1 * c1 + c2 * c2)
     return eps
 
@@ -355,12 +367,8 @@ def signed_distances(xt: FloatArray, rows: IntArray, theta: FloatArray, kind: in
     for r in range(rows.shape[0]):
         k = r if every else rows[r]
         u0, u1, u2 = X[k] + bx, Y[k] + by, Z[k] + bz
-        c0 = K[0, 0] * u0 + K[0, 1] * u1 + K[0, 2] * u2
-        c1 = K[1, 0] * u0 + K[1, 1] * u1 + K[1, 2] * u2
-        c2 = K[2, 0] * u0 + K[2, 1] * u1 + K[2, 2] * u2
-        g0 = K[0, 0] * c0 + K[1, 0] * c1 + K[2, 0] * c2
-        g1 = K[0, 1] * c0 + K[1, 1] * c1 + K[2, 1] * c2
-        g2 = K[0, 2] * c0 + K[1, 2] * c1 + K[2, 2] * c2
+        c0, c1, c2 = calibrated(K, u0, u1, u2)
+        g0, g1, g2 = calibrated(K, c0, c1, c2)  # K K u (K symmetric): grad f / 2
         grad = 2.0 * math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
         out[r] = (1.0 - (c0 * c0 + c1 * c1 + c2 * c2)) / max(grad, 1e-300)
     return out
@@ -376,12 +384,8 @@ def gradient_weights(xt: FloatArray, rows: IntArray, theta: FloatArray, kind: in
     out = np.empty(xt.shape[1])
     for k in range(xt.shape[1]):
         u0, u1, u2 = X[k] + bx, Y[k] + by, Z[k] + bz
-        c0 = K[0, 0] * u0 + K[0, 1] * u1 + K[0, 2] * u2
-        c1 = K[1, 0] * u0 + K[1, 1] * u1 + K[1, 2] * u2
-        c2 = K[2, 0] * u0 + K[2, 1] * u1 + K[2, 2] * u2
-        g0 = K[0, 0] * c0 + K[1, 0] * c1 + K[2, 0] * c2
-        g1 = K[0, 1] * c0 + K[1, 1] * c1 + K[2, 1] * c2
-        g2 = K[0, 2] * c0 + K[1, 2] * c1 + K[2, 2] * c2
+        c0, c1, c2 = calibrated(K, u0, u1, u2)
+        g0, g1, g2 = calibrated(K, c0, c1, c2)  # K K u (K symmetric): grad f / 2
         out[k] = 1.0 / max(g0 * g0 + g1 * g1 + g2 * g2, 1e-300)
     total = 0.0
     for r in range(rows.shape[0]):
@@ -434,10 +438,7 @@ def quadric_to_theta(p: FloatArray, kind: int) -> tuple[FloatArray, bool]:
 @kernel
 def algebraic_start(G: FloatArray, kind: int) -> tuple[FloatArray, bool]:
     """initial.algebraic_start on the quadric's terms (squares, cross terms, linear)."""
-    if kind == DIAGONAL:
-        terms = np.array([4, 5, 6, 1, 2, 3])
-    else:
-        terms = np.array([4, 5, 6, 7, 8, 9, 1, 2, 3])
+    terms = _DIAGONAL_TERMS if kind == DIAGONAL else _FULL_TERMS
     n = terms.shape[0]
     lhs = np.empty((n, n))
     rhs = np.empty(n)

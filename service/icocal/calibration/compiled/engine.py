@@ -72,7 +72,7 @@ def _planar(G: FloatArray) -> tuple[bool, float]:
             cov[i, j] = G[1 + i, 1 + j] / total - (G[0, 1 + i] / total) * (G[0, 1 + j] / total)
     values = np.linalg.eigvalsh(cov)
     planar = not values[0] > PLANAR_COVARIANCE_RATIO * values[2]
-    return planar, max(values[0], 0.0) / values[2]
+    return planar, max(values[0], 0.0) / values[2] if values[2] > 0.0 else 0.0
 
 
 @kernel
@@ -157,13 +157,12 @@ def _evidence(
         r = signed_distances(xt, rows, theta, kind) * np.sqrt(prior[rows])
         return max_robust_z(r) / z_limit, False, theta, drop
     if search:
-        quadric, score = least_median_fit(m, terms, table, kind, rank)
+        lm_score = order_statistic(np.abs(signed_distances(xt, rows, theta, kind)), rank)
+        quadric, score = least_median_fit(m, terms, table, kind, rank, ADOPT_RATIO * lm_score)
         if math.isfinite(score):
-            lm_score = order_statistic(np.abs(signed_distances(xt, rows, theta, kind)), rank)
-            if score < ADOPT_RATIO * lm_score:
-                lms, ok = quadric_to_theta(quadric, kind)
-                if ok:
-                    return math.inf, True, lms, drop
+            lms, ok = quadric_to_theta(quadric, kind)
+            if ok:
+                return math.inf, True, lms, drop
     if not converged:
         return 0.0, False, theta, drop
     J = m @ coefficients_and_derivative(theta, kind)[1]
@@ -173,7 +172,7 @@ def _evidence(
         J, eps[rows], prior[rows], n_params, t_bounds[:steps]
     )
     for i in range(flagged):
-        drop[rows[int(dropped[i])]] = 1.0
+        drop[rows[dropped[i]]] = 1.0
     return strength, False, theta, drop
 
 
@@ -318,6 +317,12 @@ def _robust_loop(
     found = strength > 1.0
     settled = not found
     if not found or max_outer < 2:
+        if found and not converged:  # capped, outliers found, no outer iteration left
+            theta, gamma, phi, cost, its, converged = levenberg_marquardt(
+                G, theta, kind, max_iterations, gamma, phi, cost
+            )
+            lm_its += its
+            eps = residuals(xt, theta, kind)
         state = (theta, gamma, phi, cost, converged, w, eps, outer, lm_its, settled, G, g_weights)
         return _geometric_refinement(xt, prior, rows, kind, max_iterations, small, state)
     has_drop = drop.any()
@@ -359,31 +364,52 @@ def _geometric_refinement(
     small: bool,
     state: LoopState,
 ) -> LoopState:
-    """robust.geometric_refinement: one refit with weights divided by |grad f|^2."""
+    """robust.geometric_refinement: one refit with weights divided by |grad f|^2, kept if
+    it converges."""
     theta, gamma, phi, cost, converged, w, eps, outer, lm_its, settled, G, g_weights = state
     if small or not converged:
         return state
-    g_weights = prior * w * gradient_weights(xt, rows, theta, kind)
-    G = moment_sums(xt, g_weights)
-    theta, gamma, phi, cost, its, converged = start_and_run(G, theta, kind, max_iterations)
+    spread_weights = prior * w * gradient_weights(xt, rows, theta, kind)
+    G_spread = moment_sums(xt, spread_weights)
+    refined = start_and_run(G_spread, theta, kind, max_iterations)
+    lm_its += refined[4]
+    if not refined[5]:  # not converged: the fit before the refit stands
+        return theta, gamma, phi, cost, converged, w, eps, outer, lm_its, settled, G, g_weights
+    theta, gamma, phi, cost, _, converged = refined
     eps = residuals(xt, theta, kind)
-    return theta, gamma, phi, cost, converged, w, eps, outer, lm_its + its, settled, G, g_weights
+    return (
+        theta,
+        gamma,
+        phi,
+        cost,
+        converged,
+        w,
+        eps,
+        outer,
+        lm_its,
+        settled,
+        G_spread,
+        spread_weights,
+    )
 
 
-# (status, detail, theta, K root, b in sensor units, weights, outer its, LM its, settled,
+# (status, detail, K root, b in sensor units, weights, outer its, LM its, settled,
 #  condition, standard errors, RMS and max relative magnitude error, outliers,
 #  sum of final weights, sum of their squares)
 EngineResult = tuple[
-    int, float, FloatArray, FloatArray, FloatArray, FloatArray, int, int, bool, float,
-    FloatArray, float, float, int, float, float,
+    int, float, FloatArray, FloatArray, FloatArray, int, int, bool, float, FloatArray, float,
+    float, int, float, float,
 ]  # fmt: skip
 
 
 @kernel
-def _stopped(status: int, detail: float, theta: FloatArray, w: FloatArray) -> EngineResult:
-    """The result of a fit that ended in an error (fit.py raises it)."""
+def _stopped(
+    status: int, detail: float, w: FloatArray, outer: int, lm_its: int, settled: bool
+) -> EngineResult:
+    """The result of a fit that ended in an error (fit.py raises it); detail is the
+    figure its message quotes."""
     empty = np.zeros(0)
-    return (status, detail, theta, np.zeros((3, 3)), empty, w, 0, 0, False, detail, empty,
+    return (status, detail, np.zeros((3, 3)), empty, w, outer, lm_its, settled, detail, empty,
             0.0, 0.0, 0, 0.0, 0.0)  # fmt: skip
 
 
@@ -409,6 +435,7 @@ def normalised(data: FloatArray, rows: IntArray, reference: float) -> tuple[Floa
 def run(
     data: FloatArray,
     prior: FloatArray,
+    rows: IntArray,
     reference: float,
     kind: int,
     method: int,
@@ -423,9 +450,9 @@ def run(
     t_bounds: FloatArray,
     z_limit: float,
 ) -> EngineResult:
-    """The whole fit of raw samples data (N, 3) with prior weights (zero: unused)."""
+    """The whole fit of raw samples data (N, 3) with prior weights; rows: the samples whose
+    prior weight is positive (the others are not used)."""
     n = data.shape[0]
-    rows = np.flatnonzero(prior > 0.0)
     small = rows.shape[0] <= SMALL_SAMPLE_LIMIT
     xt, centre = normalised(data, rows, reference)
     w = np.zeros(n)
@@ -433,14 +460,14 @@ def run(
     G = moment_sums(xt, prior)
     planar, ratio = _planar(G)
     if planar:
-        return _stopped(PLANAR, ratio, np.zeros(0), w)
+        return _stopped(PLANAR, ratio, w, 0, 0, False)
     start, ok = algebraic_start(G, kind)
     if not ok:
         start = sphere_start(xt, rows, prior, kind)
     gamma, phi, cost = moments_normal_equations(G, start, kind)
     cond = condition(gamma)
     if not cond <= DIVERSITY_CONDITION_LIMIT:
-        return _stopped(DIVERSITY_AT_START, cond, start, w)
+        return _stopped(DIVERSITY_AT_START, cond, w, 0, 0, False)
     theta, gamma, phi, cost, its, converged = levenberg_marquardt(
         G, start, kind, first_limit, gamma, phi, cost
     )
@@ -461,14 +488,12 @@ def run(
     if not converged:
         cond = condition(gamma)
         status = NO_CONVERGENCE if cond <= DIVERSITY_CONDITION_LIMIT else DIVERSITY_AFTER_LIMIT
-        result = _stopped(status, cond, theta, w)
-        return (result[0], result[1], theta, result[3], result[4], w, outer, lm_its, settled,
-                cond, result[10], 0.0, 0.0, 0, 0.0, 0.0)  # fmt: skip
+        return _stopped(status, cond, w, outer, lm_its, settled)
     final_w = prior * w
     total = final_w.sum()
     cond, se = condition_and_standard_errors(gamma, cost, total)
     if not cond <= DIVERSITY_CONDITION_LIMIT:
-        return _stopped(DIVERSITY_AT_SOLUTION, cond, theta, w)
+        return _stopped(DIVERSITY_AT_SOLUTION, cond, w, outer, lm_its, settled)
     # quality.magnitude_errors_from_residuals: |cal| / ref - 1 = -eps / (1 + sqrt(1 - eps)).
     square_sum = 0.0
     max_rel = 0.0
@@ -484,5 +509,5 @@ def run(
     rms_rel = math.sqrt(square_sum / total) if total > 0.0 else math.nan
     n_k = 3 if kind == DIAGONAL else 6
     b = reference * theta[n_k:] - centre
-    return (OK, 0.0, theta, positive_root(theta, kind), b, w, outer, lm_its, settled, cond, se,
+    return (OK, 0.0, positive_root(theta, kind), b, w, outer, lm_its, settled, cond, se,
             rms_rel, max_rel, outliers, total, float(final_w @ final_w))  # fmt: skip

@@ -17,7 +17,9 @@ container image set it (docs/calibration.md).
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import TypeVar, cast
@@ -26,6 +28,7 @@ import numba
 from numba.core import config
 
 F = TypeVar("F", bound=Callable[..., object])
+log = logging.getLogger(__name__)
 
 _PACKAGE = Path(__file__).resolve().parent.parent  # icocal/calibration
 
@@ -40,6 +43,7 @@ def source_fingerprint() -> str:
 
 
 def cache_directory() -> Path:
+    """The preferred cache directory: NUMBA_CACHE_DIR or the user cache, plus the hash."""
     base = os.environ.get("NUMBA_CACHE_DIR")
     if not base:
         xdg = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
@@ -47,8 +51,37 @@ def cache_directory() -> Path:
     return Path(base) / source_fingerprint()
 
 
-# Before any kernel is decorated: numba picks the cache location at decoration.
-config.CACHE_DIR = str(cache_directory())  # type: ignore[attr-defined]  # set at runtime
+def _writable(path: Path) -> bool:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            return True
+    except OSError:
+        return False
+
+
+def usable_cache_directory() -> Path:
+    """cache_directory(), or a per-user directory under the system temp dir if that one
+    cannot be written (numba would otherwise fall back, silently, to its own per-file
+    cache beside the sources: the stale-code risk this module avoids)."""
+    preferred = cache_directory()
+    if _writable(preferred):
+        return preferred
+    fallback = Path(tempfile.gettempdir()) / f"icocal-numba-{os.getuid()}" / preferred.name
+    log.warning(
+        "fit engine cache %s is not writable; using %s (compiled again after a reboot)",
+        preferred,
+        fallback,
+    )
+    if not _writable(fallback):
+        raise OSError(f"neither {preferred} nor {fallback} can hold the fit engine's cache")
+    return fallback
+
+
+# Before any kernel is decorated: numba picks the cache location at decoration. (This
+# sets numba's cache directory for the whole process; icocal is its only user.)
+CACHE_DIR = usable_cache_directory()
+config.CACHE_DIR = str(CACHE_DIR)  # type: ignore[attr-defined]  # set at runtime
 
 
 def kernel(function: F) -> F:

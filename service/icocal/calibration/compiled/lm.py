@@ -14,17 +14,16 @@ import numpy as np
 from icocal.calibration.compiled.algebra import moments_cost, moments_normal_equations, solve
 from icocal.calibration.compiled.jit import kernel
 from icocal.calibration.lm import (
+    FTOL,
     LAMBDA_DOWN,
     LAMBDA_MAX,
     LAMBDA_MIN,
     LAMBDA_START,
     LAMBDA_UP,
     PREDICTED_GAIN_FLOOR,
+    XTOL,
 )
 from icocal.calibration.models import FloatArray
-
-XTOL = 1e-10  # levenberg_marquardt's defaults
-FTOL = 1e-14
 
 # (theta, Gamma, Phi, cost at theta, iterations, converged)
 Outcome = tuple[FloatArray, FloatArray, FloatArray, float, int, bool]

@@ -170,7 +170,7 @@ def studentized(
 @kernel
 def sequential_t_excess(
     J: FloatArray, eps_used: FloatArray, prior_used: FloatArray, n_params: int, bounds: FloatArray
-) -> tuple[float, FloatArray, int]:
+) -> tuple[float, IntArray, int]:
     """evidence.sequential_t_excess on the used samples: (worst excess, dropped order,
     how many of them are flagged). bounds[r]: the t bound with n - r samples left
     (evidence.t_bound); its length is the number of rounds."""
@@ -179,7 +179,7 @@ def sequential_t_excess(
     root = np.sqrt(prior_used)
     Jw = J * root.reshape(n_all, 1)
     r = eps_used * root
-    dropped = np.zeros(bounds.shape[0])
+    dropped = np.zeros(bounds.shape[0], dtype=np.int64)
     inv, ok = inverse(weighted_gram(Jw, np.ones(n_all)))
     if not ok:
         return 0.0, dropped, 0
@@ -246,13 +246,16 @@ def _is_ellipsoid(p: FloatArray, kind: int) -> bool:
 
 @kernel
 def least_median_fit(
-    m: FloatArray, terms: IntArray, table: IntArray, kind: int, rank: int
+    m: FloatArray, terms: IntArray, table: IntArray, kind: int, rank: int, below: float
 ) -> tuple[FloatArray, float]:
-    """subsets.least_median_fit: the subset quadric with the smallest rank-th distance.
+    """subsets.least_median_fit among the subsets scoring below ``below``: the subset
+    quadric with the smallest rank-th distance, score inf if none qualifies.
 
+    The caller only adopts a subset that cuts LM's score ADOPT_RATIO-fold, so it passes
+    that as ``below``: the same decision as a full search, but on clean data almost
+    every subset is abandoned after a handful of samples.
     m: monomials of the used samples; terms: the quadric's monomial columns
-    (initial.QUADRIC_TERMS); table: one subset of sample indices per row.
-    Score inf when no subset gives a finite ellipsoid."""
+    (initial.QUADRIC_TERMS); table: one subset of sample indices per row."""
     n = m.shape[0]
     n_p = terms.shape[0]
     t = np.empty((n, n_p))
@@ -262,7 +265,7 @@ def least_median_fit(
     # Squared distances throughout (same order, no square roots); a subset is abandoned
     # as soon as n - rank + 1 of its distances reach the best score so far, since its
     # rank-th smallest can then no longer beat it (most random subsets stop early).
-    best_square = math.inf
+    best_square = below * below
     best = np.zeros(n_p)
     lhs = np.empty((n_p, n_p))
     p = np.empty(n_p)
@@ -299,4 +302,6 @@ def least_median_fit(
         if math.isfinite(score) and score < best_square:
             best_square = score
             best[:] = p
+    if best_square >= below * below:
+        return best, math.inf
     return best, math.sqrt(best_square)
