@@ -93,6 +93,9 @@ install_once() {
 # ---- packages ------------------------------------------------------------------------
 if [ "$system" -eq 1 ] && [ "$use_apt" -eq 1 ]; then
     say "apt-get install python3-venv i2c-tools"
+    # A fresh image's package lists may be empty or stale; offline, the install below
+    # still works if the packages are cached or already there.
+    apt-get update -qq || warn "apt-get update failed; trying the install with the lists at hand"
     apt-get install -y --no-install-recommends python3-venv i2c-tools >/dev/null
 fi
 

@@ -10,11 +10,13 @@ import subprocess
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import httpx
 import pytest
 
 from icocal.store import Registry
+from icocal_client._events import SSEDecoder
 from tests.e2e.harness import TERMINAL, device_ids, session_body, wait_for, wait_until
 
 SENSORS = ["accel", "gyro"]
@@ -105,6 +107,19 @@ def test_a_restart_keeps_stored_calibrations_and_marks_the_interrupted_session(
             for d in kept["devices"]
         )
         assert client.get("/v1/sessions/no-such-session").status_code == 404
+        assert client.get("/v1/sessions/no-such-session/events").status_code == 404
+        # Their event streams replay what was stored, then end.
+        replay = _read_events(client, completed_id)
+        assert replay[-1][0] == "state" and replay[-1][1]["state"] == "completed"
+        faces = [data for kind, data in replay if kind == "face"]
+        assert len(faces) == sum(len(d["faces_captured"]) for d in kept["devices"])
+        results = {data["serial"]: data["sensors"] for kind, data in replay if kind == "result"}
+        assert sorted(results) == sorted(stored)
+        assert all(sorted(sensors) == SENSORS for sensors in results.values())
+        lost_replay = _read_events(client, interrupted_id)
+        assert lost_replay[-1][1]["state"] == "interrupted"
+        assert sum(kind == "device" for kind, _ in lost_replay) == len(devices)
+        assert not any(kind == "result" for kind, _ in lost_replay)
         # The devices are free for a new session.
         fresh = client.post("/v1/sessions", json=session_body(devices, "NEW", sensors=SENSORS))
         assert fresh.status_code == 201
@@ -117,3 +132,16 @@ def test_a_restart_keeps_stored_calibrations_and_marks_the_interrupted_session(
             assert registry.by_session(interrupted_id) == []
             # The faces captured before the crash were stored as they came.
             assert len(registry.face_captures(interrupted_id)) >= 2 * len(devices)
+
+
+def _read_events(client: httpx.Client, session_id: str) -> list[tuple[str, dict[str, Any]]]:
+    """The whole event stream of a session that is over (the server closes it)."""
+    decoder = SSEDecoder()
+    events = []
+    with client.stream("GET", f"/v1/sessions/{session_id}/events", timeout=30) as response:
+        assert response.status_code == 200
+        for line in response.iter_lines():
+            event = decoder.feed(line)
+            if event is not None:
+                events.append((event.type, event.data))
+    return events

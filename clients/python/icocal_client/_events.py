@@ -133,8 +133,10 @@ class SSEDecoder:
         return None
 
     def _dispatch(self) -> Event | None:
+        # The last event id persists across events (WHATWG HTML, server-sent events: the
+        # "last event ID buffer" is only changed by an id field); data and type do not.
         data, type_, id_ = self._data, self._type, self._id
-        self._data, self._type, self._id = [], "message", None
+        self._data, self._type = [], "message"
         if not data:
             return None
         try:

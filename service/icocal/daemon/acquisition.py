@@ -150,6 +150,10 @@ class Acquisition:
         return any(t.is_alive() for t in self._threads)
 
     def start(self) -> None:
+        if self.running:
+            raise RuntimeError("acquisition is already running")
+        if self.stopping.is_set():
+            raise RuntimeError("acquisition was stopped; make a new one to start again")
         for driver in self.drivers.values():
             driver.restart_stream()
         by_bus: dict[str, list[Mpu9255]] = collections.defaultdict(list)
@@ -174,13 +178,25 @@ class Acquisition:
         assert self._paced is not None
         self._paced.tick()
 
-    def stop(self, timeout_s: float = 5.0) -> None:
+    def stop(self, timeout_s: float = 5.0) -> bool:
+        """Stop every bus thread; False if one is still inside a bus transfer after
+        timeout_s (it stays listed, so `running` keeps saying so, and exits when the
+        transfer returns: the threads are daemons and see `stopping`)."""
         self.stopping.set()
         if self._barrier is not None:
             self._barrier.abort()
+        deadline = time.monotonic() + timeout_s
         for thread in self._threads:
-            thread.join(timeout_s)
-        self._threads.clear()
+            thread.join(max(0.0, deadline - time.monotonic()))
+        stuck = [t for t in self._threads if t.is_alive()]
+        if stuck:
+            log.warning(
+                "bus thread(s) %s did not stop within %.1f s",
+                ", ".join(t.bus_name for t in stuck),
+                timeout_s,
+            )
+        self._threads = stuck
+        return not stuck
 
     def subscribe(self, device_id: str) -> BlockQueue:
         if device_id not in self.drivers:

@@ -2,7 +2,8 @@
 
 After a restart, `GET /v1/sessions/{id}` still answers for the sessions the
 registry knows: the interrupted one shows as interrupted, finished ones with
-their stored face captures and calibrations.
+their stored face captures and calibrations; `GET .../events` replays what the
+registry kept (faces, results, the final state) and ends.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from icocal.daemon.session_model import (
     CalibrationSession,
     DeviceRun,
     DeviceState,
+    EventLog,
     Sensor,
     SensorResult,
     SessionSpec,
@@ -101,3 +103,46 @@ def load_stored_session(registry: Registry, session_id: str) -> CalibrationSessi
         started_at=stored.started_at,
         finished_at=stored.finished_at,
     )
+
+
+def replay_events(session: CalibrationSession) -> EventLog:
+    """A closed event log of a stored session, in the live log's event shapes: each
+    device's faces (in face order: the capture times are not kept), its device state
+    and results, then the session's final state. Pose and coverage updates are not
+    stored, so they are not replayed."""
+    log = EventLog()
+    for run in session.devices.values():
+        for count, face in enumerate(sorted(run.faces), start=1):
+            log.append(
+                "face",
+                {
+                    "device_id": run.device_id,
+                    "face": face,
+                    "faces_captured": count,
+                    "next_face": None,
+                    "statistics": run.faces[face],
+                },
+            )
+        if run.state is DeviceState.FAILED:
+            log.append(
+                "device", {"device_id": run.device_id, "state": "failed", "reason": run.reason}
+            )
+        if run.results:
+            log.append(
+                "result",
+                {
+                    "device_id": run.device_id,
+                    "serial": run.serial,
+                    "sensors": {
+                        r.sensor: {
+                            "accepted": r.accepted,
+                            "reasons": list(r.reasons),
+                            "calibration_id": r.calibration_id,
+                        }
+                        for r in run.results
+                    },
+                },
+            )
+    log.append("state", {"state": session.state.value, "reason": session.reason})
+    log.close()
+    return log

@@ -24,7 +24,7 @@ from icocal.api.schemas import (
 from icocal.api.views import session_out
 from icocal.daemon.errors import SessionNotFoundError
 from icocal.daemon.session_model import SessionSpec
-from icocal.daemon.stored_sessions import load_stored_session
+from icocal.daemon.stored_sessions import load_stored_session, replay_events
 
 router = APIRouter(tags=["sessions"])
 SSE_MEDIA_TYPE = "text/event-stream"
@@ -119,12 +119,17 @@ async def session_events(
     last_event_id: Annotated[str | None, Header()] = None,
     after: Annotated[int | None, Query(ge=0, description="Resume after this event id")] = None,
 ) -> StreamingResponse:
-    session = sessions.get(session_id)
+    try:
+        events = sessions.get(session_id).events
+    except SessionNotFoundError:
+        # Not held in memory (e.g. from before a restart): a replay of what was stored.
+        stored = await asyncio.to_thread(load_stored_session, sessions.registry, session_id)
+        events = replay_events(stored)
     start = after if after is not None else _parse_id(last_event_id)
 
     async def stream() -> AsyncIterator[str]:
         yield "retry: 2000\n\n"
-        async for event in session.events.follow(start):
+        async for event in events.follow(start):
             if event is None:
                 yield ": keep-alive\n\n"
                 continue
