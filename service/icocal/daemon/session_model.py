@@ -101,6 +101,21 @@ class DeviceRun:
     pending_pose: dict[str, Any] | None = None  # newest pose not yet sent (rate limit)
     reported_coverage: float = -1.0
 
+    def result_event(self) -> dict[str, Any]:
+        """The `result` event's data: each sensor's verdict and stored calibration id."""
+        return {
+            "device_id": self.device_id,
+            "serial": self.serial,
+            "sensors": {
+                r.sensor: {
+                    "accepted": r.accepted,
+                    "reasons": list(r.reasons),
+                    "calibration_id": r.calibration_id,
+                }
+                for r in self.results
+            },
+        }
+
 
 @dataclass(frozen=True)
 class SessionEvent:

@@ -669,18 +669,4 @@ class SessionManager:
                 )
             )
         run.state = DeviceState.DONE
-        session.events.append(
-            "result",
-            {
-                "device_id": run.device_id,
-                "serial": run.serial,
-                "sensors": {
-                    r.sensor: {
-                        "accepted": r.accepted,
-                        "reasons": list(r.reasons),
-                        "calibration_id": r.calibration_id,
-                    }
-                    for r in run.results
-                },
-            },
-        )
+        session.events.append("result", run.result_event())

@@ -128,21 +128,7 @@ def replay_events(session: CalibrationSession) -> EventLog:
                 "device", {"device_id": run.device_id, "state": "failed", "reason": run.reason}
             )
         if run.results:
-            log.append(
-                "result",
-                {
-                    "device_id": run.device_id,
-                    "serial": run.serial,
-                    "sensors": {
-                        r.sensor: {
-                            "accepted": r.accepted,
-                            "reasons": list(r.reasons),
-                            "calibration_id": r.calibration_id,
-                        }
-                        for r in run.results
-                    },
-                },
-            )
+            log.append("result", run.result_event())
     log.append("state", {"state": session.state.value, "reason": session.reason})
     log.close()
     return log

@@ -132,6 +132,12 @@ def _reweighted(G: FloatArray, xt: FloatArray, old: FloatArray, new: FloatArray)
     return updated
 
 
+# What the outlier tests need beyond the fit: monomials of the used samples, the
+# quadric's terms, the subset table, the coverage rank, the t bounds per ESD round
+# and the large-N z bound.
+TestInputs = tuple[FloatArray, IntArray, IntArray, int, FloatArray, float]
+
+
 @kernel
 def _evidence(
     xt: FloatArray,
@@ -143,14 +149,10 @@ def _evidence(
     eps: FloatArray,
     search: bool,
     small: bool,
-    m: FloatArray,
-    terms: IntArray,
-    table: IntArray,
-    rank: int,
-    t_bounds: FloatArray,
-    z_limit: float,
+    tests: TestInputs,
 ) -> tuple[float, bool, FloatArray, FloatArray]:
     """robust._evidence: (strength, least-median start found, that start, samples to drop)."""
+    m, terms, table, rank, t_bounds, z_limit = tests
     n_params = theta.shape[0]
     drop = np.zeros(xt.shape[1])
     if not small:
@@ -266,6 +268,7 @@ def _robust_loop(
     """robust.robust_loop from the first (plain, possibly capped) fit in ``state``."""
     theta, gamma, phi, cost, converged, w, eps, outer, lm_its, settled, G, g_weights = state
     m = monomials(xt, rows) if small else np.zeros((0, MONOMIAL_COUNT))
+    tests = (m, terms, table, rank, t_bounds, z_limit)
     strength, has_lms, lms, drop = 0.0, False, theta, np.zeros(xt.shape[1])
     remaining = math.inf
     if not (small or converged):
@@ -274,21 +277,7 @@ def _robust_loop(
             remaining = float(phi @ gain_step) / max(cost, 1e-300)
     if small or converged or remaining <= SETTLED_GAIN:
         strength, has_lms, lms, drop = _evidence(
-            xt,
-            prior,
-            rows,
-            kind,
-            theta,
-            converged,
-            eps,
-            True,
-            small,
-            m,
-            terms,
-            table,
-            rank,
-            t_bounds,
-            z_limit,
+            xt, prior, rows, kind, theta, converged, eps, True, small, tests
         )
     if not (converged or strength > STRONG_EVIDENCE):
         # No clear sign of outliers in the capped first fit: finish it and ask again.
@@ -298,21 +287,7 @@ def _robust_loop(
         lm_its += its
         eps = residuals(xt, theta, kind)
         strength, has_lms, lms, drop = _evidence(
-            xt,
-            prior,
-            rows,
-            kind,
-            theta,
-            converged,
-            eps,
-            False,
-            small,
-            m,
-            terms,
-            table,
-            rank,
-            t_bounds,
-            z_limit,
+            xt, prior, rows, kind, theta, converged, eps, False, small, tests
         )
     found = strength > 1.0
     settled = not found
