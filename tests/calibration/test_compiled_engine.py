@@ -24,7 +24,7 @@ import pytest
 from icocal.calibration import CalibrationError, fit
 from icocal.calibration import synthetic as syn
 from icocal.calibration.compiled import weights as compiled_weights
-from icocal.calibration.compiled.jit import cache_directory, source_fingerprint
+from icocal.calibration.engine_cache import cache_directory, is_compiled, source_fingerprint
 from icocal.calibration.fit import FitResult
 from icocal.calibration.weighting import median as reference_median
 from icocal.geometry import Icosahedron
@@ -159,3 +159,12 @@ def test_an_unwritable_cache_directory_falls_back_to_a_private_one(tmp_path: Pat
     assert not chosen.is_relative_to(blocker)
     assert chosen.name == source_fingerprint() and chosen.is_dir()
     assert "not writable" in probe.stderr
+
+
+def test_is_compiled_tells_a_filled_cache_from_an_empty_one(tmp_path: Path) -> None:
+    from icocal.calibration import compiled  # noqa: PLC0415  # loads the kernels
+
+    compiled.warm()  # (loads from the cache the suite's bootstrap filled)
+    assert is_compiled()
+    assert not is_compiled(tmp_path)  # a directory with no kernels in it
+    assert not is_compiled(tmp_path / "missing")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
 import gc
 import logging
 from collections.abc import AsyncIterator, Sequence
@@ -17,6 +19,8 @@ from icocal.api.routes import devices, sessions, simulation, system, units
 from icocal.api.state import AppState, Resource, RuntimeFactory
 from icocal.api.tokens import TokenVerifier
 from icocal.api.versioning import API_PREFIX, API_VERSION, ApiVersionHeader
+from icocal.calibration.engine_cache import is_compiled
+from icocal.daemon.fitjob import warm_fit_engine
 from icocal.daemon.notify import READY, STOPPING, notify
 from icocal.daemon.workers import WorkerPool
 from icocal.settings import Settings
@@ -39,7 +43,21 @@ async def open_worker_pool(state: AppState) -> AsyncIterator[WorkerPool]:
         on_restart=state.metrics.record_worker_restart,
     )
     async with pool:
-        yield pool
+        warming = None
+        if not await asyncio.to_thread(is_compiled):
+            # A first start after an install that skipped `icocal compile` (e.g. a new
+            # container image): compile in one worker now rather than in every worker
+            # at the first fit; the others then load the cache.
+            log.info("compiling the fit engine in a worker (about 40 s on two cores)")
+            warming = asyncio.create_task(pool.run(warm_fit_engine))
+        try:
+            yield pool
+        finally:
+            if warming is not None and not warming.done():
+                warming.cancel()
+            if warming is not None:
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await warming
 
 
 def infrastructure_runtime(settings: Settings) -> Sequence[Resource]:
