@@ -172,7 +172,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--quick", action="store_true", help="N up to 20 000, 2 trials")
     args = parser.parse_args(argv)
     sizes = (20, 2000, 20000) if args.quick else (20, 2000, 20000, 200000)
-    trials = {20: 20, 2000: 5, 20000: 3, 200000: 3}
+    trials = {20: 60, 2000: 10, 20000: 3, 200000: 3}  # N = 20 and 2 000: sub-ms times, noisier
     print(f"# fit benchmark, {dt.datetime.now().isoformat(timespec='minutes')}, {machine()}")
     print("errors: mean over trials; time: median CPU time; mag err: RMS over trials of the RMS")
     print("calibrated-magnitude error against the truth on uniform directions\n")

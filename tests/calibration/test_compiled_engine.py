@@ -12,6 +12,7 @@ step lands inside it, so such a fit may converge in one engine only.
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -163,8 +164,15 @@ def test_an_unwritable_cache_directory_falls_back_to_a_private_one(tmp_path: Pat
 
 def test_is_compiled_tells_a_filled_cache_from_an_empty_one(tmp_path: Path) -> None:
     from icocal.calibration import compiled  # noqa: PLC0415  # loads the kernels
+    from icocal.calibration.compiled.jit import CACHE_DIR  # noqa: PLC0415
 
     compiled.warm()  # (loads from the cache the suite's bootstrap filled)
-    assert is_compiled()
-    assert not is_compiled(tmp_path)  # a directory with no kernels in it
+    assert is_compiled(CACHE_DIR)
+    assert not is_compiled(tmp_path)  # a directory no warm-up has filled
     assert not is_compiled(tmp_path / "missing")
+    # A marker for other kernel files (another install path, or files rewritten since,
+    # which numba's own index would reject) does not count.
+    stale = json.loads((CACHE_DIR / "compiled.json").read_text())
+    stale[0][1] += 1  # another mtime
+    (tmp_path / "compiled.json").write_text(json.dumps(stale))
+    assert not is_compiled(tmp_path)

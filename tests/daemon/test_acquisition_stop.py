@@ -13,7 +13,8 @@ from icocal.settings import Settings
 
 
 def test_a_thread_stuck_in_a_transfer_is_reported_and_still_counted_as_running() -> None:
-    bench = open_simulated(Settings.model_validate({"simulation": {"devices": 2}}))
+    # Four devices: two on each of two buses, so one bus is stuck and one is not.
+    bench = open_simulated(Settings.model_validate({"simulation": {"devices": 4}}))
     try:
         driver = next(iter(bench.drivers.values()))
         entered, release = threading.Event(), threading.Event()
@@ -30,6 +31,15 @@ def test_a_thread_stuck_in_a_transfer_is_reported_and_still_counted_as_running()
         assert entered.wait(5.0)
         assert acquisition.stop(timeout_s=0.2) is False
         assert acquisition.running  # the stuck thread is still listed
+        assert acquisition.busy_buses == {driver.bus_name}
+        # Closing the bench now leaves that bus's devices alone (the thread is inside one).
+        slept: list[str] = []
+        for other in bench.drivers.values():
+            other.sleep = lambda d=other: slept.append(d.device_id)  # type: ignore[method-assign]
+        bench.in_use |= acquisition.busy_buses
+        bench.close()
+        free = [d for d, drv in bench.drivers.items() if drv.bus_name != driver.bus_name]
+        assert len(free) == 2 and slept == free
         with pytest.raises(RuntimeError, match="already running"):
             acquisition.start()  # never a second thread on the same bus
         release.set()

@@ -116,6 +116,8 @@ def test_a_restart_keeps_stored_calibrations_and_marks_the_interrupted_session(
         results = {data["serial"]: data["sensors"] for kind, data in replay if kind == "result"}
         assert sorted(results) == sorted(stored)
         assert all(sorted(sensors) == SENSORS for sensors in results.values())
+        # A client resuming with an id from the live stream still gets the whole outcome.
+        assert _read_events(client, completed_id, last_id=10_000) == replay
         lost_replay = _read_events(client, interrupted_id)
         assert lost_replay[-1][1]["state"] == "interrupted"
         assert sum(kind == "device" for kind, _ in lost_replay) == len(devices)
@@ -134,14 +136,20 @@ def test_a_restart_keeps_stored_calibrations_and_marks_the_interrupted_session(
             assert len(registry.face_captures(interrupted_id)) >= 2 * len(devices)
 
 
-def _read_events(client: httpx.Client, session_id: str) -> list[tuple[str, dict[str, Any]]]:
-    """The whole event stream of a session that is over (the server closes it)."""
+def _read_events(
+    client: httpx.Client, session_id: str, last_id: int | None = None
+) -> list[tuple[str, dict[str, Any]]]:
+    """The whole event stream of a session that is over (the server closes it); with
+    last_id, resumed as a client that had followed it live would (Last-Event-ID)."""
     decoder = SSEDecoder()
     events = []
-    with client.stream("GET", f"/v1/sessions/{session_id}/events", timeout=30) as response:
+    headers = {} if last_id is None else {"Last-Event-ID": str(last_id)}
+    url = f"/v1/sessions/{session_id}/events"
+    with client.stream("GET", url, headers=headers, timeout=30) as response:
         assert response.status_code == 200
         for line in response.iter_lines():
             event = decoder.feed(line)
             if event is not None:
+                assert last_id is None or event.id > last_id
                 events.append((event.type, event.data))
     return events

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import gc
 import logging
 from collections.abc import AsyncIterator, Sequence
@@ -47,17 +46,28 @@ async def open_worker_pool(state: AppState) -> AsyncIterator[WorkerPool]:
         if not await asyncio.to_thread(is_compiled):
             # A first start after an install that skipped `icocal compile` (e.g. a new
             # container image): compile in one worker now rather than in every worker
-            # at the first fit; the others then load the cache.
-            log.info("compiling the fit engine in a worker (about 40 s on two cores)")
+            # at the first fit; the others then load the cache. A fit requested in the
+            # meantime compiles in its own worker as before.
+            log.warning("fit engine not compiled yet: compiling in a worker (about 40 s)")
             warming = asyncio.create_task(pool.run(warm_fit_engine))
+            warming.add_done_callback(_report_warm_up)
         try:
             yield pool
         finally:
             if warming is not None and not warming.done():
-                warming.cancel()
-            if warming is not None:
-                with contextlib.suppress(asyncio.CancelledError, Exception):
-                    await warming
+                warming.cancel()  # kills that worker (WorkerPool.run)
+                # wait() neither raises the task's outcome nor hides our own cancellation
+                await asyncio.wait([warming])
+
+
+def _report_warm_up(task: asyncio.Task[float]) -> None:
+    if task.cancelled():
+        return
+    error = task.exception()
+    if error is not None:
+        log.warning("fit engine warm-up failed (the first fit compiles instead): %s", error)
+    else:
+        log.info("fit engine compiled in %.0f s", task.result())
 
 
 def infrastructure_runtime(settings: Settings) -> Sequence[Resource]:

@@ -107,7 +107,8 @@ async def open_acquisition(state: AppState) -> AsyncIterator[Acquisition]:
     try:
         yield acquisition
     finally:
-        await asyncio.to_thread(acquisition.stop)
+        if not await asyncio.to_thread(acquisition.stop):
+            bench.in_use |= acquisition.busy_buses  # closed after us; it must not touch them
 
 
 @asynccontextmanager

@@ -14,6 +14,7 @@ for numba's import.
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import os
 import tempfile
@@ -70,7 +71,35 @@ def usable_cache_directory() -> Path:
     return fallback
 
 
+_KERNELS = _PACKAGE / "compiled"
+_MARKER = "compiled.json"
+
+
+def kernel_stamp() -> list[list[object]]:
+    """Path, mtime and size of every kernel source: numba files its cache under the
+    sources' directory path and rejects entries whose file changed mtime or size, so
+    the marker below must change exactly when those do."""
+    stamp: list[list[object]] = []
+    for path in sorted(_KERNELS.glob("*.py")):
+        status = path.stat()
+        stamp.append([str(path.resolve()), status.st_mtime_ns, status.st_size])
+    return stamp
+
+
+def mark_compiled(directory: Path) -> None:
+    """Record that every kernel of these sources is in the cache (after a full warm-up)."""
+    marker = directory / _MARKER
+    partial = marker.with_suffix(".tmp")
+    partial.write_text(json.dumps(kernel_stamp()))
+    partial.replace(marker)  # atomic: a reader never sees half a marker
+
+
 def is_compiled(directory: Path | None = None) -> bool:
-    """Whether the engine's entry kernel is in the cache (else the first fit compiles)."""
-    where = directory if directory is not None else cache_directory()
-    return where.is_dir() and any(where.rglob("engine.run-*.nbi"))
+    """Whether a warm-up filled this cache for these very kernel files (else the first
+    fit compiles). directory: the cache directory, usable_cache_directory() by default."""
+    where = directory if directory is not None else usable_cache_directory()
+    try:
+        recorded = json.loads((where / _MARKER).read_text())
+    except (OSError, ValueError):
+        return False
+    return bool(recorded == kernel_stamp())

@@ -219,7 +219,8 @@ def robust_loop(
 def geometric_refinement(
     problem: Problem, result: LoopResult, settings: LoopSettings
 ) -> LoopResult:
-    """One more LM fit with each sample's weight divided by |grad f_k|^2 (step 5).
+    """One more LM fit with each sample's weight divided by |grad f_k|^2 (item 5 above;
+    step 4 of the method in docs/calibration.md).
 
     The squared-norm residual eps_k = 1 - f_k has a spread proportional to
     |grad f_k| = 2 |K K (x_k + b)|, which differs by direction when K is not a

@@ -149,6 +149,11 @@ class Acquisition:
     def running(self) -> bool:
         return any(t.is_alive() for t in self._threads)
 
+    @property
+    def busy_buses(self) -> set[str]:
+        """Buses whose thread is still alive (after a stop: stuck in a transfer)."""
+        return {t.bus_name for t in self._threads if t.is_alive()}
+
     def start(self) -> None:
         if self.running:
             raise RuntimeError("acquisition is already running")

@@ -36,7 +36,10 @@ class HardwareBench:
     timebase: Timebase
     sim: SimBench | None = None
     paced_clock: PacedClock | None = None
-    _buses: list[I2CBus] = field(default_factory=list)
+    _buses: dict[str, I2CBus] = field(default_factory=dict)  # by bus name (i2c-N)
+    # Buses whose acquisition thread never came back from a transfer (Acquisition.stop):
+    # close() leaves them and their devices alone rather than act under that thread.
+    in_use: set[str] = field(default_factory=set)
 
     @property
     def simulated(self) -> bool:
@@ -55,9 +58,14 @@ class HardwareBench:
 
     def close(self) -> None:
         for driver in self.drivers.values():
+            if driver.bus_name in self.in_use:
+                continue
             with contextlib.suppress(HardwareError, OSError):
                 driver.sleep()
-        for bus in self._buses:
+        for name, bus in self._buses.items():
+            if name in self.in_use:
+                log.warning("leaving %s open: its acquisition thread is still in a transfer", name)
+                continue
             close = getattr(bus, "close", None)
             if close is not None:
                 with contextlib.suppress(OSError):
@@ -124,7 +132,7 @@ def open_real(settings: Settings) -> HardwareBench:
                 timebase=timebase,
             )
         )
-    return HardwareBench(_initialise(iter(drivers)), found, timebase, _buses=list(buses.values()))
+    return HardwareBench(_initialise(iter(drivers)), found, timebase, _buses=buses)
 
 
 def open_bench(settings: Settings) -> HardwareBench:

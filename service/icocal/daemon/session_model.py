@@ -136,10 +136,10 @@ class EventLog:
 
     TRANSIENT = frozenset({"pose", "coverage"})
 
-    def __init__(self, limit: int = 20_000) -> None:
+    def __init__(self, limit: int = 20_000, first_id: int = 1) -> None:
         self._events: list[SessionEvent] = []
         self._limit = limit
-        self._next_id = 1
+        self._next_id = first_id
         self._closed = False
         self._changed = asyncio.Event()
 

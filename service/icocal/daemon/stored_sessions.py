@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any, cast
 
-from icocal.daemon.errors import SessionNotFoundError
+from icocal.daemon.errors import SessionNotFoundError, SessionStateError
 from icocal.daemon.session_model import (
     CalibrationSession,
     DeviceRun,
@@ -92,7 +92,9 @@ def load_stored_session(registry: Registry, session_id: str) -> CalibrationSessi
             run.state = DeviceState.DONE
         elif state.terminal:
             run.state = DeviceState.FAILED
-            run.reason = stored.state_reason or f"session {state.value}"
+            # A session that ended on its own (completed) does not store why one device
+            # produced nothing; an interrupted, failed or cancelled one does, for all.
+            run.reason = stored.state_reason or "no calibration stored (the reason is not kept)"
     return CalibrationSession(
         session_id,
         spec,
@@ -105,12 +107,25 @@ def load_stored_session(registry: Registry, session_id: str) -> CalibrationSessi
     )
 
 
-def replay_events(session: CalibrationSession) -> EventLog:
-    """A closed event log of a stored session, in the live log's event shapes: each
-    device's faces (in face order: the capture times are not kept), its device state
-    and results, then the session's final state. Pose and coverage updates are not
-    stored, so they are not replayed."""
-    log = EventLog()
+def replay_events(session: CalibrationSession, after: int = 0) -> EventLog:
+    """A closed event log of a stored, finished session, in the live log's event shapes:
+    each device's faces (in face order: the capture times are not kept), its device
+    state and results, then the session's final state. Pose, coverage, refused and
+    declared events are not stored, so they are not replayed.
+
+    after: the id a client resumes from (Last-Event-ID). The replay's ids start after
+    it, so a client that followed the live session before a restart still gets the
+    whole stored outcome, ending in the terminal state, rather than nothing (its live
+    ids are unrelated to the replay's). A session the registry still lists as pending
+    or running is not over; SessionStateError (409): its events are only where it runs.
+    """
+    if not session.state.terminal:
+        raise SessionStateError(
+            f"session {session.session_id} is {session.state.value} in the registry but not "
+            "held by this daemon (another bench's, or not closed); its events are only "
+            "available from the daemon running it"
+        )
+    log = EventLog(first_id=after + 1)
     for run in session.devices.values():
         for count, face in enumerate(sorted(run.faces), start=1):
             log.append(

@@ -109,7 +109,7 @@ async def cancel_session(session_id: str, _: OperatorDep, sessions: SessionsDep)
             "device and result; clients ignore types they do not know",
             "content": {SSE_MEDIA_TYPE: {"schema": {"type": "string"}}},
         },
-        **problem_responses(401, 403, 404, 503),
+        **problem_responses(401, 403, 404, 409, 503),
     },
 )
 async def session_events(
@@ -119,13 +119,14 @@ async def session_events(
     last_event_id: Annotated[str | None, Header()] = None,
     after: Annotated[int | None, Query(ge=0, description="Resume after this event id")] = None,
 ) -> StreamingResponse:
+    start = after if after is not None else _parse_id(last_event_id)
     try:
         events = sessions.get(session_id).events
     except SessionNotFoundError:
-        # Not held in memory (e.g. from before a restart): a replay of what was stored.
+        # Not held in memory (e.g. from before a restart): a replay of what was stored,
+        # numbered after the client's last id so that all of it is sent.
         stored = await asyncio.to_thread(load_stored_session, sessions.registry, session_id)
-        events = replay_events(stored)
-    start = after if after is not None else _parse_id(last_event_id)
+        events = replay_events(stored, after=start)
 
     async def stream() -> AsyncIterator[str]:
         yield "retry: 2000\n\n"

@@ -19,6 +19,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icocal.calibration.compiled import engine
+from icocal.calibration.compiled.jit import CACHE_DIR
+from icocal.calibration.engine_cache import mark_compiled
 from icocal.calibration.evidence import SEQUENTIAL_STEPS, t_bound, z_bound
 from icocal.calibration.initial import QUADRIC_TERMS
 from icocal.calibration.models import FloatArray, ModelKind, parameter_count
@@ -144,4 +146,5 @@ def warm() -> float:
             for method in METHOD_CODES:
                 first = first_fit_iterations(n) if method == "robust" else 100
                 run(raw, np.ones(n), n, 1.0, kind, method, 2.0, 20, 1e-3, 100, first)
+    mark_compiled(CACHE_DIR)
     return time.perf_counter() - started

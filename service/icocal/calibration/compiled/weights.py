@@ -22,6 +22,7 @@ from icocal.calibration.weighting import (
     SMALL_SAMPLE_COUNT,
     SMALL_SAMPLE_HALF_WIDTH,
 )
+from icocal.calibration.weighting import median as reference_median
 
 
 @kernel
@@ -74,23 +75,36 @@ def median(values: FloatArray) -> float:
     n = values.shape[0]
     k = n // 2
     if n >= _NUMPY_FROM:
-        with numba.objmode(upper="float64", lower="float64"):
-            part = np.partition(values, k)
-            upper = float(part[k])
-            lower = float(part[:k].max()) if n % 2 == 0 else upper
-    else:
-        scratch = values.copy()
-        upper = _quickselect(scratch, n, k)
-        lower = scratch[:k].max() if n % 2 == 0 else upper
-    return upper if n % 2 else 0.5 * (lower + upper)
+        with numba.objmode(result="float64"):
+            result = reference_median(values)
+        return result
+    scratch = values.copy()
+    upper = _quickselect(scratch, n, k)
+    if n % 2:
+        return upper
+    return 0.5 * (float(scratch[:k].max()) + upper)
+
+
+@kernel
+def median_and_deviations(values: FloatArray) -> tuple[float, float, FloatArray]:
+    """(median m, median of |values - m|, |values - m|): both medians of a MAD in one
+    step, so large inputs cross into numpy (objmode) once rather than twice."""
+    if values.shape[0] >= _NUMPY_FROM:
+        with numba.objmode(centre="float64", spread="float64", deviation="float64[::1]"):
+            centre = reference_median(values)
+            deviation = np.abs(values - centre)
+            spread = reference_median(deviation)
+        return centre, spread, deviation
+    centre = median(values)
+    deviation = np.abs(values - centre)
+    return centre, median(deviation), deviation
 
 
 @kernel
 def robust_weights(eps: FloatArray, kappa: float) -> FloatArray:
     """weighting.robust_weights: median/MAD scale, flat top, the paper's Gaussian beyond."""
-    mu = median(eps)
-    deviation = np.abs(eps - mu)
-    sigma = MAD_TO_SIGMA * median(deviation)
+    _, spread, deviation = median_and_deviations(eps)
+    sigma = MAD_TO_SIGMA * spread
     largest = max(eps.max(), -eps.min())
     sigma = max(sigma, 1e-12 * max(largest, 1e-300))
     c = SMALL_SAMPLE_HALF_WIDTH if eps.shape[0] <= SMALL_SAMPLE_COUNT else INLIER_HALF_WIDTH
@@ -104,8 +118,8 @@ def robust_weights(eps: FloatArray, kappa: float) -> FloatArray:
 @kernel
 def max_robust_z(r: FloatArray) -> float:
     """evidence.max_robust_z on residuals already scaled by sqrt(prior weight)."""
-    deviation = np.abs(r - median(r))
-    sigma = MAD_TO_SIGMA * median(deviation)
+    _, spread, deviation = median_and_deviations(r)
+    sigma = MAD_TO_SIGMA * spread
     largest = deviation.max()
     if not sigma > 0.0:
         return math.inf if largest > 0.0 else 0.0
