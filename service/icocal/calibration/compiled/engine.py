@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numba
 import numpy as np
 
 from icocal.calibration.compiled.algebra import (
@@ -33,6 +34,7 @@ from icocal.calibration.compiled.algebra import (
 from icocal.calibration.compiled.jit import kernel
 from icocal.calibration.compiled.lm import levenberg_marquardt, start_and_run
 from icocal.calibration.compiled.weights import (
+    NUMPY_MEDIAN_FROM,
     least_median_fit,
     max_robust_z,
     median,
@@ -49,6 +51,7 @@ from icocal.calibration.outer import INNER_ITERATIONS, REBUILD_SHARE
 from icocal.calibration.quality import OUTLIER_WEIGHT
 from icocal.calibration.robust import SETTLED_GAIN, STRONG_EVIDENCE
 from icocal.calibration.subsets import SMALL_SAMPLE_LIMIT
+from icocal.calibration.weighting import median as reference_median
 
 ROBUST, PAPER, LM = 0, 1, 2
 # What stopped the fit (fit.py turns each into its typed error).
@@ -394,11 +397,18 @@ def normalised(data: FloatArray, rows: IntArray, reference: float) -> tuple[Floa
     per-axis median of the used samples (fit.py's normalisation)."""
     n = data.shape[0]
     centre = np.empty(3)
-    column = np.empty(rows.shape[0])
-    for i in range(3):
-        for r in range(rows.shape[0]):
-            column[r] = data[rows[r], i]
-        centre[i] = median(column)
+    if rows.shape[0] >= NUMPY_MEDIAN_FROM:
+        # numpy's partition on contiguous columns, one crossing into numpy for all three
+        # (partitioning the (N, 3) array along axis 0 was measured 2x slower)
+        with numba.objmode(centre="float64[::1]"):
+            used = data if rows.shape[0] == n else data[rows]
+            centre = np.array([reference_median(np.ascontiguousarray(c)) for c in used.T])
+    else:
+        column = np.empty(rows.shape[0])
+        for i in range(3):
+            for r in range(rows.shape[0]):
+                column[r] = data[rows[r], i]
+            centre[i] = median(column)
     xt = np.empty((3, n))
     for i in range(3):
         for k in range(n):

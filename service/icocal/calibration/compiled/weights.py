@@ -39,7 +39,7 @@ def paper_weights(eps: FloatArray, kappa: float) -> FloatArray:
 # From this many values on, medians use numpy's vectorised partition (through
 # objmode, about 3 us a call): numba's quickselect, branchy, was 6x slower at
 # N = 20 000 (measured: 167 against 30 us). Below, quickselect in place wins.
-_NUMPY_FROM = 1024
+NUMPY_MEDIAN_FROM = 1024
 
 
 @kernel
@@ -74,7 +74,7 @@ def median(values: FloatArray) -> float:
     (the lower one is the largest entry left of the upper one after partitioning)."""
     n = values.shape[0]
     k = n // 2
-    if n >= _NUMPY_FROM:
+    if n >= NUMPY_MEDIAN_FROM:
         with numba.objmode(result="float64"):
             result = reference_median(values)
         return result
@@ -89,7 +89,7 @@ def median(values: FloatArray) -> float:
 def median_and_deviations(values: FloatArray) -> tuple[float, float, FloatArray]:
     """(median m, median of |values - m|, |values - m|): both medians of a MAD in one
     step, so large inputs cross into numpy (objmode) once rather than twice."""
-    if values.shape[0] >= _NUMPY_FROM:
+    if values.shape[0] >= NUMPY_MEDIAN_FROM:
         with numba.objmode(centre="float64", spread="float64", deviation="float64[::1]"):
             centre = reference_median(values)
             deviation = np.abs(values - centre)
