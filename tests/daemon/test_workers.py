@@ -8,7 +8,7 @@ import signal
 import time
 from collections.abc import Awaitable, Callable
 from pathlib import Path
-from typing import TypeVar
+from typing import Any, TypeVar
 
 import pytest
 
@@ -20,21 +20,13 @@ from icocal.daemon.workers import (
     WorkerPool,
 )
 from tests.daemon import workloads
+from tests.support.processes import process_gone
 
 T = TypeVar("T")
 
 
 def run(main: Callable[[], Awaitable[T]]) -> T:
     return asyncio.run(asyncio.wait_for(main(), 30))
-
-
-def process_gone(pid: int) -> bool:
-    """True once `pid` is neither running nor a zombie waiting to be reaped."""
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except FileNotFoundError:
-        return True
-    return state in ("X",)
 
 
 async def wait_until(condition: Callable[[], bool], timeout_s: float = 10.0) -> None:
@@ -285,3 +277,71 @@ def test_actor_send_and_drain_keep_order_and_errors_do_not_kill_it() -> None:
         await wait_until(lambda: process_gone(pid))
 
     run(main)
+
+
+def test_an_actor_left_by_an_error_kills_its_child_instead_of_waiting() -> None:
+    async def main() -> tuple[int, float]:
+        actor = ProcessActor(workloads.RunningTotal())
+        with pytest.raises(RuntimeError, match="collection failed"):
+            async with actor:
+                # The child would now take 30 s to exit if asked politely (and 5 s of
+                # grace before a SIGTERM); a session left by a cancel must not wait that.
+                await actor.call("linger", 30.0)
+                pid = actor.pid
+                assert pid is not None
+                started = time.monotonic()
+                raise RuntimeError("collection failed")
+        return pid, time.monotonic() - started
+
+    pid, closing_s = run(main)
+    assert closing_s < 2.0
+    assert process_gone(pid)
+
+
+def test_an_actor_closed_normally_still_stops_its_child_politely() -> None:
+    async def main() -> tuple[int, float]:
+        async with ProcessActor(workloads.RunningTotal()) as actor:
+            assert await actor.call("add", 2) == 2
+            pid = actor.pid
+            assert pid is not None
+            started = time.monotonic()
+        return pid, time.monotonic() - started
+
+    pid, closing_s = run(main)
+    assert closing_s < 2.0
+    assert process_gone(pid)
+
+
+def test_a_cancel_that_arrives_with_the_reply_still_cancels_the_call(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # On Python 3.11, asyncio.wait_for returned the result when the cancel came after
+    # the request had its reply but before the caller resumed; a cancelled session then
+    # went on collecting. The real child answers; the caller is cancelled at that moment.
+    async def main() -> tuple[str, int]:
+        # With a call time-out, as the session's segmenter has (wait_for with none was
+        # a plain await).
+        async with ProcessActor(workloads.RunningTotal(), call_timeout_s=10.0) as actor:
+            channel = actor._child
+            assert channel is not None
+            caller: asyncio.Task[Any] | None = None
+            send_request = channel.request
+
+            async def request_then_cancel(kind: str, payload: Any) -> Any:
+                reply = await send_request(kind, payload)
+                if kind == "call" and caller is not None:
+                    caller.cancel()
+                return reply
+
+            monkeypatch.setattr(channel, "request", request_then_cancel)
+            caller = asyncio.create_task(actor.call("add", 1))
+            try:
+                await caller
+                outcome = "cancel lost"
+            except asyncio.CancelledError:
+                outcome = "cancelled"
+            caller = None
+            # The add itself ran; the actor goes on answering after the cancel.
+            return outcome, await actor.call("add", 0)
+
+    assert run(main) == ("cancelled", 1)

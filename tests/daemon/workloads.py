@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import threading
 import time
 from pathlib import Path
 
@@ -61,6 +62,10 @@ class RunningTotal:
 
     def pid(self) -> int:
         return os.getpid()
+
+    def linger(self, seconds: float) -> None:
+        """Start a non-daemon thread: the child's exit then waits for it, as a polite stop does."""
+        threading.Thread(target=time.sleep, args=(seconds,)).start()
 
     def fail(self) -> None:
         raise KeyError("no such thing")

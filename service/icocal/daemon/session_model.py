@@ -187,7 +187,8 @@ class EventLog:
                 return
             waiter = self._changed
             try:
-                await asyncio.wait_for(waiter.wait(), keepalive_s)
+                async with asyncio.timeout(keepalive_s):  # wait_for can drop a cancel
+                    await waiter.wait()
             except TimeoutError:
                 yield None
 

@@ -74,7 +74,7 @@ class ProcessActor(Generic[T]):
         except BaseException:
             # __aexit__ does not run when __aenter__ fails (a session cancelled while
             # its actor starts): close here, or the child process is left behind.
-            await self.aclose(grace_s=1.0)
+            await self.aclose(grace_s=0.0)
             raise
         return self
 
@@ -84,7 +84,9 @@ class ProcessActor(Generic[T]):
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
-        await self.aclose()
+        # Left by an error or a cancel, nobody wants the hosted object any more, and a
+        # polite stop waits for the child to finish what it is doing: kill it instead.
+        await self.aclose(grace_s=5.0 if exc_type is None else 0.0)
 
     async def call(self, method: str, *args: Any, **kwargs: Any) -> Any:
         """Call ``hosted.method(*args, **kwargs)`` in the child and return the result."""
@@ -122,6 +124,7 @@ class ProcessActor(Generic[T]):
         raise AssertionError("unreachable")
 
     async def aclose(self, grace_s: float = 5.0) -> None:
+        """Stop the child: asked politely for `grace_s`, then signalled; 0 kills at once."""
         self._closed = True
         for task in self._queued:
             task.cancel()
@@ -136,9 +139,11 @@ class ProcessActor(Generic[T]):
         for attempt in (1, 2):
             try:
                 child = await self._live_child()  # restarts and replays after a death
-                ok, body, snap = await asyncio.wait_for(
-                    child.request("call", call), self.call_timeout_s
-                )
+                # asyncio.timeout, not wait_for: on Python 3.11 wait_for drops a cancel
+                # that arrives as the reply does, so a cancelled session went on
+                # collecting.
+                async with asyncio.timeout(self.call_timeout_s):
+                    ok, body, snap = await child.request("call", call)
             except TimeoutError:
                 if self._child is not None:
                     self._child.kill()

@@ -87,8 +87,10 @@ class ChildChannel:
         future: asyncio.Future[Reply] = self._loop.create_future()
         self._pending[request_id] = future
         try:
-            # A broken pipe means the child is gone; its exit resolves the future below.
-            with contextlib.suppress(BrokenPipeError, ConnectionResetError, EOFError):
+            # A broken pipe means the child is gone, and so does a closed handle: the
+            # reader thread closes the pipe when the child exits, which can be just
+            # before the loop hears of it. Either way the exit resolves the future below.
+            with contextlib.suppress(OSError, EOFError):
                 await self._loop.run_in_executor(
                     self._sender, self._conn.send, (request_id, kind, payload)
                 )
@@ -104,17 +106,24 @@ class ChildChannel:
     async def wait_exited(self, timeout_s: float | None) -> bool:
         assert self._exited is not None
         try:
-            await asyncio.wait_for(asyncio.shield(self._exited), timeout_s)
+            async with asyncio.timeout(timeout_s):  # not wait_for, which can drop a cancel
+                await asyncio.shield(self._exited)
         except TimeoutError:
             return False
         return True
 
     async def close(self, grace_s: float = 5.0) -> None:
-        """Ask the child to exit, then SIGTERM, then SIGKILL; always reaps it."""
+        """Ask the child to exit, then SIGTERM, then SIGKILL; always reaps it.
+
+        With `grace_s` 0 the child is killed straight away.
+        """
         if self._exited is None:  # never started
             self._sender.shutdown(wait=False)
             return
-        if self.alive:
+        if self.alive and grace_s <= 0:
+            self.kill()
+            await self.wait_exited(None)
+        elif self.alive:
             assert self._loop is not None
             with contextlib.suppress(OSError, EOFError, ValueError):
                 await self._loop.run_in_executor(self._sender, self._conn.send, None)

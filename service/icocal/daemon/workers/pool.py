@@ -105,9 +105,10 @@ class WorkerPool:
         for attempt in range(1, ATTEMPTS + 1):
             worker = await self._checkout(name)
             try:
-                ok, body, _ = await asyncio.wait_for(
-                    worker.request("run", (fn, args, kwargs)), timeout
-                )
+                # asyncio.timeout, not wait_for: on Python 3.11 wait_for drops a cancel
+                # that arrives as the reply does, and the caller would not stop.
+                async with asyncio.timeout(timeout):
+                    ok, body, _ = await worker.request("run", (fn, args, kwargs))
             except TimeoutError:
                 self._replace_soon(worker, kill=True)
                 raise JobTimeoutError(
