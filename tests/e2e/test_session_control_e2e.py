@@ -2,14 +2,27 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
+import time
 from collections.abc import Iterator
 from typing import Any
 
 import httpx
 import pytest
 
+from icocal.daemon.sessions import CANCEL_WAIT_S
 from icocal.store import Registry
-from tests.e2e.harness import LiveDaemon, device_ids, live_daemon, session_body, wait_for
+from tests.e2e.harness import (
+    LiveDaemon,
+    device_ids,
+    live_daemon,
+    session_body,
+    wait_for,
+    wait_until,
+)
+from tests.support.processes import process_gone
 
 PROBLEM = "application/problem+json"
 
@@ -80,6 +93,31 @@ def test_cancel_frees_the_devices_and_stores_nothing(
     again = _start(client, devices, "AGAIN")
     wait_for(client, again, ("collecting",))
     assert _cancel(client, again)["state"] == "cancelled"
+
+
+def test_a_cancel_answers_promptly_when_the_segmenter_process_hangs(
+    daemon: LiveDaemon, client: httpx.Client
+) -> None:
+    devices = device_ids(client)
+    session_id = _start(client, devices, "HUNG")
+    wait_for(client, session_id, ("collecting",))
+    pid = daemon.sessions._actors[session_id].pid  # the session's segmenter process
+    assert pid is not None
+    # A stopped process neither answers the segmenter's calls nor exits when asked to;
+    # only SIGKILL moves it.
+    os.kill(pid, signal.SIGSTOP)
+    try:
+        time.sleep(0.5)
+        started = time.monotonic()
+        cancelled = _cancel(client, session_id)
+        took_s = time.monotonic() - started
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGCONT)
+    assert cancelled["state"] == "cancelled"
+    assert took_s < CANCEL_WAIT_S, f"the cancel took {took_s:.1f} s"
+    wait_until(lambda: process_gone(pid), 5.0, "the hung segmenter to be reaped")
+    assert all(d["session_id"] is None for d in client.get("/v1/devices").json())
 
 
 def test_unknown_device_is_404(client: httpx.Client) -> None:

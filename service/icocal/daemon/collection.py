@@ -121,6 +121,10 @@ class SessionCollection:
                 script_end = self._start_virtual_operator()
                 deadline = time.monotonic() + spec.timeout_s if spec.timeout_s else None
                 while not self._collection_over(script_end):
+                    if session.cancel_requested:
+                        # The cancel itself arrives as CancelledError; this is for
+                        # one that a library swallowed on its way.
+                        raise asyncio.CancelledError
                     if deadline is not None and time.monotonic() > deadline:
                         self._fail_collecting("timeout", "session timed out")
                         break

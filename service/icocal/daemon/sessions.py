@@ -57,6 +57,10 @@ log = logging.getLogger(__name__)
 # ones are answered from the registry (icocal.daemon.stored_sessions).
 FINISHED_SESSIONS_KEPT = 50
 
+# How long a cancel waits for the session's task to clean up before it records the
+# end itself; well inside a client's usual 10 s request timeout.
+CANCEL_WAIT_S = 3.0
+
 
 class SessionManager:
     """Creates, runs, cancels and reports calibration sessions on one bench."""
@@ -184,10 +188,23 @@ class SessionManager:
                 f"session {session_id} is fitting; it cannot be cancelled, wait for its results"
             )
         session.cancel_requested = True
-        if session.task is not None:
-            session.task.cancel()
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await session.task
+        task = session.task
+        if task is not None:
+            task.cancel()
+            # The task's own clean-up records the end; if that is slow (a stuck worker,
+            # a busy database), the client still gets its answer and the devices back.
+            done, _ = await asyncio.wait({task}, timeout=CANCEL_WAIT_S)
+            if task in done:
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    task.result()
+            else:
+                log.warning(
+                    "session %s: its task still runs %g s after the cancel; "
+                    "marking it cancelled now",
+                    session_id,
+                    CANCEL_WAIT_S,
+                )
+                await self._finish(session, SessionState.CANCELLED, "cancelled by a client")
         return session
 
     async def declare(
@@ -250,6 +267,10 @@ class SessionManager:
     async def _set_state(
         self, session: CalibrationSession, state: SessionState, reason: str | None = None
     ) -> None:
+        if session.cancel_requested and not state.terminal:
+            # A cancel whose CancelledError got lost (or that gave up waiting and ended
+            # the session itself) must not let the task move the session on.
+            raise asyncio.CancelledError
         session.state = state
         session.reason = reason
         if state is SessionState.COLLECTING:
