@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Generator, Iterator
 
 import pytest
 
@@ -27,3 +27,20 @@ def device_ids(daemon: Daemon) -> list[str]:
 def client(daemon: Daemon) -> Iterator[Client]:
     with Client(daemon.url) as c:
         yield c
+
+
+DAEMON_LOG_TAIL_LINES = 60
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(
+    item: pytest.Item, call: pytest.CallInfo[None]
+) -> Generator[None, pytest.TestReport, None]:
+    """A failed test that used the shared daemon shows the end of the daemon's log."""
+    outcome = yield
+    report = outcome.get_result()
+    funcargs = getattr(item, "funcargs", {})
+    daemon = funcargs.get("daemon")
+    if report.failed and isinstance(daemon, Daemon) and daemon.log.exists():
+        tail = daemon.log.read_text(errors="replace").splitlines()[-DAEMON_LOG_TAIL_LINES:]
+        report.sections.append(("daemon log (last lines)", "\n".join(tail)))
