@@ -280,44 +280,91 @@ def test_actor_send_and_drain_keep_order_and_errors_do_not_kill_it() -> None:
 
 
 def test_an_actor_left_by_an_error_kills_its_child_instead_of_waiting() -> None:
-    async def main() -> tuple[int, float]:
+    async def main() -> tuple[int, float, int | None]:
         actor = ProcessActor(workloads.RunningTotal())
+        pid, started = 0, 0.0
         with pytest.raises(RuntimeError, match="collection failed"):
             async with actor:
                 # The child would now take 30 s to exit if asked politely (and 5 s of
                 # grace before a SIGTERM); a session left by a cancel must not wait that.
                 await actor.call("linger", 30.0)
-                pid = actor.pid
-                assert pid is not None
+                pid = actor.pid or 0
                 started = time.monotonic()
                 raise RuntimeError("collection failed")
-        return pid, time.monotonic() - started
+        assert actor._child is not None
+        return pid, time.monotonic() - started, actor._child.exitcode
 
-    pid, closing_s = run(main)
+    pid, closing_s, exitcode = run(main)
     assert closing_s < 2.0
+    assert exitcode == -signal.SIGKILL
     assert process_gone(pid)
 
 
 def test_an_actor_closed_normally_still_stops_its_child_politely() -> None:
-    async def main() -> tuple[int, float]:
-        async with ProcessActor(workloads.RunningTotal()) as actor:
+    async def main() -> tuple[int, int | None]:
+        actor = ProcessActor(workloads.RunningTotal())
+        async with actor:
             assert await actor.call("add", 2) == 2
-            pid = actor.pid
-            assert pid is not None
-            started = time.monotonic()
-        return pid, time.monotonic() - started
+            pid = actor.pid or 0
+        assert actor._child is not None
+        return pid, actor._child.exitcode
 
-    pid, closing_s = run(main)
-    assert closing_s < 2.0
+    pid, exitcode = run(main)
+    assert exitcode == 0  # it left on its own when asked, not by a signal
     assert process_gone(pid)
+
+
+def test_a_cancel_during_a_polite_close_kills_the_child() -> None:
+    async def main() -> tuple[int, int | None]:
+        actor = ProcessActor(workloads.RunningTotal())
+        await actor.start()
+        await actor.call("linger", 30.0)  # a polite stop now waits for this thread
+        pid = actor.pid or 0
+        closing = asyncio.create_task(actor.aclose(grace_s=20.0))
+        await asyncio.sleep(0.3)
+        closing.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await closing
+        # A second close at once (as a pool's at shutdown) still works and reaps it.
+        await actor.aclose()
+        assert process_gone(pid)
+        assert actor._child is not None
+        return pid, actor._child.exitcode
+
+    pid, exitcode = run(main)
+    assert exitcode == -signal.SIGKILL
+    assert process_gone(pid)
+
+
+class RefusesToPickle:
+    """An argument whose pickling fails with an OSError, as a half-open file would."""
+
+    def __reduce__(self) -> Any:
+        raise FileNotFoundError("the capture file went away")
+
+
+def test_an_argument_that_fails_to_pickle_raises_instead_of_hanging() -> None:
+    # A pickling OSError once looked like a dead pipe: nothing was sent, the child
+    # lived on, and the call waited for a reply that could never come.
+    async def main() -> None:
+        async with ProcessActor(workloads.RunningTotal()) as actor:
+            with pytest.raises(FileNotFoundError, match="capture file"):
+                await actor.call("add", RefusesToPickle())
+            assert await actor.call("add", 3) == 3  # the same child answers on
+        async with WorkerPool(1) as pool:
+            with pytest.raises(FileNotFoundError, match="capture file"):
+                await pool.run(workloads.square_sum, RefusesToPickle())
+            assert await pool.run(workloads.square_sum, [1.0, 2.0]) == 5.0
+
+    run(main)
 
 
 def test_a_cancel_that_arrives_with_the_reply_still_cancels_the_call(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     # On Python 3.11, asyncio.wait_for returned the result when the cancel came after
-    # the request had its reply but before the caller resumed; a cancelled session then
-    # went on collecting. The real child answers; the caller is cancelled at that moment.
+    # the reply had arrived but before the caller resumed; a cancelled session then
+    # went on collecting. The real child answers; the cancel follows its reply at once.
     async def main() -> tuple[str, int]:
         # With a call time-out, as the session's segmenter has (wait_for with none was
         # a plain await).
@@ -325,15 +372,14 @@ def test_a_cancel_that_arrives_with_the_reply_still_cancels_the_call(
             channel = actor._child
             assert channel is not None
             caller: asyncio.Task[Any] | None = None
-            send_request = channel.request
+            resolve = channel._resolve
 
-            async def request_then_cancel(kind: str, payload: Any) -> Any:
-                reply = await send_request(kind, payload)
-                if kind == "call" and caller is not None:
+            def resolve_then_cancel(request_id: int, reply: Any) -> None:
+                resolve(request_id, reply)
+                if caller is not None:
                     caller.cancel()
-                return reply
 
-            monkeypatch.setattr(channel, "request", request_then_cancel)
+            monkeypatch.setattr(channel, "_resolve", resolve_then_cancel)
             caller = asyncio.create_task(actor.call("add", 1))
             try:
                 await caller
@@ -341,7 +387,8 @@ def test_a_cancel_that_arrives_with_the_reply_still_cancels_the_call(
             except asyncio.CancelledError:
                 outcome = "cancelled"
             caller = None
-            # The add itself ran; the actor goes on answering after the cancel.
+            # A cancelled call's child is killed (it may have half-changed the object)
+            # and restarts from its snapshot, without the cancelled add.
             return outcome, await actor.call("add", 0)
 
-    assert run(main) == ("cancelled", 1)
+    assert run(main) == ("cancelled", 0)

@@ -17,6 +17,7 @@ from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from multiprocessing.connection import wait
 from multiprocessing.context import BaseContext
+from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
 from icocal.daemon.workers.errors import describe_exit
@@ -87,16 +88,31 @@ class ChildChannel:
         future: asyncio.Future[Reply] = self._loop.create_future()
         self._pending[request_id] = future
         try:
-            # A broken pipe means the child is gone, and so does a closed handle: the
-            # reader thread closes the pipe when the child exits, which can be just
-            # before the loop hears of it. Either way the exit resolves the future below.
-            with contextlib.suppress(OSError, EOFError):
-                await self._loop.run_in_executor(
-                    self._sender, self._conn.send, (request_id, kind, payload)
-                )
+            sent = await self._loop.run_in_executor(
+                self._sender, self._send, (request_id, kind, payload)
+            )
+            if not sent:
+                # The pipe is broken or already closed, so the child is gone or cannot
+                # hear us; killing it makes sure its exit resolves the future below.
+                self.kill()
             return await future
         finally:
             self._pending.pop(request_id, None)
+
+    def _send(self, message: Any) -> bool:
+        """Send one message (in the sender thread); False if the pipe is unusable.
+
+        Pickling happens first and outside the check, so an argument that cannot be
+        pickled raises to the caller instead of looking like a dead pipe.
+        """
+        data = ForkingPickler.dumps(message)
+        try:
+            # A closed handle counts too: the reader thread closes the pipe when the
+            # child exits, which can be just before the loop hears of it.
+            self._conn.send_bytes(data)
+        except (OSError, EOFError):
+            return False
+        return True
 
     def kill(self) -> None:
         if self.alive:
@@ -120,20 +136,29 @@ class ChildChannel:
         if self._exited is None:  # never started
             self._sender.shutdown(wait=False)
             return
-        if self.alive and grace_s <= 0:
+        try:
+            if self.alive and grace_s <= 0:
+                self.kill()
+                await self.wait_exited(None)
+            elif self.alive:
+                await self._close_politely(grace_s)
+        except BaseException:
+            # Cancelled (or failing) half-way through a stop: nobody is left to finish
+            # it, so the child goes now (the reader thread reaps it). The sender stays
+            # up: a later close (the pool's, at shutdown) may still run through it.
             self.kill()
-            await self.wait_exited(None)
-        elif self.alive:
-            assert self._loop is not None
-            with contextlib.suppress(OSError, EOFError, ValueError):
-                await self._loop.run_in_executor(self._sender, self._conn.send, None)
-            if not await self.wait_exited(grace_s):
-                with contextlib.suppress(ValueError, ProcessLookupError):
-                    self._process.terminate()
-                if not await self.wait_exited(grace_s):
-                    self.kill()
-                    await self.wait_exited(None)
+            raise
         self._sender.shutdown(wait=False)
+
+    async def _close_politely(self, grace_s: float) -> None:
+        assert self._loop is not None
+        await self._loop.run_in_executor(self._sender, self._send, None)
+        if not await self.wait_exited(grace_s):
+            with contextlib.suppress(ValueError, ProcessLookupError):
+                self._process.terminate()
+            if not await self.wait_exited(grace_s):
+                self.kill()
+                await self.wait_exited(None)
 
     # -- reader thread -------------------------------------------------------
 
