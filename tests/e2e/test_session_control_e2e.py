@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import os
 import signal
@@ -13,6 +14,7 @@ import httpx
 import pytest
 
 from icocal.daemon.sessions import CANCEL_WAIT_S
+from icocal.daemon.workers import ProcessActor
 from icocal.store import Registry
 from tests.e2e.harness import (
     LiveDaemon,
@@ -118,6 +120,59 @@ def test_a_cancel_answers_promptly_when_the_segmenter_process_hangs(
     assert took_s < CANCEL_WAIT_S, f"the cancel took {took_s:.1f} s"
     wait_until(lambda: process_gone(pid), 5.0, "the hung segmenter to be reaped")
     assert all(d["session_id"] is None for d in client.get("/v1/devices").json())
+
+
+STUCK_CLEAN_UP_S = CANCEL_WAIT_S + 2.0
+
+
+def test_a_cancel_whose_clean_up_is_stuck_still_answers_and_frees_the_devices(
+    daemon: LiveDaemon, client: httpx.Client, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # The session's clean-up (closing its segmenter) ignores cancels for longer than the
+    # cancel waits, as a wedged one would: the cancel answers on its own anyway.
+    stuck_actor: dict[str, str] = {}
+    close_actor = ProcessActor.aclose
+
+    async def stuck_aclose(self: ProcessActor[Any], grace_s: float = 5.0) -> None:
+        if self.name == stuck_actor.get("name"):
+            release = time.monotonic() + STUCK_CLEAN_UP_S
+            while (left := release - time.monotonic()) > 0:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await asyncio.sleep(left)
+        await close_actor(self, grace_s)
+
+    monkeypatch.setattr(ProcessActor, "aclose", stuck_aclose)
+    devices = device_ids(client)
+    session_id = _start(client, devices, "STUCK")
+    wait_for(client, session_id, ("collecting",))
+    actor = daemon.sessions._actors[session_id]
+    stuck_actor["name"] = actor.name
+    pid = actor.pid
+
+    started = time.monotonic()
+    cancelled = _cancel(client, session_id)
+    took_s = time.monotonic() - started
+    assert cancelled["state"] == "cancelled"
+    assert CANCEL_WAIT_S - 0.5 < took_s < CANCEL_WAIT_S + 1.5, f"the cancel took {took_s:.1f} s"
+    assert all(d["session_id"] is None for d in client.get("/v1/devices").json())
+    # The devices take a new session while the old task is still closing.
+    again = _start(client, devices, "UNSTUCK")
+    wait_for(client, again, ("collecting",))
+    task = daemon.sessions.sessions[session_id].task
+    assert task is not None and not task.done()
+
+    wait_until(task.done, STUCK_CLEAN_UP_S + 5.0, "the stuck session task to end")
+    assert pid is not None
+    wait_until(lambda: process_gone(pid), 5.0, "the old segmenter to be reaped")
+    # The old task ended without moving its session on or writing after its end.
+    assert client.get(f"/v1/sessions/{session_id}").json()["state"] == "cancelled"
+    events = client.get(f"/v1/sessions/{session_id}/events").text
+    assert events.rstrip().endswith('"state":"cancelled","reason":"cancelled by a client"}')
+    with Registry.open(daemon.app.state.icocal.settings.store.url) as registry:
+        assert registry.get_session(session_id).state == "cancelled"
+        assert registry.by_session(session_id) == []
+    assert client.get(f"/v1/sessions/{again}").json()["state"] == "collecting"
+    assert _cancel(client, again)["state"] == "cancelled"
 
 
 def test_unknown_device_is_404(client: httpx.Client) -> None:

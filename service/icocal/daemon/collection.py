@@ -141,6 +141,10 @@ class SessionCollection:
                 return inputs
             finally:
                 actors.pop(session.session_id, None)
+                for run in session.devices.values():  # also when left by an error
+                    if run.queue is not None:
+                        self.acquisition.unsubscribe(run.queue)
+                        run.queue = None
 
     def _segmenter_config(self, spec: SessionSpec, dev: str) -> SegmenterConfig:
         driver = self.bench.drivers[dev]
@@ -227,6 +231,8 @@ class SessionCollection:
         if not blocks:
             return
         progress: Mapping[str, tuple[list[Any], DeviceView]] = await actor.call("feed", blocks)
+        if session.cancel_requested:
+            raise asyncio.CancelledError  # see the collection loop; nothing more is stored
         for dev, (events, view) in progress.items():
             await self._apply(session.devices[dev], events, view)
 
@@ -246,6 +252,8 @@ class SessionCollection:
                     "next_face": run.next_face,
                 }
             elif isinstance(event, FaceCaptured):
+                if session.cancel_requested:
+                    raise asyncio.CancelledError
                 stats = _capture_stats(event.capture)
                 # Stored first: a face the API reports as captured survives a crash.
                 await asyncio.to_thread(

@@ -147,7 +147,12 @@ class EventLog:
     def closed(self) -> bool:
         return self._closed
 
-    def append(self, type_: str, data: dict[str, Any]) -> SessionEvent:
+    def append(self, type_: str, data: dict[str, Any]) -> SessionEvent | None:
+        """Add an event; once the log is closed (the session ended) nothing is added."""
+        if self._closed:
+            # The stream's last event is the session's end; a task that outlived a
+            # cancel (see SessionManager.cancel) must not write after it.
+            return None
         event = SessionEvent(self._next_id, type_, data, time.time())
         self._next_id += 1
         self._events.append(event)

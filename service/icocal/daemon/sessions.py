@@ -100,13 +100,19 @@ class SessionManager:
             log.warning("session %s was interrupted by a restart", s.session_id)
 
     async def aclose(self) -> None:
-        running = [s for s in self.sessions.values() if s.task is not None and not s.task.done()]
-        for session in running:
+        running = {
+            s.task: s
+            for s in self.sessions.values()
+            if s.task is not None and not s.task.done() and not s.state.terminal
+        }
+        for task, session in running.items():
             session.reason = "the daemon stopped during the session"
-            session.task.cancel()  # type: ignore[union-attr]
-        for session in running:
-            with contextlib.suppress(asyncio.CancelledError, Exception):
-                await session.task  # type: ignore[misc]
+            task.cancel()
+        if running:
+            # Bounded like a client's cancel, so one stuck task cannot hold up shutdown;
+            # asyncio.wait neither raises the tasks' errors nor hides our own cancel.
+            await asyncio.wait(set(running), timeout=CANCEL_WAIT_S)
+        for session in running.values():
             await self._finish(session, SessionState.INTERRUPTED, session.reason)
 
     def _forget_old_sessions(self) -> None:
@@ -204,7 +210,10 @@ class SessionManager:
                     session_id,
                     CANCEL_WAIT_S,
                 )
-                await self._finish(session, SessionState.CANCELLED, "cancelled by a client")
+        if not session.state.terminal:
+            # The task is stuck, or was cancelled before it ever ran (so its own
+            # clean-up never did).
+            await self._finish(session, SessionState.CANCELLED, "cancelled by a client")
         return session
 
     async def declare(
@@ -296,18 +305,26 @@ class SessionManager:
                 run.state = DeviceState.FAILED
                 run.reason = run.reason or f"session {state.value}"
         session.finished_at = datetime.now(UTC)
+        # In memory first, with no await before it: the devices are free and SSE readers
+        # get the last event even while the registry is slow (a locked SQLite file) or
+        # the write fails; the end is then recorded in the registry.
+        session.state = state
+        session.reason = reason
+        for dev in session.devices:
+            if self._busy.get(dev) == session.session_id:
+                del self._busy[dev]
+        session.events.append("state", {"state": state.value, "reason": reason})
+        session.events.close()
         try:
-            await self._set_state(session, state, reason)
+            await asyncio.to_thread(
+                self.registry.set_session_state,
+                session.session_id,
+                REGISTRY_STATE[state],
+                reason=reason,
+            )
         except Exception:  # the registry may be closing; the in-memory state still ends
             log.exception("could not record the end of session %s", session.session_id)
         finally:
-            # Also when cancelled mid-way: the devices are freed and SSE readers released.
-            session.state = state
-            session.reason = reason
-            for dev in session.devices:
-                if self._busy.get(dev) == session.session_id:
-                    del self._busy[dev]
-            session.events.close()
             self._forget_old_sessions()
 
     async def _run(self, session: CalibrationSession) -> None:
