@@ -55,16 +55,12 @@ COPY deploy/config/icocal.toml /etc/icocal/icocal.toml
 # even if a mounted config says otherwise; the healthcheck reads the same port.
 #   CREDENTIALS_DIRECTORY: where icocal looks for the `icocal-tokens` credential; a
 #   Docker or compose secret of that name lands in /run/secrets.
-#   NUMBA_CACHE_DIR: the fit engine's machine code, on the state volume so that only
-#   the first fit after a new image compiles it (about 40 s; `icocal compile` does it
-#   ahead: docker run ... compile).
 ENV PATH="$VENV/bin:$PATH" \
     PYTHONUNBUFFERED=1 \
     ICOCAL_STATE_DIR=/var/lib/icocal \
     ICOCAL_SERVER__HOST=0.0.0.0 \
     ICOCAL_SERVER__PORT=8155 \
-    CREDENTIALS_DIRECTORY=/run/secrets \
-    NUMBA_CACHE_DIR=/var/lib/icocal/cache/numba
+    CREDENTIALS_DIRECTORY=/run/secrets
 VOLUME ["/var/lib/icocal"]
 EXPOSE ${ICOCAL_SERVER__PORT}
 USER icocal:icocal

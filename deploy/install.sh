@@ -195,15 +195,6 @@ if [ "$system" -eq 1 ]; then
         udevadm control --reload-rules
         udevadm trigger --subsystem-match=i2c-dev --action=change
     fi
-    # The fit engine's machine code, where the unit's NUMBA_CACHE_DIR points; without it
-    # the first fit after an upgrade would spend a minute or more compiling.
-    if [ -x "$PREFIX/venv/bin/icocal" ]; then
-        install -d -o icocal -g icocal -m 0750 /var/cache/icocal
-        say "compiling the fit engine (a minute or two on a Pi, once per upgrade)"
-        runuser -u icocal -- env NUMBA_CACHE_DIR=/var/cache/icocal/numba \
-            "$PREFIX/venv/bin/icocal" compile --quiet ||
-            warn "icocal compile failed; the first fit will compile the engine instead"
-    fi
     systemctl daemon-reload
     systemctl enable --quiet "$UNIT"
     systemctl try-restart "$UNIT" # an upgrade restarts a running daemon

@@ -35,6 +35,3 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     echo "$want" > "$stamp"
 fi
 export PATH="$VENV/bin:$PATH"
-# The fit engine's machine code (icocal.calibration.compiled): about 40 s after an
-# install or a change to icocal/calibration, well under a second from the cache.
-"$VENV/bin/icocal" compile --quiet

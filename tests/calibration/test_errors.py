@@ -87,21 +87,19 @@ def test_direct_accumulation_gives_the_same_fit(kind: str) -> None:
     assert np.allclose(a.weights, b.weights, atol=1e-6)
 
 
-@pytest.mark.parametrize("engine", ["compiled", "numpy"])
-def test_extreme_inputs_get_typed_errors_from_both_engines(engine: str) -> None:
+def test_extreme_inputs_get_typed_errors() -> None:
     rng = np.random.default_rng(5)
     sphere = sphere_set(random_model(rng, "diagonal", 32.0), 32.0, 300, 0.3, rng).raw
     # Readings a million times the reference: wrong units or reference, said so.
-    assert _code(sphere * 1e6, engine=engine) == "invalid_argument"
-    assert _code(sphere, reference=1e-300, engine=engine) == "invalid_argument"
+    assert _code(sphere * 1e6) == "invalid_argument"
+    assert _code(sphere, reference=1e-300) == "invalid_argument"
     # Every sample the same: planar (ratio 0), not a 0 / 0 warning.
-    assert _code(np.full((40, 3), 2.0), engine=engine) == "insufficient_pose_diversity"
+    assert _code(np.full((40, 3), 2.0)) == "insufficient_pose_diversity"
 
 
-@pytest.mark.parametrize("engine", ["compiled", "numpy"])
-def test_one_outer_iteration_with_outliers_still_gives_a_converged_fit(engine: str) -> None:
+def test_one_outer_iteration_with_outliers_still_gives_a_converged_fit() -> None:
     rng = np.random.default_rng(6)
     data = sphere_set(random_model(rng, "full", 32.0), 32.0, 2000, 0.6, rng, outlier_fraction=0.15)
-    result = fit(data.raw, sensor="mag", reference=32.0, model="full", max_outer=1, engine=engine)  # type: ignore[arg-type]
+    result = fit(data.raw, sensor="mag", reference=32.0, model="full", max_outer=1)
     assert result.quality.outer_iterations == 1
     assert np.max(np.abs(result.model.K - data.truth.K)) < 0.2  # LM's fit, finished

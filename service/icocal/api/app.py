@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import gc
 import logging
 from collections.abc import AsyncIterator, Sequence
@@ -18,8 +17,6 @@ from icocal.api.routes import devices, sessions, simulation, system, units
 from icocal.api.state import AppState, Resource, RuntimeFactory
 from icocal.api.tokens import TokenVerifier
 from icocal.api.versioning import API_PREFIX, API_VERSION, ApiVersionHeader
-from icocal.calibration.engine_cache import is_compiled
-from icocal.daemon.fitjob import warm_fit_engine
 from icocal.daemon.notify import READY, STOPPING, notify
 from icocal.daemon.workers import WorkerPool
 from icocal.settings import Settings
@@ -42,32 +39,7 @@ async def open_worker_pool(state: AppState) -> AsyncIterator[WorkerPool]:
         on_restart=state.metrics.record_worker_restart,
     )
     async with pool:
-        warming = None
-        if not await asyncio.to_thread(is_compiled):
-            # A first start after an install that skipped `icocal compile` (e.g. a new
-            # container image): compile in one worker now rather than in every worker
-            # at the first fit; the others then load the cache. A fit requested in the
-            # meantime compiles in its own worker as before.
-            log.warning("fit engine not compiled yet: compiling in a worker (about 40 s)")
-            warming = asyncio.create_task(pool.run(warm_fit_engine))
-            warming.add_done_callback(_report_warm_up)
-        try:
-            yield pool
-        finally:
-            if warming is not None and not warming.done():
-                warming.cancel()  # kills that worker (WorkerPool.run)
-                # wait() neither raises the task's outcome nor hides our own cancellation
-                await asyncio.wait([warming])
-
-
-def _report_warm_up(task: asyncio.Task[float]) -> None:
-    if task.cancelled():
-        return
-    error = task.exception()
-    if error is not None:
-        log.warning("fit engine warm-up failed (the first fit compiles instead): %s", error)
-    else:
-        log.info("fit engine compiled in %.0f s", task.result())
+        yield pool
 
 
 def infrastructure_runtime(settings: Settings) -> Sequence[Resource]:

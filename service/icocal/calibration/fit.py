@@ -5,10 +5,8 @@ where the reference magnitude is 1 and every moment is O(1); the minimiser is
 the same as in physical units because the cost only changes by a constant
 factor. Back in physical units: K is unchanged and b = reference * b_n - c.
 
-Two engines run the same steps: the compiled one (icocal.calibration.compiled,
-the default) and the numpy modules imported here, its readable reference, which
-also serve the direct accumulation and recorded histories. Both raise the
-errors defined here and fill the same report.
+One implementation, in numpy: the daemon, `icocal fit` and the benchmarks all
+call `fit`.
 """
 
 from __future__ import annotations
@@ -53,10 +51,8 @@ from icocal.calibration.robust import first_fit_iterations, robust_loop
 from icocal.calibration.weighting import column_medians
 
 Method = Literal["robust", "paper", "lm"]
-Engine = Literal["compiled", "numpy"]
 Sensor = Literal["accel", "mag"]
 METHODS: tuple[Method, ...] = ("robust", "paper", "lm")
-ENGINES: tuple[Engine, ...] = ("compiled", "numpy")
 # Samples further than this many reference magnitudes from the origin are not readings
 # of that reference (wrong units or reference); their squares would overflow first.
 MAX_SAMPLE_TO_REFERENCE = 1e4
@@ -159,7 +155,7 @@ def _check_diversity(normal: NormalEquations, stage: str, cond: float | None = N
 
 
 class _Request(NamedTuple):  # (a named tuple: cheaper to build than a dataclass)
-    """One fit's validated samples and settings, as both engines take them."""
+    """One fit's validated samples and settings."""
 
     data: FloatArray  # raw samples (N, 3), physical units
     prior: FloatArray
@@ -180,7 +176,7 @@ class _Request(NamedTuple):  # (a named tuple: cheaper to build than a dataclass
 
 
 class _Core(NamedTuple):
-    """What an engine hands back: the fit in sensor units and the report's figures."""
+    """The fit in sensor units and the report's figures."""
 
     model: SensorModel
     weights: FloatArray  # outer weights per sample
@@ -195,50 +191,6 @@ class _Core(NamedTuple):
     total_weight: float  # sum of prior x outer weights
     weight_squares: float  # sum of their squares
     history: tuple[OuterIteration, ...] = ()
-
-
-def _compiled_core(req: _Request) -> _Core:
-    from icocal.calibration import compiled  # noqa: PLC0415  # numba loads on the first fit
-
-    s = req.settings
-    out = compiled.run(
-        req.data,
-        req.prior,
-        req.n_used,
-        req.reference,
-        req.model,
-        req.method,
-        s.kappa,
-        s.max_outer,
-        s.weight_tol,
-        req.max_iterations,
-        req.first_limit(),
-    )
-    status = compiled.engine
-    if out.status == status.PLANAR:
-        raise _planar_error(out.detail)
-    if out.status == status.DIVERSITY_AT_START:
-        raise _diversity_error("at the starting point", out.detail)
-    if out.status == status.DIVERSITY_AFTER_LIMIT:
-        raise _diversity_error("after the iteration limit", out.detail)
-    if out.status == status.NO_CONVERGENCE:
-        raise _no_convergence_error(req.max_iterations, out.outer_iterations)
-    if out.status == status.DIVERSITY_AT_SOLUTION:
-        raise _diversity_error("at the solution", out.detail)
-    return _Core(
-        SensorModel(out.K, out.b, req.model),
-        out.weights,
-        out.outer_iterations,
-        out.lm_iterations,
-        out.settled,
-        out.condition,
-        out.standard_errors,
-        out.magnitude_rms,
-        out.magnitude_max,
-        out.outliers,
-        out.total_weight,
-        out.weight_squares,
-    )
 
 
 def _numpy_core(req: _Request) -> _Core:
@@ -331,7 +283,6 @@ def fit(
     accumulation: Literal["moments", "direct"] = "moments",
     record_history: bool = False,
     chunk_rows: int = CHUNK_ROWS,
-    engine: Engine = "compiled",
 ) -> FitResult:
     """Fit calibrated = K (raw + b) so that |calibrated| = reference for every sample.
 
@@ -344,9 +295,6 @@ def fit(
     sample_weights: optional prior weights (e.g. samples per face mean), multiplied
     into the outer weights. ``accumulation="direct"`` uses the paper's per-row
     Gamma/Phi recursion instead of the (equivalent, faster) moment sums.
-    engine: ``compiled`` (icocal.calibration.compiled, the default) or ``numpy``
-    (the reference implementation); the direct accumulation and
-    ``record_history`` always run on ``numpy``. Both give the same fit.
     """
     if sensor not in SENSORS:
         raise InvalidArgumentError(f"sensor must be one of {SENSORS}, got {sensor!r}")
@@ -354,8 +302,6 @@ def fit(
         raise InvalidArgumentError(f"model must be one of {MODEL_KINDS}, got {model!r}")
     if method not in METHODS:
         raise InvalidArgumentError(f"method must be one of {METHODS}, got {method!r}")
-    if engine not in ENGINES:
-        raise InvalidArgumentError(f"engine must be one of {ENGINES}, got {engine!r}")
     if not (math.isfinite(reference) and reference > 0):
         raise InvalidArgumentError(f"reference must be a positive finite number, got {reference}")
     if not (math.isfinite(kappa) and kappa > 0):
@@ -383,9 +329,8 @@ def fit(
         accumulation,
         chunk_rows,
     )
-    compiled = engine == "compiled" and accumulation == "moments" and not record_history
     try:
-        core = _compiled_core(req) if compiled else _numpy_core(req)
+        core = _numpy_core(req)
     except np.linalg.LinAlgError as exc:  # an eigen-decomposition that did not converge
         raise NoConvergenceError(
             f"the fit failed numerically ({exc}); the data may not lie on an ellipsoid"

@@ -1,4 +1,4 @@
-"""When the data cannot determine a fit: the limits both fit engines apply."""
+"""When the data cannot determine a fit: the limits the fit applies."""
 
 from __future__ import annotations
 

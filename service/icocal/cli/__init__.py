@@ -18,7 +18,6 @@ from icocal import __version__
 # Sub-command modules, in the order `icocal --help` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
     "icocal.cli.fit",
-    "icocal.cli.compile",
     "icocal.cli.scan",
     "icocal.cli.serve",
     "icocal.cli.token",

@@ -208,12 +208,3 @@ def run_fit_job(job: FitJob, thresholds: Thresholds | None = None) -> list[Senso
         else:
             out.append(_gyro_bias(job))
     return out
-
-
-def warm_fit_engine() -> float:
-    """Compile (or load) the fit engine's kernels in this process; seconds taken.
-
-    For WorkerPool.run at start-up when the cache is cold (icocal.api.app)."""
-    from icocal.calibration import compiled  # noqa: PLC0415  # loads numba here only
-
-    return compiled.warm()

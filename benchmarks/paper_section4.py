@@ -1,8 +1,8 @@
 """Reproduce Peng et al. 2022, Section IV: LM against IWLMA on a perturbed magnetometer.
 
-Run: .venv/bin/python bench/paper_section4.py [--seed S]
+Run: .venv/bin/python benchmarks/paper_section4.py [--seed S]
 Prints the LM / paper / robust estimates beside the paper's table and writes
-PNG figures like the paper's Figs. 6-9 into bench/out/. The outlier model is
+PNG figures like the paper's Figs. 6-9 into benchmarks/out/. The outlier model is
 ours (the paper gives none): see icocal.calibration.synthetic.paper_section4.
 """
 

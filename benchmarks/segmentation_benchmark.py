@@ -2,7 +2,7 @@
 
 Run from the repository root:
 
-    .venv/bin/python -m bench.segmentation_benchmark [--quick]
+    .venv/bin/python -m benchmarks.segmentation_benchmark [--quick]
 
 Feeds a realistic session (20 faces held 12 s each, edge rolls of 1.5 s, a
 tumble for the magnetometer, bumps; 500 Hz, magnetometer at 100 Hz) in blocks

@@ -1,6 +1,6 @@
 """Benchmark of the calibration fit against scipy.optimize.least_squares and an oracle.
 
-Run: .venv/bin/python -m bench.fit_benchmark [--quick]   (or python -m bench.fit)
+Run: .venv/bin/python -m benchmarks.fit_benchmark [--quick]   (or python -m benchmarks.fit)
 
 For N = 20 (accelerometer face means on the 20 icosahedron faces), 2 000, 20 000
 and 200 000 (magnetometer samples on the sphere), clean and with 15 % scattered

@@ -1,8 +1,8 @@
 """Driver + simulated bench benchmark.
 
-    .venv/bin/python bench/hardware_benchmark.py           # full: 16 devices, 60 s real time
-    .venv/bin/python bench/hardware_benchmark.py --quick   # 16 devices, 8 s real time
-    .venv/bin/python bench/hardware_benchmark.py --baseline  # and the old schedule
+    .venv/bin/python benchmarks/hardware_benchmark.py           # full: 16 devices, 60 s real time
+    .venv/bin/python benchmarks/hardware_benchmark.py --quick   # 16 devices, 8 s real time
+    .venv/bin/python benchmarks/hardware_benchmark.py --baseline  # and the old schedule
 
 1. Decode throughput: the driver's vectorised decode against a per-frame
    struct.unpack decoder (the baseline), same bytes.

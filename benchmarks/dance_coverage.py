@@ -2,7 +2,7 @@
 
 Run from the repository root:
 
-    .venv/bin/python bench/dance_coverage.py
+    .venv/bin/python benchmarks/dance_coverage.py
 
 For several dance lengths, the field as each sensor sees it, M^T R(t)^T m, is
 sampled at the AK8963's 100 Hz and filed into the segmenter's HEALPix nside-4

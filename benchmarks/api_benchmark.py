@@ -1,6 +1,6 @@
 """Latency of GET /v1/units/{serial}/calibration under load while 8 simulated devices acquire.
 
-    .venv/bin/python bench/api_benchmark.py [--rate 500] [--seconds 15]
+    .venv/bin/python benchmarks/api_benchmark.py [--rate 500] [--seconds 15]
 
 Starts `icocal serve --simulate 8 --speed 1` as a subprocess on a temporary state
 directory, stores one calibration per sensor for a unit through the registry,
