@@ -25,6 +25,8 @@ from pydantic_settings import (
     TomlConfigSettingsSource,
 )
 
+from icocal.errors import IcocalError
+
 ENV_PREFIX = "ICOCAL_"
 ENV_NESTED_DELIMITER = "__"
 # systemd LoadCredential= name of the token file (see docs/api.md, "Tokens from systemd").
@@ -35,7 +37,7 @@ _SHA256_HEX = re.compile(r"^[0-9a-f]{64}$")
 _TOKEN_NAME = re.compile(r"^[A-Za-z0-9._-]{1,64}$")
 
 
-class SettingsError(ValueError):
+class SettingsError(IcocalError, ValueError):
     """Settings could not be loaded; the message is one line that names every problem."""
 
 

@@ -10,13 +10,13 @@ from typing import Any
 import pytest
 
 from icocal.store import (
-    InvalidRecord,
+    InvalidRecordError,
     Registry,
-    UnknownBench,
-    UnknownDevice,
-    UnknownSession,
-    UnknownUnit,
-    UnsupportedDatabase,
+    UnknownBenchError,
+    UnknownDeviceError,
+    UnknownSessionError,
+    UnknownUnitError,
+    UnsupportedDatabaseError,
 )
 from tests.store.factories import BENCH, calibration, provenance, seed
 
@@ -43,7 +43,7 @@ GOOD = calibration("good")
     ],
 )
 def test_malformed_calibration_is_refused(change: dict[str, Any], message: str) -> None:
-    with pytest.raises(InvalidRecord, match=message):
+    with pytest.raises(InvalidRecordError, match=message):
         dataclasses.replace(GOOD, **change)
 
 
@@ -58,24 +58,24 @@ def test_malformed_calibration_is_refused(change: dict[str, Any], message: str) 
     ],
 )
 def test_malformed_provenance_is_refused(change: dict[str, Any], message: str) -> None:
-    with pytest.raises(InvalidRecord, match=message):
+    with pytest.raises(InvalidRecordError, match=message):
         dataclasses.replace(provenance(), **change)
 
 
 def test_references_to_unknown_rows_are_named(registry: Registry) -> None:
     seed(registry)
-    with pytest.raises(UnknownUnit, match="SN-404"):
+    with pytest.raises(UnknownUnitError, match="SN-404"):
         registry.store_calibration(calibration("k", serial="SN-404"))
-    with pytest.raises(UnknownBench, match="bench-404"):
+    with pytest.raises(UnknownBenchError, match="bench-404"):
         registry.store_calibration(calibration("k", bench_id="bench-404"))
-    with pytest.raises(UnknownSession, match="s-404"):
+    with pytest.raises(UnknownSessionError, match="s-404"):
         registry.store_calibration(calibration("k", session_id="s-404"))
-    with pytest.raises(UnknownDevice, match="404"):
+    with pytest.raises(UnknownDeviceError, match="404"):
         registry.store_calibration(calibration("k", device_id=404))
     other = registry.ensure_device(BENCH, "slot-0", "another-chip")
-    with pytest.raises(InvalidRecord, match="another-chip"):
+    with pytest.raises(InvalidRecordError, match="another-chip"):
         registry.store_calibration(calibration("k", device_id=other.device_id))
-    with pytest.raises(InvalidRecord, match="sensor must be one of"):
+    with pytest.raises(InvalidRecordError, match="sensor must be one of"):
         registry.latest_accepted("SN-1", "temperature")
     assert registry.history("SN-1") == []  # nothing half-written by the failures above
 
@@ -91,5 +91,5 @@ def test_references_to_unknown_rows_are_named(registry: Registry) -> None:
     ],
 )
 def test_unsupported_urls_are_refused(url: str, message: str) -> None:
-    with pytest.raises(UnsupportedDatabase, match=message):
+    with pytest.raises(UnsupportedDatabaseError, match=message):
         Registry.open(url)

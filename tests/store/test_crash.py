@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from icocal.store import Registry, RegistryCorrupt
+from icocal.store import Registry, RegistryCorruptError
 from tests.store.factories import calibration, seed
 from tests.store.workers import hold_uncommitted_write, write_forever
 
@@ -133,7 +133,7 @@ def test_damaged_file_after_an_unclean_stop_is_refused(tmp_path: Path) -> None:
             f.write(b"\xa5" * 2000)
     # A marker left by a process that no longer exists: the last stop was unclean.
     (db.parent / f"{db.name}.icocal-open.1.0").write_text('{"pid": 1, "boot_id": "earlier"}')
-    with pytest.raises(RegistryCorrupt, match="failed integrity_check"):
+    with pytest.raises(RegistryCorruptError, match="failed integrity_check"):
         Registry.open(f"sqlite:///{db}")
     # The evidence stays, so the next start refuses again until the file is restored.
     assert (db.parent / f"{db.name}.icocal-open.1.0").exists()

@@ -7,7 +7,7 @@ import dataclasses
 import pytest
 import sqlalchemy as sa
 
-from icocal.store import IdempotencyConflict, Registry
+from icocal.store import IdempotencyConflictError, Registry
 from tests.store.factories import calibration, provenance, seed
 
 
@@ -41,7 +41,7 @@ def test_same_key_different_content_is_a_conflict_naming_the_fields(registry: Re
         b=(0.0, 0.0, 0.0),
         provenance=dataclasses.replace(provenance(), software_version="0.2.0"),
     )
-    with pytest.raises(IdempotencyConflict) as info:
+    with pytest.raises(IdempotencyConflictError) as info:
         registry.store_calibration(changed)
     assert info.value.fields == ("b", "provenance.software_version")
     assert info.value.existing_id == stored_id

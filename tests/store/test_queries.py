@@ -9,7 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from icocal.store import Registry, UnknownSession, UnknownUnit, as_matrix3, as_vector3
+from icocal.store import Registry, UnknownSessionError, UnknownUnitError, as_matrix3, as_vector3
 from tests.store.factories import BENCH, at, calibration, seed
 
 
@@ -63,7 +63,7 @@ def test_by_session_returns_only_that_sessions_calibrations(registry: Registry) 
     registry.store_calibration(calibration("z", session_id=s2.session_id, hours=1))
     assert [c.record.idempotency_key for c in registry.by_session(s1.session_id)] == ["x", "y"]
     assert [c.record.idempotency_key for c in registry.by_session(s2.session_id)] == ["z"]
-    with pytest.raises(UnknownSession, match="no-such"):
+    with pytest.raises(UnknownSessionError, match="no-such"):
         registry.by_session("no-such")
 
 
@@ -106,7 +106,7 @@ def test_unit_queries_on_an_unknown_serial_name_it(registry: Registry) -> None:
         lambda: registry.history("SN-404"),
         lambda: registry.in_force_at("SN-404", "accel", at(0)),
     ):
-        with pytest.raises(UnknownUnit, match="SN-404"):
+        with pytest.raises(UnknownUnitError, match="SN-404"):
             query()
 
 

@@ -5,7 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from icocal.store import InvalidRecord, RawArchiveTooLarge, Registry, UnknownRawArchive
+from icocal.store import (
+    InvalidRecordError,
+    RawArchiveTooLargeError,
+    Registry,
+    UnknownRawArchiveError,
+)
 from tests.store.factories import BENCH, seed
 
 
@@ -36,7 +41,7 @@ def test_archive_over_the_cap_is_refused_whole(db_url: str) -> None:
         seed(registry)
         session = registry.create_session(BENCH, {})
         noise = np.random.default_rng(1).normal(size=(5000, 3))  # incompressible
-        with pytest.raises(RawArchiveTooLarge, match="over the cap of 10000 bytes") as info:
+        with pytest.raises(RawArchiveTooLargeError, match="over the cap of 10000 bytes") as info:
             registry.archive_raw(session.session_id, {"accel": noise})
         assert info.value.compressed_bytes > 10_000
         assert registry.raw_archives(session.session_id) == []
@@ -45,11 +50,11 @@ def test_archive_over_the_cap_is_refused_whole(db_url: str) -> None:
 def test_bad_archives_are_refused(registry: Registry) -> None:
     seed(registry)
     session = registry.create_session(BENCH, {})
-    with pytest.raises(InvalidRecord, match="non-empty mapping"):
+    with pytest.raises(InvalidRecordError, match="non-empty mapping"):
         registry.archive_raw(session.session_id, {})
-    with pytest.raises(InvalidRecord, match="dtype object"):
+    with pytest.raises(InvalidRecordError, match="dtype object"):
         registry.archive_raw(session.session_id, {"x": np.array([{"a": 1}], dtype=object)})
-    with pytest.raises(InvalidRecord, match="identifier"):
+    with pytest.raises(InvalidRecordError, match="identifier"):
         registry.archive_raw(session.session_id, {"not a name": np.zeros(3)})
-    with pytest.raises(UnknownRawArchive, match="12345"):
+    with pytest.raises(UnknownRawArchiveError, match="12345"):
         registry.load_raw(12345)

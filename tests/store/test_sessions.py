@@ -6,13 +6,13 @@ import pytest
 
 from icocal.store import (
     FaceCapture,
-    IdempotencyConflict,
-    InvalidRecord,
-    InvalidTransition,
+    IdempotencyConflictError,
+    InvalidRecordError,
+    InvalidTransitionError,
     Registry,
-    UnknownBench,
-    UnknownDevice,
-    UnknownSession,
+    UnknownBenchError,
+    UnknownDeviceError,
+    UnknownSessionError,
 )
 from tests.store.factories import BENCH, at, seed
 
@@ -27,9 +27,9 @@ def test_ensure_is_create_once_and_returns_the_same_row(registry: Registry) -> N
     # A different chip in the same slot is a different device.
     d2 = registry.ensure_device(BENCH, "slot-0", "fp-b")
     assert d2.device_id != d1.device_id and registry.get_device(d2.device_id) == d2
-    with pytest.raises(UnknownBench, match="bench-404"):
+    with pytest.raises(UnknownBenchError, match="bench-404"):
         registry.ensure_device("bench-404", "slot-0", "fp-a")
-    with pytest.raises(UnknownDevice, match="999"):
+    with pytest.raises(UnknownDeviceError, match="999"):
         registry.get_device(999)
 
 
@@ -46,11 +46,11 @@ def test_session_life_cycle_sets_timestamps(registry: Registry) -> None:
     assert registry.set_session_state(session.session_id, "running") == running  # no-op
     done = registry.set_session_state(session.session_id, "completed", reason="all faces")
     assert done.finished_at is not None and done.state_reason == "all faces"
-    with pytest.raises(InvalidTransition, match="'completed' to 'running'"):
+    with pytest.raises(InvalidTransitionError, match="'completed' to 'running'"):
         registry.set_session_state(session.session_id, "running")
-    with pytest.raises(InvalidRecord, match="paused"):
+    with pytest.raises(InvalidRecordError, match="paused"):
         registry.set_session_state(session.session_id, "paused")
-    with pytest.raises(UnknownSession, match="nope"):
+    with pytest.raises(UnknownSessionError, match="nope"):
         registry.set_session_state("nope", "running")
 
 
@@ -58,7 +58,7 @@ def test_create_session_with_a_chosen_id_is_idempotent(registry: Registry) -> No
     seed(registry)
     first = registry.create_session(BENCH, {"a": 1}, session_id="s-42")
     assert registry.create_session(BENCH, {"a": 1}, session_id="s-42") == first
-    with pytest.raises(IdempotencyConflict, match="s-42"):
+    with pytest.raises(IdempotencyConflictError, match="s-42"):
         registry.create_session(BENCH, {"a": 2}, session_id="s-42")
 
 
@@ -115,9 +115,9 @@ def test_face_capture_checks_session_device_and_face(registry: Registry) -> None
     registry.ensure_bench("bench-2")
     foreign = registry.ensure_device("bench-2", "slot-1", "fp-a")
     session = registry.create_session(BENCH, {})
-    with pytest.raises(InvalidRecord, match="bench-2"):
+    with pytest.raises(InvalidRecordError, match="bench-2"):
         registry.add_face_capture(FaceCapture(session.session_id, foreign.device_id, 1, {}, at(0)))
-    with pytest.raises(UnknownSession, match="ghost"):
+    with pytest.raises(UnknownSessionError, match="ghost"):
         registry.add_face_capture(FaceCapture("ghost", foreign.device_id, 1, {}, at(0)))
-    with pytest.raises(InvalidRecord, match=r"face must be in 1\.\.20, got 21"):
+    with pytest.raises(InvalidRecordError, match=r"face must be in 1\.\.20, got 21"):
         FaceCapture(session.session_id, foreign.device_id, 21, {}, at(0))

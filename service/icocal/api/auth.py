@@ -17,6 +17,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
 from icocal.api.problems import ForbiddenError, UnauthorisedError
 from icocal.api.tokens import ANONYMOUS, Principal, TokenVerifier
+from icocal.errors import IcocalError
 from icocal.settings import Scope, Settings
 
 __all__ = [
@@ -32,7 +33,7 @@ __all__ = [
 _bearer = HTTPBearer(auto_error=False, description="A token from `icocal token new`")
 
 
-class BindRefusedError(ValueError):
+class BindRefusedError(IcocalError, ValueError):
     """Refusing to serve an unauthenticated API on a non-loopback address."""
 
 

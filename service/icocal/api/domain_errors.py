@@ -6,7 +6,7 @@ from fastapi import FastAPI, Request
 
 from icocal.api.problems import ConflictError, InvalidError, NotFoundError, ProblemError
 from icocal.daemon import errors as daemon
-from icocal.store import NotFound as StoreNotFound
+from icocal.store import NotFoundError as StoreNotFoundError
 
 
 class UnknownDeviceProblemError(NotFoundError):
@@ -68,4 +68,4 @@ async def _on_store_not_found(request: Request, exc: Exception) -> object:
 
 def install_domain_handlers(app: FastAPI) -> None:
     app.add_exception_handler(daemon.DaemonError, _on_daemon_error)  # type: ignore[arg-type]
-    app.add_exception_handler(StoreNotFound, _on_store_not_found)  # type: ignore[arg-type]
+    app.add_exception_handler(StoreNotFoundError, _on_store_not_found)  # type: ignore[arg-type]

@@ -36,6 +36,8 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from icocal.errors import IcocalError
+
 PROBLEM_MEDIA_TYPE = "application/problem+json"
 PROBLEM_TYPE_BASE = "https://icocal.dev/problems/"
 PROBLEM_SCHEMA_REF = "#/components/schemas/Problem"
@@ -73,7 +75,7 @@ class ProblemResponse(JSONResponse):
     media_type = PROBLEM_MEDIA_TYPE
 
 
-class ProblemError(Exception):
+class ProblemError(IcocalError):
     """A domain failure that maps to exactly one problem type."""
 
     status: ClassVar[int] = 500

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from icocal.errors import IcocalError
 
-class CalibrationError(Exception):
+
+class CalibrationError(IcocalError):
     """A fit that cannot produce a trustworthy result. ``code`` is stable for machines."""
 
     code: str = "calibration_error"

@@ -14,6 +14,7 @@ import sys
 from collections.abc import Callable, Sequence
 
 from icocal import __version__
+from icocal.errors import IcocalError
 
 # Sub-command modules, in the order `icocal --help` lists them.
 COMMAND_MODULES: tuple[str, ...] = (
@@ -24,7 +25,7 @@ COMMAND_MODULES: tuple[str, ...] = (
 )
 
 
-class CliError(Exception):
+class CliError(IcocalError):
     """A user-facing failure: printed as one line on stderr, exit code 2 by default."""
 
     def __init__(self, message: str, exit_code: int = 2) -> None:

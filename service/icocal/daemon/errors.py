@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from icocal.errors import IcocalError
 
-class DaemonError(Exception):
+
+class DaemonError(IcocalError):
     """Base: `code` is stable for machines, the message names the problem."""
 
     code = "daemon-error"

@@ -21,7 +21,7 @@ from icocal.daemon.session_model import (
     SessionSpec,
     SessionState,
 )
-from icocal.store import InvalidRecord, NotFound, Registry
+from icocal.store import InvalidRecordError, NotFoundError, Registry
 
 # The registry's coarser states, seen from the API (store.records.SESSION_STATES).
 _API_STATE = {
@@ -38,7 +38,7 @@ def load_stored_session(registry: Registry, session_id: str) -> CalibrationSessi
     """Blocking (registry reads): call it from a worker thread."""
     try:
         stored = registry.get_session(session_id)
-    except (NotFound, InvalidRecord):  # malformed ids name no session either
+    except (NotFoundError, InvalidRecordError):  # malformed ids name no session either
         raise SessionNotFoundError(session_id) from None
     settings: dict[str, Any] = stored.settings
     serials: dict[str, str] = dict(settings.get("serials", {}))

@@ -1,5 +1,6 @@
 """Fixture geometry: the regular icosahedron's faces, numbering and rotations."""
 
+from icocal.geometry.errors import GeometryError
 from icocal.geometry.icosahedron import (
     ADJACENT_FACE_ANGLE_DEG,
     FACE_COUNT,
@@ -11,6 +12,7 @@ from icocal.geometry.icosahedron import (
 __all__ = [
     "ADJACENT_FACE_ANGLE_DEG",
     "FACE_COUNT",
+    "GeometryError",
     "Icosahedron",
     "rotation_about",
     "rotation_between",

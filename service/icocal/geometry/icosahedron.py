@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from icocal.geometry.errors import GeometryError
+
 FloatArray = NDArray[np.float64]
 
 FACE_COUNT = 20
@@ -103,7 +105,9 @@ class Icosahedron:
 
     def __post_init__(self) -> None:
         if self.normals.shape != (FACE_COUNT, 3):
-            raise ValueError(f"an icosahedron has 20 face normals, got shape {self.normals.shape}")
+            raise GeometryError(
+                f"an icosahedron has 20 face normals, got shape {self.normals.shape}"
+            )
 
     def normal(self, face: int) -> FloatArray:
         self._check(face)
@@ -113,7 +117,7 @@ class Icosahedron:
     def with_numbering(self, labels: Sequence[int]) -> Icosahedron:
         """Relabel faces: labels[i] is the fixture's printed number of default face i+1."""
         if sorted(labels) != list(range(1, FACE_COUNT + 1)):
-            raise ValueError("a face numbering must be a permutation of 1..20")
+            raise GeometryError("a face numbering must be a permutation of 1..20")
         normals = np.empty_like(self.normals)
         for default_index, label in enumerate(labels):
             normals[label - 1] = self.normals[default_index]
@@ -126,7 +130,7 @@ class Icosahedron:
         dots = self.normals @ n
         found = [int(i) + 1 for i in np.flatnonzero(np.abs(dots - cos_adj) < 1e-6)]
         if len(found) != 3:
-            raise ValueError(
+            raise GeometryError(
                 f"face {face} has {len(found)} edge neighbours; normals are not regular"
             )
         return (found[0], found[1], found[2])
@@ -158,4 +162,4 @@ class Icosahedron:
     @staticmethod
     def _check(face: int) -> None:
         if not 1 <= face <= FACE_COUNT:
-            raise ValueError(f"face number must be 1..20, got {face}")
+            raise GeometryError(f"face number must be 1..20, got {face}")

@@ -1,6 +1,6 @@
 """Exceptions raised by the hardware layer.
 
-HardwareError
+HardwareError (an IcocalError)
 ├── UnknownChipError      WHO_AM_I is not an MPU-9255/9250/6500
 ├── MagnetometerError     the AK8963 behind the internal master does not answer
 ├── BusError              an I2C transaction still failed after the bounded retries
@@ -9,8 +9,10 @@ HardwareError
 
 from __future__ import annotations
 
+from icocal.errors import IcocalError
 
-class HardwareError(Exception):
+
+class HardwareError(IcocalError):
     """Base class for everything the driver raises on purpose."""
 
 

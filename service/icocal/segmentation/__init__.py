@@ -2,6 +2,7 @@
 
 from icocal.segmentation.config import SegmenterConfig, SegmenterMode
 from icocal.segmentation.coverage import MagCoverage, MagReservoir, healpix_ring_index
+from icocal.segmentation.errors import SegmentationError
 from icocal.segmentation.events import (
     Complete,
     CoverageUpdate,
@@ -36,6 +37,7 @@ __all__ = [
     "ProgressEvent",
     "RefusalCode",
     "RunningStats",
+    "SegmentationError",
     "SegmenterConfig",
     "SegmenterMode",
     "StillnessDetector",

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 from enum import Enum
 
+from icocal.segmentation.errors import SegmentationError
 from icocal.units import STANDARD_GRAVITY
 
 # MPU-9255 product specification rev 1.0, accelerometer table: noise power
@@ -89,32 +90,38 @@ class SegmenterConfig:
         }
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"SegmenterConfig.{name} must be a positive number, got {value}")
+                raise SegmentationError(
+                    f"SegmenterConfig.{name} must be a positive number, got {value}"
+                )
         if not 0 < self.pose_change_deg < 180:
-            raise ValueError(f"pose_change_deg must be in (0, 180), got {self.pose_change_deg}")
+            raise SegmentationError(
+                f"pose_change_deg must be in (0, 180), got {self.pose_change_deg}"
+            )
         if not 0 < self.face_match_max_deg <= 90:
-            raise ValueError(
+            raise SegmentationError(
                 f"face_match_max_deg must be in (0, 90], got {self.face_match_max_deg}"
             )
         if not 0 <= self.required_faces <= 20:
-            raise ValueError(f"required_faces must be 0..20, got {self.required_faces}")
+            raise SegmentationError(f"required_faces must be 0..20, got {self.required_faces}")
         if not 1 <= self.mag_nside <= 64:
-            raise ValueError(f"mag_nside must be 1..64, got {self.mag_nside}")
+            raise SegmentationError(f"mag_nside must be 1..64, got {self.mag_nside}")
         if 12 * self.mag_nside**2 < 80 and self.mag_coverage_required > 0:
-            raise ValueError(
+            raise SegmentationError(
                 f"mag_nside={self.mag_nside} gives {12 * self.mag_nside**2} cells; "
                 "use at least 3 (108 cells) for a meaningful coverage figure"
             )
         if self.mag_keep_per_cell < 1:
-            raise ValueError(f"mag_keep_per_cell must be >= 1, got {self.mag_keep_per_cell}")
+            raise SegmentationError(f"mag_keep_per_cell must be >= 1, got {self.mag_keep_per_cell}")
         if self.mag_cell_min_samples < 1:
-            raise ValueError(f"mag_cell_min_samples must be >= 1, got {self.mag_cell_min_samples}")
+            raise SegmentationError(
+                f"mag_cell_min_samples must be >= 1, got {self.mag_cell_min_samples}"
+            )
         if not 0 <= self.mag_coverage_required <= 1:
-            raise ValueError(
+            raise SegmentationError(
                 f"mag_coverage_required must be in [0, 1], got {self.mag_coverage_required}"
             )
         if len(self.mag_center_ut) != 3 or not all(math.isfinite(c) for c in self.mag_center_ut):
-            raise ValueError(
+            raise SegmentationError(
                 f"mag_center_ut must be three finite numbers, got {self.mag_center_ut}"
             )
 

@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from icocal.segmentation.errors import SegmentationError
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
@@ -34,7 +36,7 @@ def healpix_ring_index(vectors: FloatArray, nside: int) -> IntArray:
     v = np.asarray(vectors, dtype=np.float64)
     norm = np.sqrt(np.einsum("ij,ij->i", v, v))
     if np.any(norm == 0) or not np.all(np.isfinite(norm)):
-        raise ValueError("healpix_ring_index needs finite, non-zero vectors")
+        raise SegmentationError("healpix_ring_index needs finite, non-zero vectors")
     z = np.clip(v[:, 2] / norm, -1.0, 1.0)
     phi = np.mod(np.arctan2(v[:, 1], v[:, 0]), 2.0 * math.pi)
     tt = np.minimum(phi / (0.5 * math.pi), np.nextafter(4.0, 0.0))  # in [0, 4)

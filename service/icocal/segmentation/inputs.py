@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icocal.samples import SampleBlock
+from icocal.segmentation.errors import SegmentationError
 
 FloatArray = NDArray[np.float64]
 
@@ -23,9 +24,11 @@ def check_mounting(mounting: FloatArray | None) -> FloatArray:
         return np.eye(3)
     m = np.asarray(mounting, dtype=np.float64)
     if m.shape != (3, 3) or not np.all(np.isfinite(m)):
-        raise ValueError(f"mounting must be a finite 3x3 rotation matrix, got shape {m.shape}")
+        raise SegmentationError(
+            f"mounting must be a finite 3x3 rotation matrix, got shape {m.shape}"
+        )
     if not np.allclose(m.T @ m, np.eye(3), atol=1e-6) or np.linalg.det(m) < 0:
-        raise ValueError("mounting must be a proper rotation (orthonormal, determinant +1)")
+        raise SegmentationError("mounting must be a proper rotation (orthonormal, determinant +1)")
     return m
 
 
@@ -35,22 +38,22 @@ def check_block(block: SampleBlock, device_id: str | None, rate_hz: float) -> No
     device_id is None before the segmenter's first block; rate_hz is then unused.
     """
     if not (math.isfinite(block.rate_hz) and block.rate_hz > 0):
-        raise ValueError(f"block rate_hz must be positive, got {block.rate_hz}")
+        raise SegmentationError(f"block rate_hz must be positive, got {block.rate_hz}")
     if device_id is not None:
         if block.device_id != device_id:
-            raise ValueError(
+            raise SegmentationError(
                 f"this segmenter belongs to device {device_id!r}, "
                 f"got a block of {block.device_id!r}"
             )
         if abs(block.rate_hz - rate_hz) > 1e-9 * rate_hz:
-            raise ValueError(
+            raise SegmentationError(
                 f"device {device_id!r}: rate changed from {rate_hz} Hz to "
                 f"{block.rate_hz} Hz; start a new segmenter"
             )
     # NaN and inf propagate through sums, so one scalar test covers every array.
     total = float(block.accel.sum() + block.gyro.sum() + block.temp.sum() + block.mag.sum())
     if not math.isfinite(total):
-        raise ValueError(f"device {block.device_id!r}: block has non-finite samples")
+        raise SegmentationError(f"device {block.device_id!r}: block has non-finite samples")
 
 
 def merge_blocks(blocks: list[SampleBlock]) -> SampleBlock:
@@ -60,7 +63,7 @@ def merge_blocks(blocks: list[SampleBlock]) -> SampleBlock:
     first = blocks[0]
     for b in blocks[1:]:
         if b.device_id != first.device_id or b.rate_hz != first.rate_hz:
-            raise ValueError(
+            raise SegmentationError(
                 f"feed_many got blocks of {first.device_id!r} at {first.rate_hz} Hz and of "
                 f"{b.device_id!r} at {b.rate_hz} Hz; one segmenter serves one device"
             )

@@ -24,6 +24,7 @@ from icocal.geometry import FACE_COUNT, Icosahedron
 from icocal.samples import SampleBlock
 from icocal.segmentation.config import SegmenterConfig, SegmenterMode
 from icocal.segmentation.coverage import MagCoverage, MagReservoir
+from icocal.segmentation.errors import SegmentationError
 from icocal.segmentation.events import (
     Complete,
     CoverageUpdate,
@@ -144,9 +145,11 @@ class FaceSegmenter:
         FaceRefused event reports a mismatch); immediate refusals are returned.
         """
         if self.config.mode is not SegmenterMode.TRIGGERED:
-            raise ValueError("declare_face needs SegmenterConfig(mode=SegmenterMode.TRIGGERED)")
+            raise SegmentationError(
+                "declare_face needs SegmenterConfig(mode=SegmenterMode.TRIGGERED)"
+            )
         if not isinstance(face, int) or not 1 <= face <= FACE_COUNT:
-            raise ValueError(f"face number must be an integer 1..20, got {face!r}")
+            raise SegmentationError(f"face number must be an integer 1..20, got {face!r}")
         return self._pose.declare(face)
 
     def feed_many(self, blocks: Iterable[SampleBlock]) -> list[ProgressEvent]:

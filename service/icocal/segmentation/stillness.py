@@ -17,6 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from icocal.segmentation.errors import SegmentationError
+
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
@@ -56,7 +58,7 @@ class StillnessDetector:
 
     def __init__(self, half_window: int, accel_var_limit: float, gyro_var_limit: float) -> None:
         if half_window < 1:
-            raise ValueError(f"half_window must be >= 1 sample, got {half_window}")
+            raise SegmentationError(f"half_window must be >= 1 sample, got {half_window}")
         self.half_window = half_window
         self.accel_var_limit = accel_var_limit
         self.gyro_var_limit = gyro_var_limit

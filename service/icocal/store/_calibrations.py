@@ -11,7 +11,11 @@ import sqlalchemy as sa
 
 from icocal.store._entities import get_bench, get_device, get_session, get_unit
 from icocal.store._sql import insert_or_ignore
-from icocal.store.errors import IdempotencyConflict, InvalidRecord, UnknownCalibration
+from icocal.store.errors import (
+    IdempotencyConflictError,
+    InvalidRecordError,
+    UnknownCalibrationError,
+)
 from icocal.store.records import (
     SENSORS,
     CalibrationRecord,
@@ -39,7 +43,7 @@ def store(c: sa.Connection, record: CalibrationRecord, now: datetime) -> int:
     if record.device_id is not None:
         device = get_device(c, record.device_id)
         if device.fingerprint != record.provenance.device_fingerprint:
-            raise InvalidRecord(
+            raise InvalidRecordError(
                 f"device {device.device_id} has fingerprint {device.fingerprint!r} but the "
                 f"record's provenance says {record.provenance.device_fingerprint!r}"
             )
@@ -80,7 +84,7 @@ def store(c: sa.Connection, record: CalibrationRecord, now: datetime) -> int:
     if existing.content_digest == digest:
         return int(existing.calibration_id)  # the same result delivered again: stored once
     previous = to_stored(existing)
-    raise IdempotencyConflict(
+    raise IdempotencyConflictError(
         record.idempotency_key, previous.calibration_id, previous.record.differing_fields(record)
     )
 
@@ -126,13 +130,13 @@ def to_stored(row: sa.Row[Any]) -> StoredCalibration:
 
 def _check_sensor(sensor: str) -> None:
     if sensor not in SENSORS:
-        raise InvalidRecord(f"sensor must be one of {', '.join(SENSORS)}, got {sensor!r}")
+        raise InvalidRecordError(f"sensor must be one of {', '.join(SENSORS)}, got {sensor!r}")
 
 
 def get(c: sa.Connection, calibration_id: int) -> StoredCalibration:
     row = _one(c, calibrations.c.calibration_id == calibration_id)
     if row is None:
-        raise UnknownCalibration(f"no calibration with id {calibration_id}")
+        raise UnknownCalibrationError(f"no calibration with id {calibration_id}")
     return to_stored(row)
 
 

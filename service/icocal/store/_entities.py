@@ -10,13 +10,13 @@ import sqlalchemy as sa
 
 from icocal.store._sql import insert_or_ignore
 from icocal.store.errors import (
-    IdempotencyConflict,
-    InvalidRecord,
-    InvalidTransition,
-    UnknownBench,
-    UnknownDevice,
-    UnknownSession,
-    UnknownUnit,
+    IdempotencyConflictError,
+    InvalidRecordError,
+    InvalidTransitionError,
+    UnknownBenchError,
+    UnknownDeviceError,
+    UnknownSessionError,
+    UnknownUnitError,
 )
 from icocal.store.records import (
     ACTIVE_SESSION_STATES,
@@ -43,7 +43,7 @@ _NEXT_STATES = {
 def ensure_bench(c: sa.Connection, bench_id: str, description: str, now: datetime) -> Bench:
     require_text("bench_id", bench_id)
     if not isinstance(description, str):
-        raise InvalidRecord(f"bench description must be a string, got {description!r}")
+        raise InvalidRecordError(f"bench description must be a string, got {description!r}")
     values = {"bench_id": bench_id, "description": description, "created_at": now}
     insert_or_ignore(c, benches, values, ["bench_id"])
     return get_bench(c, bench_id)
@@ -52,7 +52,7 @@ def ensure_bench(c: sa.Connection, bench_id: str, description: str, now: datetim
 def get_bench(c: sa.Connection, bench_id: str) -> Bench:
     row = c.execute(sa.select(benches).where(benches.c.bench_id == bench_id)).one_or_none()
     if row is None:
-        raise UnknownBench(f"no bench {bench_id!r} in the registry (call ensure_bench first)")
+        raise UnknownBenchError(f"no bench {bench_id!r} in the registry (call ensure_bench first)")
     return Bench(row.bench_id, row.description, row.created_at)
 
 
@@ -77,7 +77,7 @@ def ensure_device(
 def get_device(c: sa.Connection, device_id: int) -> Device:
     row = c.execute(sa.select(devices).where(devices.c.device_id == device_id)).one_or_none()
     if row is None:
-        raise UnknownDevice(f"no device with id {device_id} in the registry")
+        raise UnknownDeviceError(f"no device with id {device_id} in the registry")
     return _device(row)
 
 
@@ -95,7 +95,7 @@ def get_unit(c: sa.Connection, serial: str) -> Unit:
     require_text("serial", serial)
     row = c.execute(sa.select(units).where(units.c.serial == serial)).one_or_none()
     if row is None:
-        raise UnknownUnit(f"no unit with serial {serial!r} in the registry")
+        raise UnknownUnitError(f"no unit with serial {serial!r} in the registry")
     return Unit(row.unit_id, row.serial, row.created_at)
 
 
@@ -116,7 +116,7 @@ def create_session(
     insert_or_ignore(c, sessions, values, ["session_id"])
     session = get_session(c, sid)
     if session.bench_id != bench_id or session.settings != clean:
-        raise IdempotencyConflict(f"session {sid}", sid, ["bench_id", "settings"])
+        raise IdempotencyConflictError(f"session {sid}", sid, ["bench_id", "settings"])
     return session
 
 
@@ -124,7 +124,7 @@ def get_session(c: sa.Connection, session_id: str) -> Session:
     require_text("session_id", session_id)
     row = c.execute(sa.select(sessions).where(sessions.c.session_id == session_id)).one_or_none()
     if row is None:
-        raise UnknownSession(f"no session {session_id!r} in the registry")
+        raise UnknownSessionError(f"no session {session_id!r} in the registry")
     return _session(row)
 
 
@@ -146,12 +146,14 @@ def set_session_state(
     c: sa.Connection, session_id: str, state: str, reason: str | None, now: datetime
 ) -> Session:
     if state not in SESSION_STATES:
-        raise InvalidRecord(f"session state must be one of {', '.join(SESSION_STATES)}: {state!r}")
+        raise InvalidRecordError(
+            f"session state must be one of {', '.join(SESSION_STATES)}: {state!r}"
+        )
     current = get_session(c, session_id)
     if current.state == state:
         return current
     if state not in _NEXT_STATES.get(current.state, set()):
-        raise InvalidTransition(
+        raise InvalidTransitionError(
             f"session {session_id} cannot go from {current.state!r} to {state!r}"
         )
     values: dict[str, Any] = {"state": state, "updated_at": now, "state_reason": reason}
@@ -166,7 +168,7 @@ def set_session_state(
         .values(**values)
     ).rowcount
     if changed != 1:
-        raise InvalidTransition(f"session {session_id} changed state concurrently; retry")
+        raise InvalidTransitionError(f"session {session_id} changed state concurrently; retry")
     return get_session(c, session_id)
 
 
@@ -174,9 +176,11 @@ def list_sessions(
     c: sa.Connection, bench_id: str | None, state: str | None, limit: int
 ) -> list[Session]:
     if state is not None and state not in SESSION_STATES:
-        raise InvalidRecord(f"session state must be one of {', '.join(SESSION_STATES)}: {state!r}")
+        raise InvalidRecordError(
+            f"session state must be one of {', '.join(SESSION_STATES)}: {state!r}"
+        )
     if limit < 1:
-        raise InvalidRecord(f"limit must be at least 1, got {limit}")
+        raise InvalidRecordError(f"limit must be at least 1, got {limit}")
     query = sa.select(sessions)
     if bench_id is not None:
         query = query.where(sessions.c.bench_id == bench_id)
@@ -207,7 +211,7 @@ def add_face_capture(c: sa.Connection, capture: FaceCapture) -> StoredFaceCaptur
     session = get_session(c, capture.session_id)
     device = get_device(c, capture.device_id)
     if device.bench_id != session.bench_id:
-        raise InvalidRecord(
+        raise InvalidRecordError(
             f"device {device.device_id} is on bench {device.bench_id!r}, "
             f"session {session.session_id} on bench {session.bench_id!r}"
         )

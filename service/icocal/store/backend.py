@@ -26,7 +26,7 @@ from sqlalchemy import event
 from sqlalchemy.engine import URL, Engine
 from sqlalchemy.exc import ArgumentError
 
-from icocal.store.errors import RegistryCorrupt, RegistryError, UnsupportedDatabase
+from icocal.store.errors import RegistryCorruptError, RegistryError, UnsupportedDatabaseError
 
 WRITE_OPTION = "icocal_write"  # execution option: this connection's transactions write
 DEFAULT_BUSY_TIMEOUT_MS = 10_000
@@ -38,14 +38,16 @@ def parse_url(url: str) -> URL:
     try:
         parsed = sa.make_url(url)
     except ArgumentError as exc:
-        raise UnsupportedDatabase(f"not a database URL: {url!r} ({exc})") from exc
+        raise UnsupportedDatabaseError(f"not a database URL: {url!r} ({exc})") from exc
     backend, driver = parsed.get_backend_name(), parsed.get_driver_name()
     if backend == "sqlite":
         if driver not in ("pysqlite", "sqlite"):
-            raise UnsupportedDatabase(f"SQLite driver {driver!r} is not supported; use sqlite:///")
+            raise UnsupportedDatabaseError(
+                f"SQLite driver {driver!r} is not supported; use sqlite:///"
+            )
         db = parsed.database or ""
         if db in ("", ":memory:") or db.startswith("file::memory:"):
-            raise UnsupportedDatabase(
+            raise UnsupportedDatabaseError(
                 "the registry needs an SQLite file (sqlite:///path/registry.sqlite3); an in-memory "
                 "database would lose every calibration when the process ends"
             )
@@ -53,10 +55,10 @@ def parse_url(url: str) -> URL:
     if backend in ("postgresql", "postgres"):
         if parsed.drivername in ("postgresql", "postgres", "postgresql+psycopg"):
             return parsed.set(drivername="postgresql+psycopg")
-        raise UnsupportedDatabase(
+        raise UnsupportedDatabaseError(
             f"PostgreSQL driver {driver!r} is not supported; use postgresql+psycopg://"
         )
-    raise UnsupportedDatabase(
+    raise UnsupportedDatabaseError(
         f"unsupported database {backend!r} in {parsed.render_as_string()!r}; "
         "use sqlite:///path.db or postgresql+psycopg://user@host/db"
     )
@@ -188,7 +190,7 @@ def check_sqlite_start(engine: Engine, database: Path) -> tuple[StartupCheck, Op
         problems = integrity_problems(engine)
         if problems:
             marker.remove()
-            raise RegistryCorrupt(str(database), problems)
+            raise RegistryCorruptError(str(database), problems)
         for path in stale:
             with contextlib.suppress(FileNotFoundError):
                 path.unlink()

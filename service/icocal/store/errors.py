@@ -1,34 +1,35 @@
-# ruff: noqa: N818  (the daemon and API already speak these names: UnknownUnit, InvalidRecord, ...)
 """Errors raised by the registry.
 
 Hierarchy (every class names the offending value in its message)::
 
-    RegistryError
-    ├── UnsupportedDatabase      URL names a backend the registry does not speak
-    ├── RegistryCorrupt          SQLite integrity_check failed after an unclean stop
-    ├── InvalidRecord            malformed input (shapes, non-finite numbers, empty serial, ...)
-    │   └── RawArchiveTooLarge   compressed raw samples exceed the archive cap
-    ├── InvalidTransition        a session state change that the life cycle forbids
-    ├── IdempotencyConflict      same idempotency key, different content
-    └── NotFound (also LookupError)
-        ├── UnknownBench, UnknownDevice, UnknownUnit, UnknownSession
-        └── UnknownCalibration, UnknownRawArchive
+    RegistryError (an IcocalError)
+    ├── UnsupportedDatabaseError    URL names a backend the registry does not speak
+    ├── RegistryCorruptError        SQLite integrity_check failed after an unclean stop
+    ├── InvalidRecordError          malformed input (shapes, non-finite numbers, empty serial, ...)
+    │   └── RawArchiveTooLargeError compressed raw samples exceed the archive cap
+    ├── InvalidTransitionError      a session state change that the life cycle forbids
+    ├── IdempotencyConflictError    same idempotency key, different content
+    └── NotFoundError (also LookupError)
+        ├── UnknownBenchError, UnknownDeviceError, UnknownUnitError, UnknownSessionError
+        └── UnknownCalibrationError, UnknownRawArchiveError
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 
+from icocal.errors import IcocalError
 
-class RegistryError(Exception):
+
+class RegistryError(IcocalError):
     """Base class of every error the registry raises on purpose."""
 
 
-class UnsupportedDatabase(RegistryError, ValueError):
+class UnsupportedDatabaseError(RegistryError, ValueError):
     """The database URL is not SQLite (file) or PostgreSQL via psycopg 3."""
 
 
-class RegistryCorrupt(RegistryError):
+class RegistryCorruptError(RegistryError):
     """PRAGMA integrity_check reported problems; the file must be restored from a backup."""
 
     def __init__(self, path: str, problems: Sequence[str]) -> None:
@@ -38,11 +39,11 @@ class RegistryCorrupt(RegistryError):
         super().__init__(f"SQLite registry {path} failed integrity_check: {shown}")
 
 
-class InvalidRecord(RegistryError, ValueError):
+class InvalidRecordError(RegistryError, ValueError):
     """A record is malformed; the message names the field and what is wrong with it."""
 
 
-class RawArchiveTooLarge(InvalidRecord):
+class RawArchiveTooLargeError(InvalidRecordError):
     """The compressed raw-sample archive is bigger than the configured cap."""
 
     def __init__(self, compressed_bytes: int, cap_bytes: int) -> None:
@@ -54,11 +55,11 @@ class RawArchiveTooLarge(InvalidRecord):
         )
 
 
-class InvalidTransition(RegistryError):
+class InvalidTransitionError(RegistryError):
     """A session cannot move from its current state to the requested one."""
 
 
-class IdempotencyConflict(RegistryError):
+class IdempotencyConflictError(RegistryError):
     """A calibration with this idempotency key exists and its content differs."""
 
     def __init__(self, key: str, existing_id: int | str, fields: Sequence[str]) -> None:
@@ -72,29 +73,29 @@ class IdempotencyConflict(RegistryError):
         )
 
 
-class NotFound(RegistryError, LookupError):
+class NotFoundError(RegistryError, LookupError):
     """Base class for lookups of something the registry does not hold."""
 
 
-class UnknownBench(NotFound):
+class UnknownBenchError(NotFoundError):
     pass
 
 
-class UnknownDevice(NotFound):
+class UnknownDeviceError(NotFoundError):
     pass
 
 
-class UnknownUnit(NotFound):
+class UnknownUnitError(NotFoundError):
     pass
 
 
-class UnknownSession(NotFound):
+class UnknownSessionError(NotFoundError):
     pass
 
 
-class UnknownCalibration(NotFound):
+class UnknownCalibrationError(NotFoundError):
     pass
 
 
-class UnknownRawArchive(NotFound):
+class UnknownRawArchiveError(NotFoundError):
     pass

@@ -2,7 +2,7 @@
 
 Arrays are packed with numpy's savez_compressed (zip + deflate; loaded with pickling off, so
 an archive can never run code). Cap policy: the *compressed* size must not exceed the cap;
-a bigger archive is refused whole with `RawArchiveTooLarge` and nothing is stored. Nothing is
+a bigger archive is refused whole with `RawArchiveTooLargeError` and nothing is stored. Nothing is
 ever truncated, because a silently shortened archive would re-fit on different data than the
 original fit used.
 """
@@ -21,7 +21,12 @@ import numpy as np
 import sqlalchemy as sa
 
 from icocal.store._entities import get_device, get_session
-from icocal.store.errors import InvalidRecord, RawArchiveTooLarge, RegistryError, UnknownRawArchive
+from icocal.store.errors import (
+    InvalidRecordError,
+    RawArchiveTooLargeError,
+    RegistryError,
+    UnknownRawArchiveError,
+)
 from icocal.store.records import RawArchiveInfo, require_text
 from icocal.store.schema import raw_archives
 
@@ -40,21 +45,21 @@ class EncodedArchive:
 
 def encode(arrays: Mapping[str, Any], cap_bytes: int) -> EncodedArchive:
     if not isinstance(arrays, Mapping) or not arrays:
-        raise InvalidRecord("raw archive needs a non-empty mapping of name -> numpy array")
+        raise InvalidRecordError("raw archive needs a non-empty mapping of name -> numpy array")
     clean: dict[str, np.ndarray] = {}
     for name, value in arrays.items():
         require_text("raw array name", name, max_len=64)
         if not name.isidentifier():
-            raise InvalidRecord(f"raw array name {name!r} must be a Python identifier")
+            raise InvalidRecordError(f"raw array name {name!r} must be a Python identifier")
         array = np.asarray(value)
         if array.dtype.kind not in _NUMERIC_KINDS:
-            raise InvalidRecord(f"raw array {name!r} has dtype {array.dtype}; only numbers")
+            raise InvalidRecordError(f"raw array {name!r} has dtype {array.dtype}; only numbers")
         clean[name] = array
     buffer = io.BytesIO()
     np.savez_compressed(buffer, allow_pickle=False, **clean)
     data = buffer.getvalue()
     if len(data) > cap_bytes:
-        raise RawArchiveTooLarge(len(data), cap_bytes)
+        raise RawArchiveTooLargeError(len(data), cap_bytes)
     raw = sum(a.nbytes for a in clean.values())
     return EncodedArchive(tuple(clean), data, raw, hashlib.sha256(data).hexdigest())
 
@@ -109,7 +114,7 @@ def info(c: sa.Connection, archive_id: int) -> RawArchiveInfo:
         sa.select(*_INFO_COLUMNS).where(raw_archives.c.archive_id == archive_id)
     ).one_or_none()
     if row is None:
-        raise UnknownRawArchive(f"no raw archive with id {archive_id}")
+        raise UnknownRawArchiveError(f"no raw archive with id {archive_id}")
     return _info(row)
 
 
@@ -140,7 +145,7 @@ def load(c: sa.Connection, archive_id: int) -> dict[str, np.ndarray]:
         )
     ).one_or_none()
     if row is None:
-        raise UnknownRawArchive(f"no raw archive with id {archive_id}")
+        raise UnknownRawArchiveError(f"no raw archive with id {archive_id}")
     if row.codec != CODEC:
         raise RegistryError(f"raw archive {archive_id} uses unknown codec {row.codec!r}")
     return decode(bytes(row.data), row.sha256)

@@ -1,6 +1,6 @@
 """Plain, frozen records that go into and come out of the registry.
 
-Inputs validate themselves on construction and raise `InvalidRecord` naming the field, so a
+Inputs validate themselves on construction and raise `InvalidRecordError` naming the field, so a
 malformed record never reaches the database. Vectors and matrices are held as tuples of
 floats (comparable, picklable, JSON-able); `k_matrix()` and `b_vector()` hand out numpy copies.
 """
@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from icocal.store.errors import InvalidRecord
+from icocal.store.errors import InvalidRecordError
 
 SENSORS = ("accel", "gyro", "mag")
 SESSION_STATES = ("pending", "running", "completed", "failed", "cancelled", "interrupted")
@@ -35,31 +35,33 @@ JsonObject = dict[str, Any]
 def require_text(name: str, value: object, *, max_len: int = MAX_TEXT) -> str:
     """A non-empty identifier without surrounding whitespace."""
     if not isinstance(value, str) or not value.strip():
-        raise InvalidRecord(f"{name} must be a non-empty string, got {value!r}")
+        raise InvalidRecordError(f"{name} must be a non-empty string, got {value!r}")
     if value != value.strip():
-        raise InvalidRecord(f"{name} {value!r} has leading or trailing whitespace")
+        raise InvalidRecordError(f"{name} {value!r} has leading or trailing whitespace")
     if len(value) > max_len:
-        raise InvalidRecord(f"{name} is {len(value)} characters long, the limit is {max_len}")
+        raise InvalidRecordError(f"{name} is {len(value)} characters long, the limit is {max_len}")
     return value
 
 
 def require_utc(name: str, value: object) -> datetime:
     """Timezone-aware datetime converted to UTC (naive times are ambiguous on a bench)."""
     if not isinstance(value, datetime):
-        raise InvalidRecord(f"{name} must be a datetime, got {type(value).__name__}")
+        raise InvalidRecordError(f"{name} must be a datetime, got {type(value).__name__}")
     if value.tzinfo is None or value.utcoffset() is None:
-        raise InvalidRecord(f"{name} {value.isoformat()} has no timezone; pass an aware datetime")
+        raise InvalidRecordError(
+            f"{name} {value.isoformat()} has no timezone; pass an aware datetime"
+        )
     return value.astimezone(UTC)
 
 
 def require_json_object(name: str, value: object) -> JsonObject:
     """A JSON object of finite numbers, normalised by a JSON round trip (tuples -> lists)."""
     if not isinstance(value, Mapping):
-        raise InvalidRecord(f"{name} must be a mapping, got {type(value).__name__}")
+        raise InvalidRecordError(f"{name} must be a mapping, got {type(value).__name__}")
     try:
         text = json.dumps(dict(value), allow_nan=False, sort_keys=True, default=_numpy_scalar)
     except (TypeError, ValueError) as exc:
-        raise InvalidRecord(f"{name} is not JSON of finite numbers: {exc}") from exc
+        raise InvalidRecordError(f"{name} is not JSON of finite numbers: {exc}") from exc
     normalised: JsonObject = json.loads(text)
     return normalised
 
@@ -76,11 +78,11 @@ def _finite_array(name: str, value: object, shape: tuple[int, ...]) -> np.ndarra
     try:
         array = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise InvalidRecord(f"{name} must be numeric with shape {shape}: {exc}") from exc
+        raise InvalidRecordError(f"{name} must be numeric with shape {shape}: {exc}") from exc
     if array.shape != shape:
-        raise InvalidRecord(f"{name} must have shape {shape}, got {array.shape}")
+        raise InvalidRecordError(f"{name} must have shape {shape}, got {array.shape}")
     if not np.all(np.isfinite(array)):
-        raise InvalidRecord(f"{name} contains non-finite values: {array.tolist()}")
+        raise InvalidRecordError(f"{name} contains non-finite values: {array.tolist()}")
     return array
 
 
@@ -109,10 +111,10 @@ def _optional_finite(name: str, value: object) -> float | None:
     if value is None:
         return None
     if isinstance(value, bool) or not isinstance(value, int | float | np.floating | np.integer):
-        raise InvalidRecord(f"{name} must be a number or None, got {value!r}")
+        raise InvalidRecordError(f"{name} must be a number or None, got {value!r}")
     number = float(value)
     if not math.isfinite(number):
-        raise InvalidRecord(f"{name} must be finite, got {number}")
+        raise InvalidRecordError(f"{name} must be finite, got {number}")
     return number
 
 
@@ -169,11 +171,11 @@ class FaceCapture:
     def __post_init__(self) -> None:
         require_text("session_id", self.session_id)
         if isinstance(self.device_id, bool) or not isinstance(self.device_id, int):
-            raise InvalidRecord(f"device_id must be an integer, got {self.device_id!r}")
+            raise InvalidRecordError(f"device_id must be an integer, got {self.device_id!r}")
         if isinstance(self.face, bool) or not isinstance(self.face, int):
-            raise InvalidRecord(f"face must be an integer 1..{FACE_COUNT}, got {self.face!r}")
+            raise InvalidRecordError(f"face must be an integer 1..{FACE_COUNT}, got {self.face!r}")
         if not 1 <= self.face <= FACE_COUNT:
-            raise InvalidRecord(f"face must be in 1..{FACE_COUNT}, got {self.face}")
+            raise InvalidRecordError(f"face must be in 1..{FACE_COUNT}, got {self.face}")
         object.__setattr__(self, "stats", require_json_object("stats", self.stats))
         object.__setattr__(self, "captured_at", require_utc("captured_at", self.captured_at))
 
@@ -205,12 +207,12 @@ class Provenance:
         tmin = _optional_finite("provenance.temp_min_c", self.temp_min_c)
         tmax = _optional_finite("provenance.temp_max_c", self.temp_max_c)
         if (tmin is None) != (tmax is None):
-            raise InvalidRecord("provenance.temp_min_c and temp_max_c must be given together")
+            raise InvalidRecordError("provenance.temp_min_c and temp_max_c must be given together")
         if tmin is not None and tmax is not None and tmin > tmax:
-            raise InvalidRecord(f"provenance temperature range is reversed: {tmin} > {tmax}")
+            raise InvalidRecordError(f"provenance temperature range is reversed: {tmin} > {tmax}")
         ref = _optional_finite("provenance.reference_magnitude", self.reference_magnitude)
         if ref is not None and ref <= 0:
-            raise InvalidRecord(f"provenance.reference_magnitude must be positive, got {ref}")
+            raise InvalidRecordError(f"provenance.reference_magnitude must be positive, got {ref}")
         object.__setattr__(self, "temp_min_c", tmin)
         object.__setattr__(self, "temp_max_c", tmax)
         object.__setattr__(self, "reference_magnitude", ref)
@@ -244,31 +246,35 @@ class CalibrationRecord:
         require_text("idempotency_key", self.idempotency_key)
         require_text("serial", self.serial)
         if self.sensor not in SENSORS:
-            raise InvalidRecord(f"sensor must be one of {', '.join(SENSORS)}, got {self.sensor!r}")
+            raise InvalidRecordError(
+                f"sensor must be one of {', '.join(SENSORS)}, got {self.sensor!r}"
+            )
         require_text("model", self.model, max_len=64)
         object.__setattr__(self, "K", require_matrix3("K", self.K))
         object.__setattr__(self, "b", require_vector3("b", self.b))
         if self.gyro_bias is not None:
             object.__setattr__(self, "gyro_bias", require_vector3("gyro_bias", self.gyro_bias))
         if not isinstance(self.accepted, bool | np.bool_):
-            raise InvalidRecord(f"accepted must be a bool, got {self.accepted!r}")
+            raise InvalidRecordError(f"accepted must be a bool, got {self.accepted!r}")
         object.__setattr__(self, "accepted", bool(self.accepted))
         if isinstance(self.reasons, str) or not isinstance(self.reasons, Sequence):
-            raise InvalidRecord(f"reasons must be a sequence of codes, got {self.reasons!r}")
+            raise InvalidRecordError(f"reasons must be a sequence of codes, got {self.reasons!r}")
         reasons = tuple(require_text("reason code", r, max_len=64) for r in self.reasons)
         if not self.accepted and not reasons:
-            raise InvalidRecord("a rejected calibration needs at least one reason code")
+            raise InvalidRecordError("a rejected calibration needs at least one reason code")
         object.__setattr__(self, "reasons", reasons)
         object.__setattr__(self, "quality", require_json_object("quality", self.quality))
         if not isinstance(self.provenance, Provenance):
-            raise InvalidRecord("provenance must be a Provenance record")
+            raise InvalidRecordError("provenance must be a Provenance record")
         object.__setattr__(self, "calibrated_at", require_utc("calibrated_at", self.calibrated_at))
         if self.session_id is not None:
             require_text("session_id", self.session_id)
         if self.device_id is not None and (
             isinstance(self.device_id, bool) or not isinstance(self.device_id, int)
         ):
-            raise InvalidRecord(f"device_id must be an integer or None, got {self.device_id!r}")
+            raise InvalidRecordError(
+                f"device_id must be an integer or None, got {self.device_id!r}"
+            )
 
     def k_matrix(self) -> np.ndarray:
         return np.array(self.K, dtype=float)

@@ -277,7 +277,7 @@ class Registry:
         device_id: int | None = None,
         label: str = "raw",
     ) -> RawArchiveInfo:
-        """Compress and store arrays; refused whole (RawArchiveTooLarge) above the cap."""
+        """Compress and store arrays; refused whole (RawArchiveTooLargeError) above the cap."""
         encoded = raw_archive.encode(arrays, self.raw_archive_cap_bytes)  # outside the txn
         with self._write() as c:
             return raw_archive.store(

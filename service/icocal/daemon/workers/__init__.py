@@ -13,7 +13,7 @@ can deadlock the child.
 
 Error tree:
 
-    WorkerError
+    WorkerError (an IcocalError)
      +-- WorkerCrashedError   the child died twice (reason names exit code / signal)
      +-- JobTimeoutError      a job ran past its timeout; its worker was killed
      +-- RemoteError          the job raised something that could not be sent back as itself

@@ -20,12 +20,12 @@ from multiprocessing.context import BaseContext
 from multiprocessing.reduction import ForkingPickler
 from typing import Any
 
-from icocal.daemon.workers.errors import describe_exit
+from icocal.daemon.workers.errors import WorkerError, describe_exit
 
 Reply = tuple[bool, bytes, bytes | None]  # ok, pickled body, pickled snapshot
 
 
-class ChildDiedError(Exception):
+class ChildDiedError(WorkerError):
     """Internal: the child exited while a request was outstanding."""
 
     def __init__(self, reason: str, exitcode: int | None) -> None:

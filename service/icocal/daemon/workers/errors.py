@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import signal
 
+from icocal.errors import IcocalError
 
-class WorkerError(Exception):
+
+class WorkerError(IcocalError):
     """Base of every failure that comes from the worker machinery itself."""
 
 
