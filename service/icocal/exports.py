@@ -16,6 +16,7 @@ from typing import Any, Literal
 import yaml
 
 from icocal.store import Provenance, StoredCalibration
+from icocal.vocabulary import Sensor
 
 FORMAT_VERSION = 1
 ExportFormat = Literal["json", "yaml", "c"]
@@ -54,7 +55,7 @@ def provenance_dict(provenance: Provenance) -> dict[str, Any]:
     return dataclasses.asdict(provenance)
 
 
-def unit_document(serial: str, calibrations: Mapping[str, StoredCalibration]) -> dict[str, Any]:
+def unit_document(serial: str, calibrations: Mapping[Sensor, StoredCalibration]) -> dict[str, Any]:
     """The latest calibration of each sensor of one unit, as a plain JSON-ready dict."""
     return {
         "format_version": FORMAT_VERSION,

@@ -26,6 +26,7 @@ from pydantic_settings import (
 )
 
 from icocal.errors import IcocalError
+from icocal.vocabulary import FACE_COUNT, Method, ModelKind
 
 ENV_PREFIX = "ICOCAL_"
 ENV_NESTED_DELIMITER = "__"
@@ -108,7 +109,7 @@ class SessionSettings(_Section):
     # At least 3 s per static pose (calibration-anchors, six-position practice); the
     # paper's experiment held 10 s (Peng et al. 2022, sec. 5).
     hold_s: float = Field(default=3.0, gt=0.0)
-    faces_required: int = Field(default=20, ge=1, le=20)  # icosahedron: 20 faces
+    faces_required: int = Field(default=FACE_COUNT, ge=1, le=FACE_COUNT)
     # Fraction of the segmenter's 192 equal-area magnetometer direction cells that must
     # hold samples. MotionCal asks for a sphere "well covered" before it trusts a fit;
     # 0.8 leaves room for a fixture that cannot reach every orientation by hand.
@@ -127,9 +128,9 @@ class CalibrationSettings(_Section):
     session's date. The simulated bench supplies both itself.
     """
 
-    accel_model: Literal["diagonal", "full"] = "full"
-    mag_model: Literal["diagonal", "full"] = "full"
-    method: Literal["robust", "paper", "lm"] = "robust"
+    accel_model: ModelKind = "full"
+    mag_model: ModelKind = "full"
+    method: Method = "robust"
     kappa: float = Field(default=2.0, gt=0.0)  # Peng et al. 2022, eq. 24: kappa = 2
     gravity_ms2: float | None = Field(default=None, gt=9.7, lt=9.9)
     field_ut: float | None = Field(default=None, gt=10.0, lt=80.0)

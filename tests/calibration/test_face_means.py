@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from icocal.calibration import fit
-from icocal.calibration.models import ModelKind
 from icocal.calibration.synthetic import face_means_set, magnitude_error_vs_truth, random_model
 from icocal.geometry import Icosahedron
+from icocal.vocabulary import ModelKind
 
 G = 9.80665
 FACE_NOISE = 5e-3  # m/s^2: a 10 s face mean at 400 Hz

@@ -3,13 +3,14 @@
 import numpy as np
 import pytest
 
-from icocal.calibration.models import ModelKind, SensorModel
+from icocal.calibration.models import SensorModel
 from icocal.calibration.normal_equations import (
     MomentSums,
     direct_normal_equations,
     geometric_residuals,
     jacobian_rows,
 )
+from icocal.vocabulary import ModelKind
 
 
 def _theta(kind: ModelKind) -> np.ndarray:

@@ -7,8 +7,8 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
-Sensor = Literal["accel", "gyro", "mag"]
-ALL_SENSORS: tuple[Sensor, ...] = ("accel", "gyro", "mag")
+from icocal.vocabulary import FACE_COUNT, SENSORS, Sensor
+
 # No "/": a serial is a path segment of /v1/units/{serial}/..., and one with a slash
 # could be stored but never fetched back.
 SERIAL_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._:-]{0,99}$"
@@ -53,13 +53,13 @@ class SessionCreate(_Body):
     devices: list[DeviceAssignment] = Field(min_length=1, max_length=64)
     # uniqueItems declares in the OpenAPI document what _unique_sensors enforces.
     sensors: list[Sensor] = Field(
-        default_factory=lambda: list(ALL_SENSORS),
+        default_factory=lambda: list(SENSORS),
         min_length=1,
         json_schema_extra={"uniqueItems": True},
     )
     mode: Literal["auto", "triggered"] = "auto"
     hold_s: float | None = Field(default=None, gt=0, le=600)
-    faces_required: int | None = Field(default=None, ge=1, le=20)
+    faces_required: int | None = Field(default=None, ge=1, le=FACE_COUNT)
     mag_coverage_required: float | None = Field(default=None, ge=0, le=1)
     timeout_s: float | None = Field(default=None, gt=0, le=86400)
 
@@ -84,7 +84,7 @@ class SessionCreate(_Body):
 
 
 class CaptureRequest(_Body):
-    face: int = Field(ge=1, le=20, description="The face the operator has just placed down")
+    face: int = Field(ge=1, le=FACE_COUNT, description="The face the operator has just placed down")
     devices: list[str] | None = Field(
         default=None, min_length=1, description="Devices to capture for; default all"
     )

@@ -93,7 +93,7 @@ def calibration_out(stored: StoredCalibration) -> CalibrationOut:
     return CalibrationOut(
         calibration_id=stored.calibration_id,
         serial=rec.serial,
-        sensor=rec.sensor,  # type: ignore[arg-type]
+        sensor=rec.sensor,
         model=rec.model,
         K=[list(row) for row in rec.K],
         b=list(rec.b),

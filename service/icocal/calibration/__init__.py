@@ -12,9 +12,11 @@ from icocal.calibration.errors import (
     ReferenceUnavailableError,
     TooFewPointsError,
 )
-from icocal.calibration.fit import METHODS, SENSORS, FitResult, OuterIteration, fit
-from icocal.calibration.models import MODEL_KINDS, PARAMETER_NAMES, SensorModel
+from icocal.calibration.fit import FitResult, OuterIteration, fit
+from icocal.calibration.models import PARAMETER_NAMES, SensorModel
 from icocal.calibration.quality import QualityReport
+from icocal.vocabulary import FIELD_SENSORS as SENSORS  # the sensors fit() accepts
+from icocal.vocabulary import METHODS, MODEL_KINDS
 
 __all__ = [
     "METHODS",

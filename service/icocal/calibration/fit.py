@@ -30,10 +30,8 @@ from icocal.calibration.limits import DIVERSITY_CONDITION_LIMIT, PLANAR_COVARIAN
 from icocal.calibration.lm import levenberg_marquardt
 from icocal.calibration.models import (
     K_ENTRIES,
-    MODEL_KINDS,
     PARAMETER_NAMES,
     FloatArray,
-    ModelKind,
     SensorModel,
     parameter_count,
     positive_root,
@@ -49,14 +47,13 @@ from icocal.calibration.quality import (
 )
 from icocal.calibration.robust import first_fit_iterations, robust_loop
 from icocal.calibration.weighting import column_medians
+from icocal.vocabulary import FIELD_SENSORS as SENSORS
+from icocal.vocabulary import METHODS, MODEL_KINDS, Method, ModelKind
+from icocal.vocabulary import FieldSensor as Sensor  # fit() fits only these two
 
-Method = Literal["robust", "paper", "lm"]
-Sensor = Literal["accel", "mag"]
-METHODS: tuple[Method, ...] = ("robust", "paper", "lm")
 # Samples further than this many reference magnitudes from the origin are not readings
 # of that reference (wrong units or reference); their squares would overflow first.
 MAX_SAMPLE_TO_REFERENCE = 1e4
-SENSORS: tuple[Sensor, ...] = ("accel", "mag")
 
 
 @dataclass(frozen=True)

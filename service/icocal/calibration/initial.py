@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from icocal.calibration.models import FloatArray, ModelKind, theta_from
+from icocal.calibration.models import FloatArray, theta_from
+from icocal.vocabulary import ModelKind
 
 # Monomial columns (see normal_equations.monomials) used by each quadric shape:
 # squares first, then (full only) the cross terms xy, xz, yz, then x, y, z.

@@ -10,15 +10,14 @@ Peng et al. 2022, eq. 4-5: K scales, b is *added* to the raw reading. Two shapes
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
-ModelKind = Literal["diagonal", "full"]
+from icocal.vocabulary import MODEL_KINDS, ModelKind
 
-MODEL_KINDS: tuple[ModelKind, ...] = ("diagonal", "full")
+FloatArray = NDArray[np.float64]
+
 PARAMETER_NAMES: dict[ModelKind, tuple[str, ...]] = {
     "diagonal": ("s_x", "s_y", "s_z", "b_x", "b_y", "b_z"),
     "full": ("k_xx", "k_yy", "k_zz", "k_xy", "k_xz", "k_yz", "b_x", "b_y", "b_z"),

@@ -26,7 +26,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from icocal.calibration.models import K_ENTRIES, FloatArray, ModelKind, k_from_theta
+from icocal.calibration.models import K_ENTRIES, FloatArray, k_from_theta
+from icocal.vocabulary import ModelKind
 
 CHUNK_ROWS = 8192
 MONOMIAL_COUNT = 10

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icocal.calibration.lm import LmOutcome, levenberg_marquardt
-from icocal.calibration.models import FloatArray, ModelKind
+from icocal.calibration.models import FloatArray
 from icocal.calibration.normal_equations import (
     MomentSums,
     NormalEquations,
@@ -31,6 +31,7 @@ from icocal.calibration.normal_equations import (
     squared_norm_residuals,
 )
 from icocal.calibration.weighting import paper_weights
+from icocal.vocabulary import ModelKind
 
 BoolArray = NDArray[np.bool_]
 # LM steps per outer iteration while the weights still move (design choice:

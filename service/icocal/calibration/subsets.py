@@ -30,8 +30,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icocal.calibration.initial import QUADRIC_TERMS
-from icocal.calibration.models import FloatArray, ModelKind, k_from_theta, parameter_count
+from icocal.calibration.models import FloatArray, k_from_theta, parameter_count
 from icocal.calibration.normal_equations import monomials
+from icocal.vocabulary import ModelKind
 
 # Use the subset search up to this many samples (above, the residual tests in
 # icocal.calibration.evidence have enough redundancy on their own).

@@ -6,13 +6,11 @@ Reasons are machine-readable codes; an accepted verdict has none.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 
 from icocal.calibration.fit import FitResult
-
-Sensor = Literal["accel", "mag"]
+from icocal.vocabulary import FieldSensor as Sensor  # verdicts judge the fitted sensors
 
 
 @dataclass(frozen=True)

@@ -11,18 +11,16 @@ import hashlib
 import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from icocal.calibration import CalibrationError, fit
 from icocal.calibration.verdict import Thresholds, judge
+from icocal.vocabulary import FACE_COUNT, FieldSensor, Method, ModelKind, Sensor
 
 FloatArray = NDArray[np.float64]
-Sensor = Literal["accel", "gyro", "mag"]
-ModelKind = Literal["diagonal", "full"]
-Method = Literal["robust", "paper", "lm"]
 
 # MPU-9255 product specification rev 1.0, 3.1: gyro initial ZRO tolerance +-5 dps.
 # Twice that still passes a board; more means a damaged part or a moving fixture.
@@ -86,7 +84,7 @@ def _failed(sensor: Sensor, model: str, code: str, message: str, t0: float) -> S
 class _VectorFit:
     """One norm-constrained fit (accelerometer or magnetometer) and how to judge it."""
 
-    sensor: Literal["accel", "mag"]
+    sensor: FieldSensor
     model: ModelKind
     samples: FloatArray
     reference: float
@@ -138,8 +136,8 @@ def _fit_accel(job: FitJob, thresholds: Thresholds) -> SensorOutcome:
         job.face_accel,
         job.accel_reference,
         weights,
-        coverage=faces / 20.0,
-        coverage_required=job.faces_required / 20.0,
+        coverage=faces / FACE_COUNT,
+        coverage_required=job.faces_required / FACE_COUNT,
     )
     return _fit_vector(job, spec, thresholds)
 

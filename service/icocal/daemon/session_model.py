@@ -11,9 +11,7 @@ from datetime import UTC, datetime
 from typing import Any, Literal
 
 from icocal.daemon.acquisition import BlockQueue
-
-Sensor = Literal["accel", "gyro", "mag"]
-SENSOR_ORDER: tuple[Sensor, ...] = ("accel", "gyro", "mag")
+from icocal.vocabulary import Sensor
 
 
 class SessionState(enum.StrEnum):

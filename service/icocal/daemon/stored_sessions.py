@@ -16,12 +16,12 @@ from icocal.daemon.session_model import (
     DeviceRun,
     DeviceState,
     EventLog,
-    Sensor,
     SensorResult,
     SessionSpec,
     SessionState,
 )
 from icocal.store import InvalidRecordError, NotFoundError, Registry
+from icocal.vocabulary import FACE_COUNT, Sensor
 
 # The registry's coarser states, seen from the API (store.records.SESSION_STATES).
 _API_STATE = {
@@ -47,7 +47,7 @@ def load_stored_session(registry: Registry, session_id: str) -> CalibrationSessi
         sensors=cast(tuple[Sensor, ...], tuple(settings.get("sensors", ()))),
         mode=settings.get("mode", "auto"),
         hold_s=float(settings.get("hold_s", 0.0)),
-        faces_required=int(settings.get("faces_required", 20)),
+        faces_required=int(settings.get("faces_required", FACE_COUNT)),
         mag_coverage_required=float(settings.get("mag_coverage_required", 0.0)),
         timeout_s=settings.get("timeout_s"),
     )
@@ -74,7 +74,7 @@ def load_stored_session(registry: Registry, session_id: str) -> CalibrationSessi
         fitted = "error" not in rec.quality
         run.results.append(
             SensorResult(
-                sensor=cast(Sensor, rec.sensor),
+                sensor=rec.sensor,
                 model=rec.model,
                 K=[list(row) for row in rec.K] if fitted else None,
                 b=list(rec.b) if fitted else None,

@@ -3,11 +3,11 @@
 from icocal.geometry.errors import GeometryError
 from icocal.geometry.icosahedron import (
     ADJACENT_FACE_ANGLE_DEG,
-    FACE_COUNT,
     Icosahedron,
     rotation_about,
     rotation_between,
 )
+from icocal.vocabulary import FACE_COUNT
 
 __all__ = [
     "ADJACENT_FACE_ANGLE_DEG",

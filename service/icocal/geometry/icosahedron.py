@@ -28,10 +28,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icocal.geometry.errors import GeometryError
+from icocal.vocabulary import FACE_COUNT
 
 FloatArray = NDArray[np.float64]
 
-FACE_COUNT = 20
 _PHI = (1.0 + math.sqrt(5.0)) / 2.0
 
 # Angle between the normals of two faces that share an edge: 180 deg minus the
@@ -106,7 +106,7 @@ class Icosahedron:
     def __post_init__(self) -> None:
         if self.normals.shape != (FACE_COUNT, 3):
             raise GeometryError(
-                f"an icosahedron has 20 face normals, got shape {self.normals.shape}"
+                f"an icosahedron has {FACE_COUNT} face normals, got shape {self.normals.shape}"
             )
 
     def normal(self, face: int) -> FloatArray:
@@ -117,7 +117,7 @@ class Icosahedron:
     def with_numbering(self, labels: Sequence[int]) -> Icosahedron:
         """Relabel faces: labels[i] is the fixture's printed number of default face i+1."""
         if sorted(labels) != list(range(1, FACE_COUNT + 1)):
-            raise GeometryError("a face numbering must be a permutation of 1..20")
+            raise GeometryError(f"a face numbering must be a permutation of 1..{FACE_COUNT}")
         normals = np.empty_like(self.normals)
         for default_index, label in enumerate(labels):
             normals[label - 1] = self.normals[default_index]
@@ -162,4 +162,4 @@ class Icosahedron:
     @staticmethod
     def _check(face: int) -> None:
         if not 1 <= face <= FACE_COUNT:
-            raise GeometryError(f"face number must be 1..20, got {face}")
+            raise GeometryError(f"face number must be 1..{FACE_COUNT}, got {face}")

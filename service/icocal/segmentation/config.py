@@ -13,6 +13,7 @@ from enum import Enum
 
 from icocal.segmentation.errors import SegmentationError
 from icocal.units import STANDARD_GRAVITY
+from icocal.vocabulary import FACE_COUNT
 
 # MPU-9255 product specification rev 1.0, accelerometer table: noise power
 # spectral density 300 ug/sqrt(Hz). (Our driver notes quote 250 ug/sqrt(Hz);
@@ -63,7 +64,7 @@ class SegmenterConfig:
     face_match_max_deg: float = 15.0
     bump_max_s: float = 1.0
     bump_max_tilt_deg: float = 2.0
-    required_faces: int = 20
+    required_faces: int = FACE_COUNT
     mag_nside: int = 4
     mag_keep_per_cell: int = 32
     mag_cell_min_samples: int = 3
@@ -101,8 +102,10 @@ class SegmenterConfig:
             raise SegmentationError(
                 f"face_match_max_deg must be in (0, 90], got {self.face_match_max_deg}"
             )
-        if not 0 <= self.required_faces <= 20:
-            raise SegmentationError(f"required_faces must be 0..20, got {self.required_faces}")
+        if not 0 <= self.required_faces <= FACE_COUNT:
+            raise SegmentationError(
+                f"required_faces must be 0..{FACE_COUNT}, got {self.required_faces}"
+            )
         if not 1 <= self.mag_nside <= 64:
             raise SegmentationError(f"mag_nside must be 1..64, got {self.mag_nside}")
         if 12 * self.mag_nside**2 < 80 and self.mag_coverage_required > 0:

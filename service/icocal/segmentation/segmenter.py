@@ -20,7 +20,7 @@ from types import MappingProxyType
 import numpy as np
 from numpy.typing import NDArray
 
-from icocal.geometry import FACE_COUNT, Icosahedron
+from icocal.geometry import Icosahedron
 from icocal.samples import SampleBlock
 from icocal.segmentation.config import SegmenterConfig, SegmenterMode
 from icocal.segmentation.coverage import MagCoverage, MagReservoir
@@ -39,6 +39,7 @@ from icocal.segmentation.inputs import check_block, check_mounting, merge_blocks
 from icocal.segmentation.mag_buffer import MAG_BATCH, MagBuffer
 from icocal.segmentation.pose_machine import PoseMachine
 from icocal.segmentation.stillness import StillnessDetector
+from icocal.vocabulary import FACE_COUNT
 
 __all__ = ["MAG_BATCH", "FaceSegmenter"]
 
@@ -149,7 +150,7 @@ class FaceSegmenter:
                 "declare_face needs SegmenterConfig(mode=SegmenterMode.TRIGGERED)"
             )
         if not isinstance(face, int) or not 1 <= face <= FACE_COUNT:
-            raise SegmentationError(f"face number must be an integer 1..20, got {face!r}")
+            raise SegmentationError(f"face number must be an integer 1..{FACE_COUNT}, got {face!r}")
         return self._pose.declare(face)
 
     def feed_many(self, blocks: Iterable[SampleBlock]) -> list[ProgressEvent]:

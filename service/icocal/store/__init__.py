@@ -27,7 +27,6 @@ from icocal.store.errors import (
 )
 from icocal.store.migrate import downgrade, head_revision, migrate
 from icocal.store.records import (
-    SENSORS,
     SESSION_STATES,
     Bench,
     CalibrationRecord,
@@ -43,6 +42,7 @@ from icocal.store.records import (
     as_vector3,
 )
 from icocal.store.registry import Registry
+from icocal.vocabulary import SENSORS
 
 __all__ = [
     "SENSORS",

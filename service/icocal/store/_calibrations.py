@@ -17,7 +17,6 @@ from icocal.store.errors import (
     UnknownCalibrationError,
 )
 from icocal.store.records import (
-    SENSORS,
     CalibrationRecord,
     Provenance,
     StoredCalibration,
@@ -25,6 +24,7 @@ from icocal.store.records import (
     require_utc,
 )
 from icocal.store.schema import calibrations, units
+from icocal.vocabulary import SENSORS
 
 _NEWEST_FIRST = (calibrations.c.calibrated_at.desc(), calibrations.c.calibration_id.desc())
 _OLDEST_FIRST = (calibrations.c.calibrated_at, calibrations.c.calibration_id)

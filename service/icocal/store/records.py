@@ -18,13 +18,12 @@ from typing import Any
 import numpy as np
 
 from icocal.store.errors import InvalidRecordError
+from icocal.vocabulary import FACE_COUNT, SENSORS, Sensor
 
-SENSORS = ("accel", "gyro", "mag")
 SESSION_STATES = ("pending", "running", "completed", "failed", "cancelled", "interrupted")
 # A session in one of these states is finished; its state never changes again.
 TERMINAL_SESSION_STATES = frozenset({"completed", "failed", "cancelled", "interrupted"})
 ACTIVE_SESSION_STATES = frozenset({"pending", "running"})
-FACE_COUNT = 20  # faces of the icosahedral fixture
 MAX_TEXT = 200  # longest identifier (serial, bench id, key, ...) the schema stores
 
 Vector3 = tuple[float, float, float]
@@ -229,7 +228,7 @@ class CalibrationRecord:
 
     idempotency_key: str
     serial: str
-    sensor: str
+    sensor: Sensor
     model: str
     K: Matrix3
     b: Vector3
@@ -317,7 +316,7 @@ class StoredCalibration:
         return self.record.serial
 
     @property
-    def sensor(self) -> str:
+    def sensor(self) -> Sensor:
         return self.record.sensor
 
     @property

@@ -33,7 +33,6 @@ from icocal.store.backend import (
 from icocal.store.errors import RegistryError
 from icocal.store.migrate import current_revision, head_revision, upgrade_engine
 from icocal.store.records import (
-    SENSORS,
     Bench,
     CalibrationRecord,
     Device,
@@ -44,6 +43,7 @@ from icocal.store.records import (
     StoredFaceCapture,
     Unit,
 )
+from icocal.vocabulary import SENSORS, Sensor
 
 
 def _utc_now() -> datetime:
@@ -242,7 +242,7 @@ class Registry:
         with self._read() as c:
             return _calibrations.latest_accepted(c, serial, sensor)
 
-    def latest_accepted_all(self, serial: str) -> dict[str, StoredCalibration]:
+    def latest_accepted_all(self, serial: str) -> dict[Sensor, StoredCalibration]:
         """Per sensor; sensors never accepted are absent."""
         with self._read() as c:
             found = _calibrations.latest_accepted_per_sensor(c, serial)

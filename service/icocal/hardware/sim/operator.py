@@ -14,6 +14,7 @@ from icocal.geometry import Icosahedron, rotation_about
 from icocal.hardware.bus import Timebase
 from icocal.hardware.sim.motion import Dance, Hold, Motion, Turn
 from icocal.hardware.sim.perturbations import Perturbations, PerturbationTrack
+from icocal.vocabulary import FACE_COUNT
 
 FloatArray = NDArray[np.float64]
 FIXTURE_INRADIUS_M = 0.075  # centre height above the table when resting on a face
@@ -145,13 +146,13 @@ class Operator:
 
     def _plan(self, faces: Sequence[int] | str, current: int | None) -> list[int]:
         if faces == "all":
-            return list(range(1, 21))
+            return list(range(1, FACE_COUNT + 1))
         if faces == "random":
-            start = current if current is not None else int(self._rng.integers(1, 21))
+            start = current if current is not None else int(self._rng.integers(1, FACE_COUNT + 1))
             order, seen = [start], {start}
-            while len(order) < 20:
+            while len(order) < FACE_COUNT:
                 fresh = [f for f in self.geometry.neighbours(order[-1]) if f not in seen]
-                pool = fresh or sorted(set(range(1, 21)) - seen)
+                pool = fresh or sorted(set(range(1, FACE_COUNT + 1)) - seen)
                 nxt = int(pool[int(self._rng.integers(len(pool)))])
                 order.append(nxt)
                 seen.add(nxt)
@@ -160,8 +161,8 @@ class Operator:
             raise ValueError(f'faces must be a list of face numbers, "random" or "all": {faces!r}')
         out = [int(f) for f in faces]
         for f in out:
-            if not 1 <= f <= 20:
-                raise ValueError(f"face numbers are 1..20, got {f}")
+            if not 1 <= f <= FACE_COUNT:
+                raise ValueError(f"face numbers are 1..{FACE_COUNT}, got {f}")
         return out
 
     def _transition(
