@@ -6,7 +6,7 @@ from fastapi import FastAPI, Request
 
 from icocal.api.problems import ConflictError, InvalidError, NotFoundError, ProblemError
 from icocal.daemon import errors as daemon
-from icocal.store import NotFoundError as StoreNotFoundError
+from icocal.store import errors as store
 
 
 class UnknownDeviceProblemError(NotFoundError):
@@ -61,11 +61,25 @@ async def _on_daemon_error(request: Request, exc: Exception) -> object:
     return await handler(request, as_problem(exc))
 
 
+# The registry's lookups each name what is missing; an unknown device is not an unknown unit.
+# Benches, calibrations and raw archives have no problem type of their own: not-found.
+_STORE_MAPPING: dict[type[store.NotFoundError], type[ProblemError]] = {
+    store.UnknownDeviceError: UnknownDeviceProblemError,
+    store.UnknownSessionError: SessionNotFoundProblemError,
+    store.UnknownUnitError: UnitNotFoundProblemError,
+}
+
+
+def store_problem(exc: store.NotFoundError) -> ProblemError:
+    return _STORE_MAPPING.get(type(exc), NotFoundError)(str(exc))
+
+
 async def _on_store_not_found(request: Request, exc: Exception) -> object:
+    assert isinstance(exc, store.NotFoundError)
     handler = request.app.exception_handlers[ProblemError]
-    return await handler(request, UnitNotFoundProblemError(str(exc)))
+    return await handler(request, store_problem(exc))
 
 
 def install_domain_handlers(app: FastAPI) -> None:
     app.add_exception_handler(daemon.DaemonError, _on_daemon_error)  # type: ignore[arg-type]
-    app.add_exception_handler(StoreNotFoundError, _on_store_not_found)  # type: ignore[arg-type]
+    app.add_exception_handler(store.NotFoundError, _on_store_not_found)  # type: ignore[arg-type]
