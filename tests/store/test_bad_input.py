@@ -76,7 +76,7 @@ def test_references_to_unknown_rows_are_named(registry: Registry) -> None:
     with pytest.raises(InvalidRecordError, match="another-chip"):
         registry.store_calibration(calibration("k", device_id=other.device_id))
     with pytest.raises(InvalidRecordError, match="sensor must be one of"):
-        registry.latest_accepted("SN-1", "temperature")
+        registry.history("SN-1", sensor="temperature")
     assert registry.history("SN-1") == []  # nothing half-written by the failures above
 
 

@@ -60,8 +60,7 @@ def test_upgrade_from_revision_1_keeps_the_data(db_url: str) -> None:
         assert registry.schema_revision() == "0002"
         assert [c.calibration_id for c in registry.history("SN-1")] == ids
         assert [c.record for c in registry.history("SN-1")] == records
-        latest = registry.latest_accepted("SN-1", "accel")
-        assert latest is not None and latest.record == records[-1]
+        assert registry.latest_accepted_all("SN-1")["accel"].record == records[-1]
         # What revision 2 added works on the upgraded database.
         session = registry.create_session(BENCH, {})
         info = registry.archive_raw(session.session_id, {"x": np.arange(10)})

@@ -1,4 +1,4 @@
-"""The line's queries: latest accepted, history, by session, in force at a date, failed latest."""
+"""The queries the API serves: latest accepted per sensor, history, by session."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from icocal.store import Registry, UnknownSessionError, UnknownUnitError, as_matrix3, as_vector3
-from tests.store.factories import BENCH, at, calibration, seed
+from tests.store.factories import BENCH, calibration, seed
 
 
 def test_latest_accepted_ignores_rejected_and_orders_by_calibration_time(
@@ -21,12 +21,12 @@ def test_latest_accepted_ignores_rejected_and_orders_by_calibration_time(
     newer = registry.store_calibration(calibration("b", hours=2, scale=1.02))
     older = registry.store_calibration(calibration("a", hours=1, scale=1.01))
     registry.store_calibration(calibration("c", hours=3, accepted=False))
-    latest = registry.latest_accepted("SN-1", "accel")
-    assert latest is not None
+    found = registry.latest_accepted_all("SN-1")
+    assert sorted(found) == ["accel"]  # no mag stored
+    latest = found["accel"]
     assert latest.calibration_id == newer != older
     assert latest.record == calibration("b", hours=2, scale=1.02)
     assert np.array_equal(latest.record.k_matrix(), np.diag([1.02, 0.998, 1.003]))
-    assert registry.latest_accepted("SN-1", "mag") is None
 
 
 def test_latest_accepted_all_gives_one_per_sensor(registry: Registry) -> None:
@@ -67,44 +67,11 @@ def test_by_session_returns_only_that_sessions_calibrations(registry: Registry) 
         registry.by_session("no-such")
 
 
-def test_in_force_at_is_the_latest_accepted_before_the_date(registry: Registry) -> None:
-    seed(registry)
-    first = registry.store_calibration(calibration("1", hours=1))
-    second = registry.store_calibration(calibration("2", hours=10, scale=1.02))
-    registry.store_calibration(calibration("3", hours=20, accepted=False))
-
-    def in_force(hours: float) -> int | None:
-        found = registry.in_force_at("SN-1", "accel", at(hours))
-        return None if found is None else found.calibration_id
-
-    assert in_force(0.5) is None
-    assert in_force(1) == first  # the boundary belongs to the calibration made then
-    assert in_force(9.99) == first
-    assert in_force(10) == second
-    assert in_force(100) == second  # the rejected one at 20 h never came into force
-
-
-def test_units_with_failed_latest_only_lists_newest_rejections(registry: Registry) -> None:
-    seed(registry, ("SN-A", "SN-B", "SN-C"))
-    registry.store_calibration(calibration("a1", serial="SN-A", hours=1))
-    failed = registry.store_calibration(calibration("a2", serial="SN-A", hours=2, accepted=False))
-    registry.store_calibration(calibration("b1", serial="SN-B", hours=1, accepted=False))
-    registry.store_calibration(calibration("b2", serial="SN-B", hours=2))  # recovered
-    registry.store_calibration(calibration("c1", serial="SN-C", sensor="mag", accepted=False))
-    registry.store_calibration(calibration("c2", serial="SN-C", sensor="accel", hours=3))
-    found = registry.units_with_failed_latest()
-    assert [(c.serial, c.sensor) for c in found] == [("SN-A", "accel"), ("SN-C", "mag")]
-    assert found[0].calibration_id == failed
-    assert found[0].record.reasons == ("residual_too_large",)
-
-
 def test_unit_queries_on_an_unknown_serial_name_it(registry: Registry) -> None:
     seed(registry)
     for query in (
-        lambda: registry.latest_accepted("SN-404", "accel"),
         lambda: registry.latest_accepted_all("SN-404"),
         lambda: registry.history("SN-404"),
-        lambda: registry.in_force_at("SN-404", "accel", at(0)),
     ):
         with pytest.raises(UnknownUnitError, match="SN-404"):
             query()

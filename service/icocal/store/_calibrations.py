@@ -1,4 +1,4 @@
-"""Storing calibrations (idempotent, in one transaction) and the queries the line needs."""
+"""Storing calibrations (idempotent, in one transaction) and the queries the API serves."""
 
 from __future__ import annotations
 
@@ -21,7 +21,6 @@ from icocal.store.records import (
     Provenance,
     StoredCalibration,
     require_text,
-    require_utc,
 )
 from icocal.store.schema import calibrations, units
 from icocal.vocabulary import SENSORS
@@ -140,22 +139,6 @@ def get(c: sa.Connection, calibration_id: int) -> StoredCalibration:
     return to_stored(row)
 
 
-def latest_accepted(
-    c: sa.Connection, serial: str, sensor: str, before: datetime | None = None
-) -> StoredCalibration | None:
-    _check_sensor(sensor)
-    unit = get_unit(c, serial)
-    query = _select().where(
-        calibrations.c.unit_id == unit.unit_id,
-        calibrations.c.sensor == sensor,
-        calibrations.c.accepted.is_(True),
-    )
-    if before is not None:
-        query = query.where(calibrations.c.calibrated_at <= require_utc("when", before))
-    row = c.execute(query.order_by(*_NEWEST_FIRST).limit(1)).one_or_none()
-    return None if row is None else to_stored(row)
-
-
 def _latest_per_sensor_query() -> sa.Select[Any]:
     rank = (
         sa.func.row_number()
@@ -202,19 +185,3 @@ def by_session(c: sa.Connection, session_id: str) -> list[StoredCalibration]:
     get_session(c, session_id)
     query = _select().where(calibrations.c.session_id == session_id)
     return [to_stored(r) for r in c.execute(query.order_by(calibrations.c.calibration_id))]
-
-
-def failed_latest(c: sa.Connection) -> list[StoredCalibration]:
-    """Newest calibration of each (unit, sensor), where that newest one was rejected."""
-    rank = (
-        sa.func.row_number()
-        .over(partition_by=(calibrations.c.unit_id, calibrations.c.sensor), order_by=_NEWEST_FIRST)
-        .label("rank")
-    )
-    ranked = sa.select(calibrations.c.calibration_id, calibrations.c.accepted, rank).subquery()
-    newest_failed = sa.select(ranked.c.calibration_id).where(
-        ranked.c.rank == 1, ranked.c.accepted.is_(False)
-    )
-    query = _select().where(calibrations.c.calibration_id.in_(newest_failed))
-    rows = c.execute(query.order_by(units.c.serial, calibrations.c.sensor))
-    return [to_stored(r) for r in rows]

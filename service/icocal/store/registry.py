@@ -164,10 +164,6 @@ class Registry:
         with self._write() as c:
             return _entities.ensure_bench(c, bench_id, description, self._clock())
 
-    def get_bench(self, bench_id: str) -> Bench:
-        with self._read() as c:
-            return _entities.get_bench(c, bench_id)
-
     def ensure_device(self, bench_id: str, slot: str, fingerprint: str) -> Device:
         with self._write() as c:
             return _entities.ensure_device(c, bench_id, slot, fingerprint, self._clock())
@@ -238,10 +234,6 @@ class Registry:
         with self._read() as c:
             return _calibrations.get(c, calibration_id)
 
-    def latest_accepted(self, serial: str, sensor: str) -> StoredCalibration | None:
-        with self._read() as c:
-            return _calibrations.latest_accepted(c, serial, sensor)
-
     def latest_accepted_all(self, serial: str) -> dict[Sensor, StoredCalibration]:
         """Per sensor; sensors never accepted are absent."""
         with self._read() as c:
@@ -256,16 +248,6 @@ class Registry:
     def by_session(self, session_id: str) -> list[StoredCalibration]:
         with self._read() as c:
             return _calibrations.by_session(c, session_id)
-
-    def in_force_at(self, serial: str, sensor: str, when: datetime) -> StoredCalibration | None:
-        """The newest accepted calibration with calibrated_at <= when."""
-        with self._read() as c:
-            return _calibrations.latest_accepted(c, serial, sensor, before=when)
-
-    def units_with_failed_latest(self) -> list[StoredCalibration]:
-        """For each (unit, sensor) whose newest calibration was rejected: that calibration."""
-        with self._read() as c:
-            return _calibrations.failed_latest(c)
 
     # -- raw samples -------------------------------------------------------------------------
 
