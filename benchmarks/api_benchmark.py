@@ -42,7 +42,10 @@ import httpx
 import numpy as np
 
 from icocal import __version__
+from icocal.calibration.models import PARAMETER_NAMES
+from icocal.quality import FieldFitQuality, GyroBiasQuality, Quality
 from icocal.store import CalibrationRecord, Provenance, Registry, as_matrix3, as_vector3
+from icocal.vocabulary import SENSORS, Sensor
 
 SERIAL = "BENCH-0001"
 DEVICES = 8
@@ -88,8 +91,37 @@ def seed_registry(url: str, serials: list[str]) -> None:
             _seed_unit(registry, serial)
 
 
+def _quality(sensor: Sensor) -> Quality:
+    """A plausible report of each shape, so documents are the size real ones are."""
+    if sensor == "gyro":
+        return GyroBiasQuality(
+            faces=20,
+            bias_rad_s=(-0.1, 0.2, -0.05),
+            face_scatter_rms_rad_s=0.001,
+            standard_errors=(1e-4, 1e-4, 1e-4),
+        )
+    return FieldFitQuality(
+        sensor=sensor,
+        model="full",
+        method="robust",
+        reference=9.80665 if sensor == "accel" else 48.0,
+        kappa=2.0,
+        n_samples=20,
+        residual_rms=0.001,
+        magnitude_error_rms_pct=0.01,
+        magnitude_error_max_pct=0.03,
+        outlier_fraction=0.0,
+        effective_sample_count=20.0,
+        condition_number=12.0,
+        standard_errors=dict.fromkeys(PARAMETER_NAMES["full"], 1e-4),
+        outer_iterations=2,
+        lm_iterations=8,
+        weights_settled=True,
+    )
+
+
 def _seed_unit(registry: Registry, serial: str) -> None:
-    for sensor in ("accel", "gyro", "mag"):
+    for sensor in SENSORS:
         registry.store_calibration(
             CalibrationRecord(
                 idempotency_key=f"bench/{serial}/{sensor}",
@@ -100,7 +132,7 @@ def _seed_unit(registry: Registry, serial: str) -> None:
                 b=as_vector3(np.array([0.1, -0.2, 0.05])),
                 accepted=True,
                 reasons=(),
-                quality={"residual_rms": 0.001, "faces": 20},
+                quality=_quality(sensor),
                 provenance=Provenance(
                     software_version=__version__,
                     bench_id="benchmark",

@@ -15,6 +15,7 @@ from typing import Any, Literal
 
 import yaml
 
+from icocal.quality import quality_json
 from icocal.store import Provenance, StoredCalibration
 from icocal.vocabulary import Sensor
 
@@ -46,7 +47,7 @@ def sensor_entry(stored: StoredCalibration) -> dict[str, Any]:
         "reasons": list(rec.reasons),
         "calibrated_at": rec.calibrated_at.isoformat(),
         "session_id": rec.session_id,
-        "quality": rec.quality,
+        "quality": quality_json(rec.quality),
         "provenance": provenance_dict(rec.provenance),
     }
 

@@ -18,7 +18,7 @@ from icocal.store import (
     UnknownUnitError,
     UnsupportedDatabaseError,
 )
-from tests.store.factories import BENCH, calibration, provenance, seed
+from tests.store.factories import BENCH, calibration, provenance, quality, seed
 
 GOOD = calibration("good")
 
@@ -37,7 +37,11 @@ GOOD = calibration("good")
         ({"model": ""}, "model must be a non-empty string"),
         ({"accepted": False, "reasons": ()}, "rejected calibration needs at least one reason"),
         ({"reasons": "bad"}, "reasons must be a sequence"),
-        ({"quality": {"rms": math.nan}}, "quality is not JSON of finite numbers"),
+        ({"quality": {"rms": 0.01}}, "quality must be a quality record"),
+        (
+            {"quality": quality().model_copy(update={"residual_rms": math.nan})},
+            "quality is not a valid quality record",
+        ),
         ({"calibrated_at": datetime(2026, 1, 1)}, "calibrated_at .* has no timezone"),
         ({"idempotency_key": "x" * 201}, "idempotency_key is 201 characters long"),
     ],

@@ -9,6 +9,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from icocal.quality import FieldFitQuality, FitFailure, GyroBiasQuality
 from icocal.store import Registry, UnknownSessionError, UnknownUnitError, as_matrix3, as_vector3
 from tests.store.factories import BENCH, calibration, seed
 
@@ -40,6 +41,18 @@ def test_latest_accepted_all_gives_one_per_sensor(registry: Registry) -> None:
     assert found["accel"].record.idempotency_key == "acc2"
     assert found["gyro"].calibration_id == gyro
     assert found["gyro"].record.gyro_bias == (0.001, -0.002, 0.0005)
+
+
+def test_each_quality_shape_reads_back_as_the_record_stored(registry: Registry) -> None:
+    seed(registry)
+    failed = dataclasses.replace(
+        calibration("failed", sensor="mag", accepted=False), quality=FitFailure(error="no fit")
+    )
+    records = [calibration("a", sensor="accel"), calibration("g", sensor="gyro"), failed]
+    for record in records:
+        registry.store_calibration(record)
+    assert [c.record for c in registry.history("SN-1")] == records
+    assert [type(r.quality) for r in records] == [FieldFitQuality, GyroBiasQuality, FitFailure]
 
 
 def test_history_lists_everything_oldest_first_and_filters_by_sensor(registry: Registry) -> None:

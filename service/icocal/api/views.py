@@ -15,6 +15,7 @@ from icocal.daemon.bench import HardwareBench
 from icocal.daemon.session_model import CalibrationSession, DeviceRun
 from icocal.exports import provenance_dict
 from icocal.hardware import DeviceInfo
+from icocal.quality import quality_json
 from icocal.store import StoredCalibration
 
 
@@ -61,7 +62,7 @@ def _device_run_out(run: DeviceRun) -> SessionDeviceOut:
                 b=r.b,
                 accepted=r.accepted,
                 reasons=list(r.reasons),
-                quality=r.quality,
+                quality=quality_json(r.quality),
                 error=r.error,
                 calibration_id=r.calibration_id,
             )
@@ -101,6 +102,6 @@ def calibration_out(stored: StoredCalibration) -> CalibrationOut:
         reasons=list(rec.reasons),
         calibrated_at=rec.calibrated_at,
         session_id=rec.session_id,
-        quality=rec.quality,
+        quality=quality_json(rec.quality),
         provenance=provenance_dict(rec.provenance),
     )

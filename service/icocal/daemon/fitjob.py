@@ -10,14 +10,14 @@ import dataclasses
 import hashlib
 import math
 import time
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
 
 from icocal.calibration import CalibrationError, fit
 from icocal.calibration.verdict import Thresholds, judge
+from icocal.quality import FieldFitQuality, FitFailure, GyroBiasQuality, Quality
 from icocal.vocabulary import FACE_COUNT, FieldSensor, Method, ModelKind, Sensor
 
 FloatArray = NDArray[np.float64]
@@ -69,14 +69,22 @@ class SensorOutcome:
     b: FloatArray | None
     accepted: bool
     reasons: tuple[str, ...]
-    quality: dict[str, Any] = field(default_factory=dict)
+    quality: Quality
     error: str | None = None  # human-readable message when the fit itself failed
     seconds: float = 0.0
 
 
 def _failed(sensor: Sensor, model: str, code: str, message: str, t0: float) -> SensorOutcome:
     return SensorOutcome(
-        sensor, model, None, None, False, (code,), {}, message, time.perf_counter() - t0
+        sensor,
+        model,
+        None,
+        None,
+        False,
+        (code,),
+        FitFailure(error=message),
+        message,
+        time.perf_counter() - t0,
     )
 
 
@@ -117,7 +125,7 @@ def _fit_vector(job: FitJob, spec: _VectorFit, thresholds: Thresholds) -> Sensor
         np.array(result.model.b),
         verdict.accepted,
         verdict.reasons,
-        result.quality.to_dict(),
+        FieldFitQuality.model_validate(result.quality.to_dict()),
         None,
         time.perf_counter() - t0,
     )
@@ -173,14 +181,12 @@ def _gyro_bias(job: FitJob) -> SensorOutcome:
         reasons.append("bias_out_of_bounds")
     if scatter > GYRO_FACE_SCATTER_MAX_RAD_S:
         reasons.append("residual_too_high")
-    quality = {
-        "sensor": "gyro",
-        "model": "bias",
-        "faces": n,
-        "bias_rad_s": bias.tolist(),
-        "face_scatter_rms_rad_s": scatter,
-        "standard_errors": (np.std(job.face_gyro, axis=0) / math.sqrt(n)).tolist(),
-    }
+    quality = GyroBiasQuality(
+        faces=n,
+        bias_rad_s=tuple(bias.tolist()),
+        face_scatter_rms_rad_s=scatter,
+        standard_errors=tuple((np.std(job.face_gyro, axis=0) / math.sqrt(n)).tolist()),
+    )
     return SensorOutcome(
         "gyro",
         "bias",

@@ -140,9 +140,7 @@ class SessionFits:
             fitted = outcome.K is not None and outcome.b is not None
             K = outcome.K if outcome.K is not None else np.eye(3)
             b = outcome.b if outcome.b is not None else np.zeros(3)
-            quality = dict(outcome.quality)
-            if outcome.error:
-                quality["error"] = outcome.error
+            quality = outcome.quality
             record = CalibrationRecord(
                 idempotency_key=f"{session.session_id}/{run.device_id}/{outcome.sensor}",
                 serial=run.serial,

@@ -11,6 +11,7 @@ from datetime import UTC, datetime
 from typing import Any, Literal
 
 from icocal.daemon.acquisition import BlockQueue
+from icocal.quality import Quality
 from icocal.vocabulary import Sensor
 
 
@@ -72,7 +73,7 @@ class SensorResult:
     b: list[float] | None
     accepted: bool
     reasons: tuple[str, ...]
-    quality: dict[str, Any]
+    quality: Quality
     error: str | None
     calibration_id: int | None
 

@@ -20,6 +20,7 @@ from icocal.daemon.session_model import (
     SessionSpec,
     SessionState,
 )
+from icocal.quality import FitFailure
 from icocal.store import InvalidRecordError, NotFoundError, Registry
 from icocal.vocabulary import FACE_COUNT, Sensor
 
@@ -71,7 +72,7 @@ def load_stored_session(registry: Registry, session_id: str) -> CalibrationSessi
         run = runs.get(slot_of[rec.device_id])
         if run is None:
             continue
-        fitted = "error" not in rec.quality
+        fitted = not isinstance(rec.quality, FitFailure)
         run.results.append(
             SensorResult(
                 sensor=rec.sensor,
@@ -81,7 +82,7 @@ def load_stored_session(registry: Registry, session_id: str) -> CalibrationSessi
                 accepted=rec.accepted,
                 reasons=rec.reasons,
                 quality=rec.quality,
-                error=rec.quality.get("error"),
+                error=rec.quality.error if isinstance(rec.quality, FitFailure) else None,
                 calibration_id=cal.calibration_id,
             )
         )

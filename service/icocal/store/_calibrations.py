@@ -9,6 +9,7 @@ from typing import Any
 
 import sqlalchemy as sa
 
+from icocal.quality import quality_from_json, quality_json
 from icocal.store._entities import get_bench, get_device, get_session, get_unit
 from icocal.store._sql import insert_or_ignore
 from icocal.store.errors import (
@@ -59,7 +60,7 @@ def store(c: sa.Connection, record: CalibrationRecord, now: datetime) -> int:
         "gyro_bias": None if record.gyro_bias is None else list(record.gyro_bias),
         "accepted": record.accepted,
         "reasons": list(record.reasons),
-        "quality": record.quality,
+        "quality": quality_json(record.quality),
         "session_id": record.session_id,
         "device_id": record.device_id,
         "software_version": p.software_version,
@@ -109,7 +110,7 @@ def to_stored(row: sa.Row[Any]) -> StoredCalibration:
         gyro_bias=row.gyro_bias,
         accepted=bool(row.accepted),
         reasons=tuple(row.reasons),
-        quality=dict(row.quality),
+        quality=quality_from_json(row.quality),
         provenance=Provenance(
             software_version=row.software_version,
             bench_id=row.bench_id,

@@ -17,6 +17,14 @@ from typing import Any
 
 import numpy as np
 
+from icocal.quality import (
+    FieldFitQuality,
+    FitFailure,
+    GyroBiasQuality,
+    Quality,
+    quality_from_json,
+    quality_json,
+)
 from icocal.store.errors import InvalidRecordError
 from icocal.vocabulary import FACE_COUNT, SENSORS, Sensor
 
@@ -234,7 +242,7 @@ class CalibrationRecord:
     b: Vector3
     accepted: bool
     reasons: tuple[str, ...]
-    quality: JsonObject
+    quality: Quality
     provenance: Provenance
     calibrated_at: datetime
     session_id: str | None = None
@@ -262,7 +270,12 @@ class CalibrationRecord:
         if not self.accepted and not reasons:
             raise InvalidRecordError("a rejected calibration needs at least one reason code")
         object.__setattr__(self, "reasons", reasons)
-        object.__setattr__(self, "quality", require_json_object("quality", self.quality))
+        if not isinstance(self.quality, FieldFitQuality | GyroBiasQuality | FitFailure):
+            raise InvalidRecordError(f"quality must be a quality record, got {self.quality!r}")
+        try:  # again: model_copy and model_construct skip validation
+            quality_from_json(self.quality.model_dump())
+        except ValueError as exc:
+            raise InvalidRecordError(f"quality is not a valid quality record: {exc}") from exc
         if not isinstance(self.provenance, Provenance):
             raise InvalidRecordError("provenance must be a Provenance record")
         object.__setattr__(self, "calibrated_at", require_utc("calibrated_at", self.calibrated_at))
@@ -288,6 +301,7 @@ class CalibrationRecord:
             for f in dataclasses.fields(self)
             if f.name != "idempotency_key"
         }
+        data["quality"] = quality_json(self.quality)
         data["provenance"] = dataclasses.asdict(self.provenance)
         data["calibrated_at"] = self.calibrated_at.isoformat()
         return json.loads(json.dumps(data, sort_keys=True))  # type: ignore[no-any-return]

@@ -1,0 +1,84 @@
+"""The quality report of one sensor's calibration, as a typed record.
+
+A fit produces it in a worker, the registry stores it as a JSON object, the API and the
+exports hand that object out. Three shapes, told apart by their keys alone (each model
+forbids extra keys), so rows stored before these types existed read back unchanged:
+
+- `FieldFitQuality`: an accelerometer or magnetometer fit, the summary of
+  `icocal.calibration.QualityReport.to_dict()` key for key;
+- `GyroBiasQuality`: the gyroscope bias taken from the still holds;
+- `FitFailure`: no fit at all, and why.
+
+Pydantic rather than plain dataclasses: the stored JSON is parsed and checked against the
+same definition that produces it.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, TypeAdapter
+
+from icocal.vocabulary import FieldSensor, Method, ModelKind
+
+Vector3 = tuple[float, float, float]
+
+
+class _Record(BaseModel):
+    # JSON has no NaN: a non-finite number would be stored as null and never read back.
+    model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
+
+
+class FieldFitQuality(_Record):
+    """How well the fitted model explains the samples; units are the sensor's (m/s^2, uT).
+
+    A number the fit could not compute (an infinite condition number, ...) is None.
+    """
+
+    sensor: FieldSensor
+    model: ModelKind
+    method: Method
+    reference: float
+    kappa: float
+    n_samples: int
+    residual_rms: float | None
+    magnitude_error_rms_pct: float | None
+    magnitude_error_max_pct: float | None
+    outlier_fraction: float
+    effective_sample_count: float | None
+    condition_number: float | None
+    standard_errors: dict[str, float | None]  # by parameter name (s_x, ..., b_z)
+    outer_iterations: int
+    lm_iterations: int
+    weights_settled: bool
+
+
+class GyroBiasQuality(_Record):
+    """The gyroscope's bias: the count-weighted mean of the faces' mean rates (rad/s)."""
+
+    sensor: Literal["gyro"] = "gyro"
+    model: Literal["bias"] = "bias"
+    faces: int
+    bias_rad_s: Vector3
+    face_scatter_rms_rad_s: float  # RMS of the face means about the bias
+    standard_errors: Vector3  # per axis: spread of the face means / sqrt(faces)
+
+
+class FitFailure(_Record):
+    """The sensor was not fitted; `error` is the message that says why."""
+
+    error: str
+
+
+Quality = FieldFitQuality | GyroBiasQuality | FitFailure
+_QUALITY: TypeAdapter[Quality] = TypeAdapter(Quality)
+
+
+def quality_from_json(data: object) -> Quality:
+    """The record a stored (or just produced) JSON object describes; ValueError if none does."""
+    return _QUALITY.validate_python(data)
+
+
+def quality_json(quality: Quality) -> dict[str, Any]:
+    """The JSON object the registry stores and the API serves."""
+    return quality.model_dump(mode="json")
