@@ -45,8 +45,18 @@ The whole tree, in one place (httpx writes its hierarchy out the same way)::
     │   ├── RemoteError
     │   ├── WorkerClosedError
     │   └── ChildDiedError                     internal: pools and actors turn it into the above
-    ├── ProblemError                           icocal.api: one RFC 9457 problem type each
-    │   └── NotFoundError, ConflictError, InvalidError, UnauthorisedError, ...
+    ├── ProblemError                           icocal.api.problems: one RFC 9457 problem type
+    │   ├── NotFoundError                      404 (below: icocal.api.domain_errors)
+    │   │   ├── UnknownDeviceProblemError, SessionNotFoundProblemError
+    │   │   └── UnitNotFoundProblemError
+    │   ├── ConflictError                      409
+    │   │   ├── DeviceBusyProblemError, DeviceUnavailableProblemError
+    │   │   └── SessionStateProblemError
+    │   ├── InvalidError                       422
+    │   │   └── InvalidSessionProblemError
+    │   ├── UnauthorisedError                  401
+    │   ├── ForbiddenError                     403
+    │   └── UnavailableError                   503
     ├── BindRefusedError (also ValueError)     icocal.api.auth: no token, not loopback
     └── CliError                               icocal.cli: one line on stderr, an exit code
 
