@@ -2,8 +2,12 @@
 
 Each sub-command lives in its own module under `icocal.cli` and exposes
 ``register(subparsers)``, which adds an argparse parser whose ``run`` default
-is a callable taking the parsed namespace and returning an exit code. Modules
-are imported lazily so that `icocal fit` does not pay for FastAPI imports.
+is a callable taking the parsed namespace and returning an exit code.
+
+Only the module of the command being run is imported (``icocal fit ...`` never
+loads `icocal.cli.token`, which needs the settings and so pydantic): a command
+pays for its own imports and no other's. ``icocal --help``, ``--version`` and
+unknown commands build the whole parser.
 """
 
 from __future__ import annotations
@@ -12,16 +16,15 @@ import argparse
 import importlib
 import sys
 from collections.abc import Callable, Sequence
+from typing import Any
 
-from icocal import __version__
-
-# Sub-command modules, in the order `icocal --help` lists them.
-COMMAND_MODULES: tuple[str, ...] = (
-    "icocal.cli.fit",
-    "icocal.cli.scan",
-    "icocal.cli.serve",
-    "icocal.cli.token",
-)
+# Sub-command name -> module, in the order `icocal --help` lists them.
+COMMAND_MODULES: dict[str, str] = {
+    "fit": "icocal.cli.fit",
+    "scan": "icocal.cli.scan",
+    "serve": "icocal.cli.serve",
+    "token": "icocal.cli.token",
+}
 
 
 class CliError(Exception):
@@ -32,13 +35,45 @@ class CliError(Exception):
         self.exit_code = exit_code
 
 
-def build_parser() -> argparse.ArgumentParser:
+class _VersionAction(argparse.Action):
+    """``--version``, reading the installed version only when asked.
+
+    `icocal.__version__` comes from importlib.metadata, whose import is a
+    measurable share of a 20-row ``icocal fit``; argparse's own version action
+    would need the string while the parser is built.
+    """
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS) -> None:
+        super().__init__(
+            option_strings,
+            dest,
+            nargs=0,
+            default=argparse.SUPPRESS,
+            help="show the version and exit",
+        )
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: Any,
+        option_string: str | None = None,
+    ) -> None:
+        from icocal import __version__  # noqa: PLC0415
+
+        print(f"icocal {__version__}")
+        parser.exit()
+
+
+def build_parser(commands: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser with the given sub-commands (default: all of them)."""
     parser = argparse.ArgumentParser(
         prog="icocal", description="Multi-IMU calibration on an icosahedron fixture."
     )
-    parser.add_argument("--version", action="version", version=f"icocal {__version__}")
+    parser.add_argument("--version", action=_VersionAction)
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name in COMMAND_MODULES:
+    for command in COMMAND_MODULES if commands is None else commands:
+        name = COMMAND_MODULES[command]
         try:
             module = importlib.import_module(name)
         except ModuleNotFoundError as exc:
@@ -50,8 +85,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    args_in = list(sys.argv[1:] if argv is None else argv)
+    # A known command comes first (the top level has no options but -h and
+    # --version), so the parser needs that command's module alone.
+    chosen = args_in[:1] if args_in and args_in[0] in COMMAND_MODULES else None
+    parser = build_parser(chosen)
+    args = parser.parse_args(args_in)
     run: Callable[[argparse.Namespace], int] | None = getattr(args, "run", None)
     if run is None:
         parser.print_help()

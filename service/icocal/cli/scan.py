@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from icocal.cli import CliError
-from icocal.hardware.bus import I2CBus, Timebase, open_bus
-from icocal.hardware.discovery import DeviceInfo, scan
-from icocal.hardware.sim import SimBench, SteppedClock
+
+if TYPE_CHECKING:
+    from icocal.hardware.bus import I2CBus, Timebase
+    from icocal.hardware.discovery import DeviceInfo
 
 
 def register(subparsers: Any) -> None:
@@ -30,6 +31,11 @@ def register(subparsers: Any) -> None:
 
 
 def _buses(args: argparse.Namespace) -> tuple[dict[str, I2CBus], Timebase | None]:
+    # The driver and the simulated bench are imported here, not at module level, so that
+    # `icocal --help` (which registers every command) does not load them.
+    from icocal.hardware.bus import open_bus  # noqa: PLC0415
+    from icocal.hardware.sim import SimBench, SteppedClock  # noqa: PLC0415
+
     if args.simulate is not None:
         if args.bus:
             raise CliError("use either --bus or --simulate, not both")
@@ -67,6 +73,8 @@ def _table(rows: list[DeviceInfo]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from icocal.hardware.discovery import scan  # noqa: PLC0415
+
     buses, timebase = _buses(args)
     rows = scan(buses, timebase=timebase)
     if args.json:
