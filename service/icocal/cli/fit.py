@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import math
 from pathlib import Path
@@ -23,55 +24,108 @@ from icocal.units import STANDARD_GRAVITY
 
 AXES = ("x", "y", "z")
 
+FloatArray = np.ndarray[Any, np.dtype[np.float64]]
 
-def read_xyz_csv(path: Path) -> np.ndarray[Any, np.dtype[np.float64]]:
-    """The x, y, z columns of a CSV file as an (N, 3) array; CliError names any problem."""
+
+def read_xyz_csv(path: Path) -> FloatArray:
+    """The x, y, z columns of a CSV file as an (N, 3) array; CliError names any problem.
+
+    The file is read once. Plain files (no quotes, no NUL) go to numpy's C parser;
+    anything it refuses, or a value that is not finite, sends the text through
+    the csv module row by row, which either names the offending line or (for
+    cells numpy does not take but Python's float does, such as ``1_000``)
+    returns the same numbers. So the fast path changes speed, never the answer
+    or the message.
+    """
+    text = _read_text(path)
+    xyz = _parse_plain(path, text)
+    return xyz if xyz is not None else _parse_rows(path, text)
+
+
+def _read_text(path: Path) -> str:
     try:
-        handle = path.open(newline="", encoding="utf-8-sig")
+        data = path.read_bytes()
     except FileNotFoundError:
         raise CliError(f"input file not found: {path}") from None
     except OSError as exc:
         raise CliError(f"cannot read {path}: {exc.strerror or exc}") from None
-    with handle:
-        reader = csv.reader(handle)
-        try:
-            header = next(reader, None)
-            if header is None:
-                raise CliError(f"{path} is empty; expected a header row with x,y,z")
-            names = [name.strip().lower() for name in header]
-            missing = [axis for axis in AXES if axis not in names]
-            if missing:
-                raise CliError(
-                    f"{path}: header has no column(s) {','.join(missing)} "
-                    f"(found: {','.join(header) or 'nothing'})"
-                )
-            repeated = [axis for axis in AXES if names.count(axis) > 1]
-            if repeated:
-                raise CliError(
-                    f"{path}: header names column(s) {','.join(repeated)} more than once"
-                )
-            columns = [names.index(axis) for axis in AXES]
-            rows: list[list[float]] = []
-            for line_no, row in enumerate(reader, start=2):
-                if not row or all(not cell.strip() for cell in row):
-                    continue
-                values: list[float] = []
-                for axis, col in zip(AXES, columns, strict=True):
-                    cell = row[col].strip() if col < len(row) else ""
-                    try:
-                        value = float(cell)
-                    except ValueError:
-                        raise CliError(
-                            f"{path}: line {line_no}, column {axis}: {cell!r} is not a number"
-                        ) from None
-                    if not math.isfinite(value):
-                        raise CliError(
-                            f"{path}: line {line_no}, column {axis}: {cell!r} is not finite"
-                        )
-                    values.append(value)
-                rows.append(values)
-        except (csv.Error, UnicodeDecodeError) as exc:
-            raise CliError(f"{path} is not a readable CSV file: {exc}") from None
+    try:
+        return data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise CliError(f"{path} is not a readable CSV file: {exc}") from None
+
+
+def _columns(path: Path, header: list[str] | None) -> list[int]:
+    """Indices of x, y, z in the header row (case and surrounding blanks ignored)."""
+    if header is None:
+        raise CliError(f"{path} is empty; expected a header row with x,y,z")
+    names = [name.strip().lower() for name in header]
+    missing = [axis for axis in AXES if axis not in names]
+    if missing:
+        raise CliError(
+            f"{path}: header has no column(s) {','.join(missing)} "
+            f"(found: {','.join(header) or 'nothing'})"
+        )
+    repeated = [axis for axis in AXES if names.count(axis) > 1]
+    if repeated:
+        raise CliError(f"{path}: header names column(s) {','.join(repeated)} more than once")
+    return [names.index(axis) for axis in AXES]
+
+
+def _parse_plain(path: Path, text: str) -> FloatArray | None:
+    """The data by np.loadtxt, or None where only the row-by-row reader can judge.
+
+    Quotes are left to the csv module because a quoted comma in an unused column
+    would shift numpy's columns without an error; without quotes a csv record is
+    one line split at commas, which is what np.loadtxt reads.
+    """
+    if not text or '"' in text or "\0" in text:
+        return None
+    header_line, _, body = text.partition("\n")
+    header_line = header_line.removesuffix("\r")
+    if "\r" in header_line:  # a lone CR ends a csv record: not one line per record
+        return None
+    columns = _columns(path, header_line.split(","))
+    if not body or body.isspace():
+        return np.empty((0, 3))  # np.loadtxt would warn about the empty input
+    try:
+        xyz: FloatArray = np.loadtxt(
+            io.StringIO(body),
+            delimiter=",",
+            comments=None,  # the row-by-row reader has no comments either: '#' is a bad cell
+            usecols=columns,
+            dtype=np.float64,
+            ndmin=2,
+        )
+    except ValueError:  # a bad or missing cell, a blank-only line: find it row by row
+        return None
+    return xyz if np.isfinite(xyz).all() else None
+
+
+def _parse_rows(path: Path, text: str) -> FloatArray:
+    """The row-by-row reader: blank rows skipped, the first bad cell named by line."""
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        columns = _columns(path, next(reader, None))
+        rows: list[list[float]] = []
+        for line_no, row in enumerate(reader, start=2):
+            if not row or all(not cell.strip() for cell in row):
+                continue
+            values: list[float] = []
+            for axis, col in zip(AXES, columns, strict=True):
+                cell = row[col].strip() if col < len(row) else ""
+                try:
+                    value = float(cell)
+                except ValueError:
+                    raise CliError(
+                        f"{path}: line {line_no}, column {axis}: {cell!r} is not a number"
+                    ) from None
+                if not math.isfinite(value):
+                    raise CliError(f"{path}: line {line_no}, column {axis}: {cell!r} is not finite")
+                values.append(value)
+            rows.append(values)
+    except csv.Error as exc:
+        raise CliError(f"{path} is not a readable CSV file: {exc}") from None
     return np.array(rows, dtype=np.float64).reshape(-1, 3)
 
 
