@@ -32,11 +32,11 @@ def register(subparsers: Any) -> None:
 
 def _buses(args: argparse.Namespace) -> tuple[dict[str, I2CBus], Timebase | None]:
     # The driver and the simulated bench are imported here, not at module level, so that
-    # `icocal --help` (which registers every command) does not load them.
-    from icocal.hardware.bus import open_bus  # noqa: PLC0415
-    from icocal.hardware.sim import SimBench, SteppedClock  # noqa: PLC0415
-
+    # `icocal --help` (which registers every command) loads neither, and a scan of real
+    # buses never loads the simulator.
     if args.simulate is not None:
+        from icocal.hardware.sim import SimBench, SteppedClock  # noqa: PLC0415
+
         if args.bus:
             raise CliError("use either --bus or --simulate, not both")
         if not 1 <= args.simulate <= 64:
@@ -45,6 +45,8 @@ def _buses(args: argparse.Namespace) -> tuple[dict[str, I2CBus], Timebase | None
         return bench.buses, bench.clock
     if not args.bus:
         raise CliError("name at least one bus with --bus N, or use --simulate N")
+    from icocal.hardware.bus import open_bus  # noqa: PLC0415
+
     buses: dict[str, I2CBus] = {}
     for number in args.bus:
         try:
