@@ -160,7 +160,7 @@ def test_the_fast_reader_returns_what_the_row_reader_returns(tmp_path: Path, lay
     path.write_bytes(text.encode("utf-8"))
     fast = read_xyz_csv(path)
     assert np.array_equal(fast, values)
-    assert np.array_equal(fast, _parse_rows(path, path.read_text(encoding="utf-8-sig")))
+    assert np.array_equal(fast, _parse_rows(path, path.read_bytes().decode("utf-8-sig")))
 
 
 def test_python_float_syntax_numpy_refuses_still_reads(tmp_path: Path) -> None:
