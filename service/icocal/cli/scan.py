@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import argparse
 import json
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from icocal.cli import CliError
-from icocal.hardware.bus import I2CBus, Timebase, open_bus
-from icocal.hardware.discovery import DeviceInfo, scan
-from icocal.hardware.sim import SimBench, SteppedClock
+
+if TYPE_CHECKING:
+    from icocal.hardware.bus import I2CBus, Timebase
+    from icocal.hardware.discovery import DeviceInfo
 
 
 def register(subparsers: Any) -> None:
@@ -30,7 +31,12 @@ def register(subparsers: Any) -> None:
 
 
 def _buses(args: argparse.Namespace) -> tuple[dict[str, I2CBus], Timebase | None]:
+    # The driver and the simulated bench are imported here, not at module level, so that
+    # `icocal --help` (which registers every command) loads neither, and a scan of real
+    # buses never loads the simulator.
     if args.simulate is not None:
+        from icocal.hardware.sim import SimBench, SteppedClock  # noqa: PLC0415
+
         if args.bus:
             raise CliError("use either --bus or --simulate, not both")
         if not 1 <= args.simulate <= 64:
@@ -39,6 +45,8 @@ def _buses(args: argparse.Namespace) -> tuple[dict[str, I2CBus], Timebase | None
         return bench.buses, bench.clock
     if not args.bus:
         raise CliError("name at least one bus with --bus N, or use --simulate N")
+    from icocal.hardware.bus import open_bus  # noqa: PLC0415
+
     buses: dict[str, I2CBus] = {}
     for number in args.bus:
         try:
@@ -67,6 +75,8 @@ def _table(rows: list[DeviceInfo]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from icocal.hardware.discovery import scan  # noqa: PLC0415
+
     buses, timebase = _buses(args)
     rows = scan(buses, timebase=timebase)
     if args.json:
