@@ -124,18 +124,22 @@ def t_bound(n: int, n_params: int, alpha: float = ALPHA) -> float:
     return float(stdtrit(dof, 1.0 - alpha / (2.0 * n)))
 
 
-def max_robust_z(eps: FloatArray, weights: FloatArray | None) -> float:
+def max_robust_z(eps: FloatArray, weights: FloatArray | None, *, overwrite: bool = False) -> float:
     """Largest |r - median(r)| / (1.4826 MAD(r)), r = sqrt(w) eps over used samples.
 
-    weights None: every weight is 1 (r = eps, no masking copies)."""
+    weights None: every weight is 1 (r = eps, no masking copies). overwrite:
+    eps is scratch the caller no longer needs; medians and deviations are then
+    worked out in it (none of the three statistics depends on sample order)."""
     if weights is None:
         r = eps
     else:
         used = weights > 0.0
         r = np.sqrt(weights[used]) * eps[used]
-    centre = median(r)
-    deviation = np.abs(r - centre)
-    sigma = MAD_TO_SIGMA * median(deviation)
+        overwrite = True  # r is our own copy
+    centre = median(r, overwrite=overwrite)
+    deviation = np.subtract(r, centre, out=r if overwrite else None)
+    np.abs(deviation, out=deviation)
+    sigma = MAD_TO_SIGMA * median(deviation, overwrite=True)
     if not sigma > 0.0:
         return math.inf if float(deviation.max()) > 0.0 else 0.0
     return float(deviation.max()) / sigma

@@ -93,7 +93,9 @@ def _validated_input(
             f"{int(bad.sum())} sample(s) contain NaN or infinity (first at row {first})"
         )
     if sample_weights is None:
-        prior = np.ones(data.shape[0])
+        # Every prior weight 1: a read-only view of one number, not N of them (the
+        # memory target is a peak under 3x the input; an (N,) array costs 1/3 of it).
+        prior = np.broadcast_to(np.float64(1.0), (data.shape[0],))
         used = data.shape[0]  # (no count over the weights needed)
     else:
         prior = np.asarray(sample_weights, dtype=np.float64).reshape(-1)
@@ -193,6 +195,11 @@ class _Core(NamedTuple):
     history: tuple[OuterIteration, ...] = ()
 
 
+def _writable(w: FloatArray) -> FloatArray:
+    """w itself, or a copy if it is the loop's read-only view of ones (Problem.ones)."""
+    return w if w.flags.writeable else np.array(w)
+
+
 def _numpy_core(req: _Request) -> _Core:
     data, prior, model, settings = req.data, req.prior, req.model, req.settings
     reference, max_iterations = req.reference, req.max_iterations
@@ -224,7 +231,7 @@ def _numpy_core(req: _Request) -> _Core:
     )
     if req.method == "lm":
         eps = problem.residuals(first.theta) if settings.record else None
-        ones = used.astype(np.float64)
+        ones = problem.ones()
         history_raw = [(first.theta, eps, ones)] if eps is not None else []
         outcome, outer_w, final_eps = first, ones, eps
         outer_iterations, lm_iterations, settled = 1, first.iterations, True
@@ -238,7 +245,7 @@ def _numpy_core(req: _Request) -> _Core:
     if not outcome.converged:
         _check_diversity(outcome.normal, "after the iteration limit")
         raise _no_convergence_error(max_iterations, outer_iterations)
-    final_w = prior * outer_w
+    final_w = problem.prior_times(outer_w)
     total = float(final_w.sum())
     condition, se = condition_and_standard_errors(outcome.normal, total)
     _check_diversity(outcome.normal, "at the solution", condition)
@@ -246,14 +253,15 @@ def _numpy_core(req: _Request) -> _Core:
         final_eps = problem.residuals(outcome.theta)
     inlier = used & (outer_w >= OUTLIER_WEIGHT)
     rms_rel, _, max_pct = magnitude_errors_from_residuals(final_eps, 1.0, final_w, inlier)
+    del final_eps, inlier
     history = tuple(
-        OuterIteration(to_physical(theta), eps * reference**2, w)
+        OuterIteration(to_physical(theta), eps * reference**2, _writable(w))
         for theta, eps, w in history_raw
         if eps is not None
     )
     return _Core(
         to_physical(outcome.theta),
-        outer_w,
+        _writable(outer_w),
         outer_iterations,
         lm_iterations,
         settled,
@@ -310,7 +318,7 @@ def fit(
         raise InvalidArgumentError("max_outer and max_iterations must be at least 1")
     n_params = parameter_count(model)
     data, prior, n_used = _validated_input(raw, sample_weights, n_params)
-    largest = float(np.abs(data).max())
+    largest = max(float(data.max()), -float(data.min()))  # max |x| without an (N, 3) copy
     if not largest <= MAX_SAMPLE_TO_REFERENCE * reference:
         raise InvalidArgumentError(
             f"raw samples reach {largest:.3g}, {largest / reference:.3g} times the reference "

@@ -166,15 +166,27 @@ class MomentSums:
             G += (m * weights[sl]) @ m.T
         self.G = G
 
-    def reweighted(self, x: FloatArray, weight_change: FloatArray) -> MomentSums:
-        """The sums after adding weight_change[k] to the weight of sample x[k].
+    def reweighted(
+        self,
+        x: FloatArray,
+        weight_change: FloatArray,
+        rows: NDArray[np.intp],
+        chunk_rows: int = CHUNK_ROWS,
+    ) -> MomentSums:
+        """The sums after adding weight_change[k] to the weight of sample x[k], k in rows.
 
         The outer loop changes only the weights of tail samples (the flat-topped
         kernel keeps the bulk at exactly 1), so updating G from those rows costs
-        O(changed) instead of a pass over all N samples.
+        O(changed) instead of a pass over all N samples. The rows are gathered
+        a chunk at a time (no copy of all changed samples at once).
         """
+        change = np.zeros((MONOMIAL_COUNT, MONOMIAL_COUNT))
+        for sl in chunks(rows.shape[0], chunk_rows):
+            picked = rows[sl]
+            m = _monomial_rows(x[picked])
+            change += (m * weight_change[picked]) @ m.T
         updated = MomentSums(x[:0], weight_change[:0])
-        updated.G = self.G + MomentSums(x, weight_change).G
+        updated.G = self.G + change
         return updated
 
     def cost(self, theta: FloatArray, kind: ModelKind, y: float) -> float:
@@ -282,12 +294,13 @@ def gradient_weights(
     x: FloatArray,
     theta: FloatArray,
     kind: ModelKind,
-    used: NDArray[np.bool_],
+    used: NDArray[np.bool_] | None,
     chunk_rows: int = CHUNK_ROWS,
 ) -> FloatArray:
     """1 / |grad f_k|^2 scaled to mean 1 over the used samples (robust.geometric_refinement).
 
-    grad f = 2 K K (x + b); the factor 4 cancels in the scaling."""
+    used None: every sample (no masked copy). grad f = 2 K K (x + b); the
+    factor 4 cancels in the scaling."""
     n_k = len(K_ENTRIES[kind])
     K = k_from_theta(theta[:n_k], kind)
     b = theta[n_k:]
@@ -295,5 +308,5 @@ def gradient_weights(
     for sl in chunks(x.shape[0], chunk_rows):
         grad = ((x[sl] + b) @ K) @ K
         out[sl] = 1.0 / np.maximum(np.einsum("ij,ij->i", grad, grad), 1e-300)
-    out /= float(np.mean(out[used]))
+    out /= float(np.mean(out if used is None else out[used]))
     return out

@@ -74,7 +74,7 @@ class WeightedCost:
         moved = np.flatnonzero(change)
         if moved.size > REBUILD_SHARE * weights.shape[0]:
             return WeightedCost(p, weights, MomentSums(p.x, weights, p.chunk_rows))
-        return WeightedCost(p, weights, self.sums.reweighted(p.x[moved], change[moved]))
+        return WeightedCost(p, weights, self.sums.reweighted(p.x, change, moved, p.chunk_rows))
 
 
 @dataclass(frozen=True)
@@ -91,6 +91,15 @@ class Problem:
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "plain", bool(np.all(self.prior == 1.0)))
+
+    def ones(self) -> FloatArray:
+        """Outer weight 1 for every used sample, 0 for the rest.
+
+        With every prior weight 1 it is a read-only view of one number (no (N,)
+        array: the memory target); fit copies it before handing it out."""
+        if self.plain:
+            return np.broadcast_to(np.float64(1.0), self.used.shape)
+        return self.used.astype(np.float64)
 
     def prior_times(self, w: FloatArray) -> FloatArray:
         return w if self.plain else self.prior * w
@@ -145,17 +154,17 @@ WeightRule = Callable[[FloatArray, FloatArray, FloatArray], FloatArray]
 def paper_loop(
     problem: Problem, first: LmOutcome, first_cost: WeightedCost, settings: LoopSettings
 ) -> LoopResult:
-    used = problem.used
-    ones = used.astype(np.float64)
+    ones = problem.ones()
     eps = problem.residuals(first.theta)
-    result = LoopResult(first, ones, 1, first.iterations, False)
+    result = LoopResult(first, ones, 1, first.iterations, False, residuals=eps)
     if settings.record:
         result.history.append((first.theta, eps, ones))
+    del eps  # (held by result alone: iterate frees it when it has the next residuals)
 
     def rule(theta: FloatArray, e: FloatArray, weights: FloatArray) -> FloatArray:
         return paper_weights(problem.on_used(e), settings.kappa)
 
-    return iterate(problem, settings, result, cost=first_cost, eps=eps, rule=rule, capped=False)
+    return iterate(problem, settings, result, cost=first_cost, rule=rule, capped=False)
 
 
 def iterate(
@@ -164,16 +173,21 @@ def iterate(
     result: LoopResult,
     *,
     cost: WeightedCost,
-    eps: FloatArray,
     rule: WeightRule,
     capped: bool,
 ) -> LoopResult:
-    """Re-weight and refit from result.outcome / result.weights until the weights settle.
+    """Re-weight and refit from result.outcome / result.weights / result.residuals
+    (eps at result.outcome.theta) until the weights settle.
 
     rule(theta, eps, weights) gives the new weights of the used samples.
+    Only one residual vector is alive at a time (the memory target), so the
+    caller must not keep its own reference to result.residuals.
     """
     used = problem.used
     outcome, w = result.outcome, result.weights
+    assert result.residuals is not None
+    eps = result.residuals
+    result.residuals = None
     while result.outer_iterations < settings.max_outer:
         if problem.plain:
             new_w = rule(outcome.theta, eps, w)
@@ -181,17 +195,20 @@ def iterate(
             new_w = np.zeros_like(w)
             new_w[used] = rule(outcome.theta, eps, w)
         delta = new_w - w
-        change = float(np.max(np.abs(delta)))
+        change = max(float(delta.max()), -float(delta.min()))  # max |delta|, no temporary
         if change <= settings.weight_tol:
             result.settled = True
             break
+        del eps  # (the refit below needs new residuals; two alive at once cost 1/3 of the input)
         cost = cost.reweighted(problem.prior_times(new_w), delta if problem.plain else None)
+        del delta
         w = new_w
         moving = change > 10.0 * settings.weight_tol
         limit = INNER_ITERATIONS if capped and moving else problem.max_iterations
         outcome = problem.lm(outcome.theta, cost, limit)
         result.outer_iterations += 1
         result.lm_iterations += outcome.iterations
+        del new_w  # (w holds it)
         eps = problem.residuals(outcome.theta)
         if settings.record:
             result.history.append((outcome.theta, eps, w))

@@ -116,10 +116,19 @@ def magnitude_errors_from_residuals(
     sqrt(1 - eps) - 1 = -eps / (1 + sqrt(1 - eps)) (the form without
     cancellation): no second pass calibrating every raw sample.
     """
-    root = np.sqrt(np.clip(1.0 - eps, 0.0, None))
-    rel = eps / (1.0 + root)  # sign dropped: only squares and |.| are used
+    # One (N,) buffer for every step: the memory target (peak under 3x the input).
+    rel = np.subtract(1.0, eps)
+    np.clip(rel, 0.0, None, out=rel)
+    np.sqrt(rel, out=rel)
+    rel += 1.0
+    np.divide(eps, rel, out=rel)  # sign dropped: only squares and |.| are used
     total = float(weights.sum())
-    rms_rel = math.sqrt(float(weights @ (rel * rel)) / total) if total > 0 else math.nan
-    chosen = np.abs(rel[inlier])
-    max_rel = float(chosen.max()) if chosen.size else 0.0
+    if inlier.any():  # max |rel| over the inliers, without a masked copy
+        high = float(rel.max(where=inlier, initial=-math.inf))
+        low = float(rel.min(where=inlier, initial=math.inf))
+        max_rel = max(high, -low)
+    else:
+        max_rel = 0.0
+    np.multiply(rel, rel, out=rel)
+    rms_rel = math.sqrt(float(weights @ rel) / total) if total > 0 else math.nan
     return rms_rel * reference, 100.0 * rms_rel, 100.0 * max_rel

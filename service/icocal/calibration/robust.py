@@ -118,7 +118,8 @@ def _evidence(
     if n > SMALL_SAMPLE_LIMIT:
         distance = geometric_residuals(problem.x, first.theta, kind, problem.chunk_rows)
         weights = None if problem.plain else prior
-        return evidence.max_robust_z(distance, weights) / evidence.z_bound(n), None, None
+        z = evidence.max_robust_z(distance, weights, overwrite=True)
+        return z / evidence.z_bound(n), None, None
     xu = problem.x[used]
     m = monomials(xu)
     if search:
@@ -155,7 +156,7 @@ def robust_loop(
     problem: Problem, first: LmOutcome, first_cost: WeightedCost, settings: LoopSettings
 ) -> LoopResult:
     used = problem.used
-    ones = used.astype(np.float64)
+    ones = problem.ones()
     eps = problem.residuals(first.theta)
     lm_iterations = first.iterations
     small = int(used.sum()) <= SMALL_SAMPLE_LIMIT
@@ -201,6 +202,8 @@ def robust_loop(
         eps = problem.residuals(result.outcome.theta)
         if settings.record:
             result.history.append((result.outcome.theta, eps, result.weights))
+    result.residuals = eps
+    del eps  # (held by result alone: iterate frees it when it has the next residuals)
     m = monomials(problem.x[used]) if small else problem.x[:0]
 
     def rule(theta: FloatArray, residuals: FloatArray, weights: FloatArray) -> FloatArray:
@@ -212,7 +215,7 @@ def robust_loop(
             scaled = np.sqrt(problem.prior) * residuals
         return robust_weights(problem.on_used(scaled), settings.kappa)
 
-    result = iterate(problem, settings, result, cost=cost, eps=eps, rule=rule, capped=True)
+    result = iterate(problem, settings, result, cost=cost, rule=rule, capped=True)
     return geometric_refinement(problem, result, settings)
 
 
@@ -239,8 +242,11 @@ def geometric_refinement(
     n_used = int(problem.used.sum())
     if n_used <= SMALL_SAMPLE_LIMIT or not outcome.converged:
         return result
-    spread = gradient_weights(problem.x, outcome.theta, problem.model, problem.used)
-    cost = problem.cost_for(problem.prior_times(result.weights) * spread)
+    spread = gradient_weights(
+        problem.x, outcome.theta, problem.model, None if problem.plain else problem.used
+    )
+    spread *= problem.prior_times(result.weights)  # (in place: no second (N,) array)
+    cost = problem.cost_for(spread)
     refined = problem.lm(outcome.theta, cost, problem.max_iterations)
     result.lm_iterations += refined.iterations
     if not refined.converged:

@@ -42,19 +42,32 @@ def paper_weights(eps: FloatArray, kappa: float) -> FloatArray:
     sigma = float(np.std(eps))
     if sigma <= 0.0:
         return np.ones_like(eps)
-    w: FloatArray = np.exp(-((np.abs(eps - mu) / (kappa * sigma)) ** 2))
+    # exp(-(|eps - mu| / (kappa sigma))^2), each step in one buffer (no (N,) temporaries).
+    w: FloatArray = np.subtract(eps, mu)
+    np.abs(w, out=w)
+    w /= kappa * sigma
+    np.square(w, out=w)
+    np.negative(w, out=w)
+    np.exp(w, out=w)
     return w
 
 
-def median(values: FloatArray) -> float:
-    """Median of a 1-D array by partition (np.median's overhead dominates at N = 20)."""
+def median(values: FloatArray, *, overwrite: bool = False) -> float:
+    """Median of a 1-D array by partition (np.median's overhead dominates at N = 20).
+
+    overwrite: partition ``values`` in place instead of a copy (the caller's
+    scratch; its order changes, its contents do not)."""
     n = values.shape[0]
     k = n // 2
+    if overwrite:
+        values.partition(k)
+        part = values
+    else:
+        part = np.partition(values, k)
     if n % 2:
-        return float(np.partition(values, k)[k])
+        return float(part[k])
     # One kth and the maximum below it: np.partition with two kth values was
     # measured 8x slower (0.20 ms against 0.025 ms at N = 20 000).
-    part = np.partition(values, k)
     return 0.5 * float(part[:k].max() + part[k])
 
 
@@ -72,7 +85,8 @@ def column_medians(values: FloatArray) -> FloatArray:
 
 def _robust_scale_and_deviation(eps: FloatArray) -> tuple[float, float, FloatArray]:
     mu = median(eps)
-    deviation = np.abs(eps - mu)
+    deviation = np.subtract(eps, mu)
+    np.abs(deviation, out=deviation)
     sigma = MAD_TO_SIGMA * median(deviation)
     largest = max(float(eps.max()), -float(eps.min()))  # max |eps| without a temporary
     floor = 1e-12 * max(largest, 1e-300)
