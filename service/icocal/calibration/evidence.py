@@ -42,6 +42,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.special import ndtri, stdtrit
 
+from icocal.calibration import small_linalg
 from icocal.calibration.models import FloatArray
 from icocal.calibration.weighting import MAD_TO_SIGMA, median
 
@@ -81,7 +82,7 @@ def sequential_t_excess(
     Jw = J[used] * root[:, None]
     r = eps[used] * root
     try:
-        inverse = np.linalg.inv(Jw.T @ Jw)
+        inverse = small_linalg.inv(Jw.T @ Jw)
     except np.linalg.LinAlgError:
         return 0.0, []
     r = r - Jw @ (inverse @ (Jw.T @ r))  # (zero change at LM's solution: J^T W eps = 0)

@@ -245,7 +245,8 @@ def _numpy_core(req: _Request) -> _Core:
     if not outcome.converged:
         _check_diversity(outcome.normal, "after the iteration limit")
         raise _no_convergence_error(max_iterations, outer_iterations)
-    final_w = problem.prior_times(outer_w)
+    # (a real array: dot products over a stride-0 view sum in another order)
+    final_w = _writable(problem.prior_times(outer_w))
     total = float(final_w.sum())
     condition, se = condition_and_standard_errors(outcome.normal, total)
     _check_diversity(outcome.normal, "at the solution", condition)

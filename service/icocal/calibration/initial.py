@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from icocal.calibration import small_linalg
 from icocal.calibration.models import FloatArray, ModelKind, theta_from
 
 # Monomial columns (see normal_equations.monomials) used by each quadric shape:
@@ -54,7 +55,7 @@ def algebraic_start(G: FloatArray, kind: ModelKind) -> FloatArray | None:
     """theta of the algebraic ellipsoid fit from monomial sums G, or None if not an ellipsoid."""
     terms = list(QUADRIC_TERMS[kind])
     try:
-        p = np.asarray(np.linalg.solve(G[np.ix_(terms, terms)], G[terms, 0]), dtype=np.float64)
+        p = small_linalg.solve(G[np.ix_(terms, terms)], G[terms, 0])
     except np.linalg.LinAlgError:
         return None
     return quadric_to_theta(p, kind)

@@ -11,6 +11,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from icocal.calibration import small_linalg
 from icocal.calibration.models import FloatArray
 from icocal.calibration.normal_equations import NormalEquations
 
@@ -84,12 +85,15 @@ def levenberg_marquardt(
         diag = np.maximum(gamma.diagonal(), 1e-300)
         while True:
             damped = gamma.copy()
-            damped.flat[:: n + 1] += lam * diag
+            damped.reshape(-1)[:: n + 1] += lam * diag  # (a strided view of the diagonal)
             try:
-                step = np.linalg.solve(damped, phi)
+                step = small_linalg.solve(damped, phi)
             except np.linalg.LinAlgError:
                 step = None
-            if step is not None and np.isfinite(step).all():
+            # |step|^2 is finite exactly when every entry is (short of overflow
+            # beyond 1e154, a step no cost survives), and the stop test needs it.
+            step_squared = float(step @ step) if step is not None else math.nan
+            if step is not None and math.isfinite(step_squared):
                 # Gain the local quadratic model predicts: L - L(theta + step).
                 predicted = float(step @ (2.0 * phi - gamma @ step))
                 if predicted <= PREDICTED_GAIN_FLOOR * current:
@@ -105,9 +109,7 @@ def levenberg_marquardt(
                 return LmOutcome(theta, normal, iteration, True)
         lam = max(lam * LAMBDA_DOWN, LAMBDA_MIN)
         theta = trial
-        small_step = math.sqrt(float(step @ step)) <= xtol * (
-            math.sqrt(float(theta @ theta)) + xtol
-        )
+        small_step = math.sqrt(step_squared) <= xtol * (math.sqrt(float(theta @ theta)) + xtol)
         small_gain = current - trial_cost <= ftol * max(current, 1e-300)
         if small_step or small_gain:
             return LmOutcome(theta, evaluate(theta), iteration, True)

@@ -80,6 +80,13 @@ _CROSS_I = np.array([0, 0, 1])
 _CROSS_J = np.array([1, 2, 2])
 
 
+# Flat positions in the (10, 6) derivative of the diagonal model (row-major):
+# rows 1-3 (x, y, z) against s and b, rows 4-6 (squares) against s.
+_DIAG_D_LINEAR_S = (_DIAG_I + 1) * 6 + _DIAG_I
+_DIAG_D_LINEAR_B = (_DIAG_I + 1) * 6 + _DIAG_I + 3
+_DIAG_D_SQUARE_S = (_DIAG_I + 4) * 6 + _DIAG_I
+
+
 def _quadric_coefficients(A: FloatArray, b: FloatArray, Ab: FloatArray) -> FloatArray:
     """Coefficients a of (x + b)^T A (x + b) on the monomial basis."""
     a = np.empty(MONOMIAL_COUNT)
@@ -102,40 +109,45 @@ def _diagonal_coefficients(theta: FloatArray) -> tuple[FloatArray, FloatArray, F
     return a, s2, s2b
 
 
-def quadric_coefficients(theta: FloatArray, kind: ModelKind) -> FloatArray:
-    """a(theta) alone (what a cost evaluation needs)."""
-    if kind == "diagonal":
-        return _diagonal_coefficients(theta)[0]
-    n_k = len(K_ENTRIES[kind])
-    K = k_from_theta(theta, kind)
-    b = theta[n_k:]
-    A = K @ K
-    return _quadric_coefficients(A, b, A @ b)
+# What the derivative needs besides theta: (s^2, s^2 b) for the diagonal model,
+# (K, A = K K, A b) for the full one.
+_Parts = tuple[FloatArray, ...]
+# (a, parts, G a, cost) at one theta (MomentSums._at).
+_Evaluated = tuple[FloatArray, _Parts, FloatArray, float]
 
 
-def coefficients_and_derivative(
-    theta: FloatArray, kind: ModelKind
-) -> tuple[FloatArray, FloatArray]:
-    """a(theta) (10,) and D = da/dtheta (10, P) for f = |K (x + b)|^2 = (x+b)^T K^2 (x+b)."""
+def _coefficients(theta: FloatArray, kind: ModelKind) -> tuple[FloatArray, _Parts]:
+    """a(theta) and the intermediate products _derivative reuses."""
     if kind == "diagonal":
-        # Closed form of the general expressions below for K = diag(s) (about
-        # 3x fewer numpy calls; LM evaluates this once or twice per iteration).
         a, s2, s2b = _diagonal_coefficients(theta)
-        s, b = theta[:3], theta[3:6]
-        two_s = 2.0 * s
-        D = np.zeros((MONOMIAL_COUNT, 6))
-        D[0, :3] = two_s * b * b
-        D[0, 3:] = 2.0 * s2b
-        D[_DIAG_I + 1, _DIAG_I] = 2.0 * two_s * b
-        D[_DIAG_I + 1, _DIAG_I + 3] = 2.0 * s2
-        D[_DIAG_I + 4, _DIAG_I] = two_s
-        return a, D
+        return a, (s2, s2b)
     n_k = len(K_ENTRIES[kind])
     K = k_from_theta(theta, kind)
     b = theta[n_k:]
     A = K @ K
     Ab = A @ b
-    a = _quadric_coefficients(A, b, Ab)
+    return _quadric_coefficients(A, b, Ab), (K, A, Ab)
+
+
+def _derivative(theta: FloatArray, kind: ModelKind, parts: _Parts) -> FloatArray:
+    """D = da/dtheta (10, P) from theta and _coefficients' intermediate products."""
+    if kind == "diagonal":
+        # Closed form of the general expressions below for K = diag(s) (about
+        # 3x fewer numpy calls; LM evaluates this once per accepted step).
+        s2, s2b = parts
+        s, b = theta[:3], theta[3:6]
+        two_s = 2.0 * s
+        D = np.zeros((MONOMIAL_COUNT, 6))
+        D[0, :3] = two_s * b * b
+        D[0, 3:] = 2.0 * s2b
+        flat = D.reshape(-1)  # (a view: one 1-D index per block instead of two 2-D ones)
+        flat[_DIAG_D_LINEAR_S] = 2.0 * two_s * b
+        flat[_DIAG_D_LINEAR_B] = 2.0 * s2
+        flat[_DIAG_D_SQUARE_S] = two_s
+        return D
+    K, A, Ab = parts
+    n_k = len(K_ENTRIES[kind])
+    b = theta[n_k:]
     EK = _UNIT[kind] @ K
     dA = EK + EK.transpose(0, 2, 1)  # d(K K) per unit perturbation E: E K + K E = E K + (E K)^T
     dAb = dA @ b
@@ -146,7 +158,20 @@ def coefficients_and_derivative(
     D[7:10, :n_k] = 2.0 * dA[:, _CROSS_I, _CROSS_J].T
     D[0, n_k:] = 2.0 * Ab
     D[1:4, n_k:] = 2.0 * A
-    return a, D
+    return D
+
+
+def quadric_coefficients(theta: FloatArray, kind: ModelKind) -> FloatArray:
+    """a(theta) alone (what a cost evaluation needs)."""
+    return _coefficients(theta, kind)[0]
+
+
+def coefficients_and_derivative(
+    theta: FloatArray, kind: ModelKind
+) -> tuple[FloatArray, FloatArray]:
+    """a(theta) (10,) and D = da/dtheta (10, P) for f = |K (x + b)|^2 = (x+b)^T K^2 (x+b)."""
+    a, parts = _coefficients(theta, kind)
+    return a, _derivative(theta, kind, parts)
 
 
 @dataclass(frozen=True)
@@ -165,6 +190,7 @@ class MomentSums:
             m = _monomial_rows(x[sl])
             G += (m * weights[sl]) @ m.T
         self.G = G
+        self._last: tuple[FloatArray, ModelKind, float, _Evaluated] | None = None
 
     def reweighted(
         self,
@@ -189,19 +215,33 @@ class MomentSums:
         updated.G = self.G + change
         return updated
 
-    def cost(self, theta: FloatArray, kind: ModelKind, y: float) -> float:
-        a = quadric_coefficients(theta, kind)
+    def _at(self, theta: FloatArray, kind: ModelKind, y: float) -> _Evaluated:
+        """(a, parts, G a, cost) at theta, kept for the last theta seen.
+
+        LM prices a trial point (cost) and, when it accepts it, asks for the
+        normal equations at the same array: the second call reuses a, G a and
+        the cost instead of computing them again. Keyed on the array object
+        (held here, so its id cannot be reused); the fit never writes into a
+        theta it has evaluated."""
+        last = self._last
+        if last is not None and last[0] is theta and last[1] == kind and last[2] == y:
+            return last[3]
+        a, parts = _coefficients(theta, kind)
         Ga = self.G @ a
-        return float(y * y * self.G[0, 0] - 2.0 * y * Ga[0] + a @ Ga)
+        cost = float(y * y * self.G[0, 0] - 2.0 * y * Ga[0] + a @ Ga)
+        value = (a, parts, Ga, cost)
+        self._last = (theta, kind, y, value)
+        return value
+
+    def cost(self, theta: FloatArray, kind: ModelKind, y: float) -> float:
+        return self._at(theta, kind, y)[3]
 
     def normal_equations(self, theta: FloatArray, kind: ModelKind, y: float) -> NormalEquations:
-        a, D = coefficients_and_derivative(theta, kind)
-        G = self.G
-        Ga = G @ a
-        GD = G @ D
+        _, parts, Ga, cost = self._at(theta, kind, y)
+        D = _derivative(theta, kind, parts)
+        GD = self.G @ D
         gamma = D.T @ GD
         phi = y * GD[0] - D.T @ Ga
-        cost = float(y * y * G[0, 0] - 2.0 * y * Ga[0] + a @ Ga)
         return NormalEquations(0.5 * (gamma + gamma.T), phi, max(cost, 0.0))
 
 

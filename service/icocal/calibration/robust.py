@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from icocal.calibration import evidence
+from icocal.calibration import evidence, small_linalg
 from icocal.calibration.initial import quadric_to_theta
 from icocal.calibration.lm import LmOutcome
 from icocal.calibration.models import FloatArray, parameter_count
@@ -88,7 +88,7 @@ def _studentized(
     prior = problem.prior[used]
     omega = prior * w[used]
     try:
-        inverse = np.linalg.inv((J * omega[:, None]).T @ J)
+        inverse = small_linalg.inv((J * omega[:, None]).T @ J)
     except np.linalg.LinAlgError:
         inverse = None
     scaled = np.zeros_like(eps)
@@ -146,7 +146,7 @@ def _remaining_gain(outcome: LmOutcome) -> float:
     """Share of the cost a full Gauss-Newton step from ``outcome`` would still remove."""
     normal = outcome.normal
     try:
-        gain = float(normal.phi @ np.linalg.solve(normal.gamma, normal.phi))
+        gain = float(normal.phi @ small_linalg.solve(normal.gamma, normal.phi))
     except np.linalg.LinAlgError:
         return math.inf
     return gain / max(normal.cost, 1e-300)
