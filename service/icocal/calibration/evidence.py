@@ -91,20 +91,26 @@ def sequential_t_excess(
     worst = 0.0
     dropped: list[int] = []
     flagged: list[int] = []
+    # (Each round drops exactly one active sample, so n is counted, not summed;
+    # dropped samples get their fill values by index rather than np.where.)
+    n = used.size
     for _ in range(steps):
-        n = int(active.sum())
         bound = t_bound(n, n_params)
         if not math.isfinite(bound):
             break
-        one_minus_h = np.where(active, np.maximum(1.0 - h, 1e-12), 1.0)
-        rss = float(r[active] @ r[active])
+        one_minus_h = np.maximum(1.0 - h, 1e-12)
+        one_minus_h[dropped] = 1.0
+        r_active = r[active]
+        rss = float(r_active @ r_active)
         scale2 = np.maximum((rss - r * r / one_minus_h) / (n - n_params - 1), 1e-300 + 1e-30 * rss)
-        t = np.where(active, np.abs(r) / np.sqrt(scale2 * one_minus_h), -1.0)
+        t = np.abs(r) / np.sqrt(scale2 * one_minus_h)
+        t[dropped] = -1.0
         k = int(np.argmax(t))
         excess = float(t[k]) / bound
         worst = max(worst, excess)
         active[k] = False
         dropped.append(k)
+        n -= 1
         if excess > 1.0:
             flagged = list(dropped)
         # Drop sample k (Sherman-Morrison): its influence leaves fit, residuals and leverages.
@@ -113,7 +119,7 @@ def sequential_t_excess(
         c = 1.0 / one_minus_h[k]
         r = r + Jv * (r[k] * c)
         h = h + Jv * Jv * c
-        inverse = inverse + np.outer(v, v) * c
+        inverse = inverse + (v[:, None] * v) * c  # (np.outer's products, without its overhead)
     return worst, flagged
 
 

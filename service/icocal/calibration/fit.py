@@ -141,7 +141,7 @@ def _no_convergence_error(max_iterations: int, outer_iterations: int) -> NoConve
 def _check_not_planar(G: FloatArray) -> None:
     """From the moment sums: G[1:4, 1:4] = sum w x x^T, G[0, 1:4] = sum w x, G[0, 0] = sum w."""
     mean = G[0, 1:4] / G[0, 0]
-    values = np.linalg.eigvalsh(G[1:4, 1:4] / G[0, 0] - np.outer(mean, mean))
+    values = np.linalg.eigvalsh(G[1:4, 1:4] / G[0, 0] - mean[:, None] * mean)
     if not values[0] > PLANAR_COVARIANCE_RATIO * values[-1]:
         # (all samples equal: every eigenvalue 0, ratio 0 rather than 0 / 0)
         ratio = max(values[0], 0.0) / values[-1] if values[-1] > 0.0 else 0.0

@@ -29,6 +29,12 @@ QUADRIC_TERMS: dict[ModelKind, tuple[int, ...]] = {
 }
 
 
+# (np.ix_ once, not per fit: it cost more than the solve it feeds.)
+_TERM_INDEX = {
+    kind: (np.ix_(terms, terms), np.array(terms)) for kind, terms in QUADRIC_TERMS.items()
+}
+
+
 def quadric_to_theta(p: FloatArray, kind: ModelKind) -> FloatArray | None:
     """theta of the ellipsoid x^T A x + g^T x = 1 with coefficients p, or None if not one."""
     if not np.all(np.isfinite(p)):
@@ -53,9 +59,9 @@ def quadric_to_theta(p: FloatArray, kind: ModelKind) -> FloatArray | None:
 
 def algebraic_start(G: FloatArray, kind: ModelKind) -> FloatArray | None:
     """theta of the algebraic ellipsoid fit from monomial sums G, or None if not an ellipsoid."""
-    terms = list(QUADRIC_TERMS[kind])
+    grid, terms = _TERM_INDEX[kind]
     try:
-        p = small_linalg.solve(G[np.ix_(terms, terms)], G[terms, 0])
+        p = small_linalg.solve(G[grid], G[terms, 0])
     except np.linalg.LinAlgError:
         return None
     return quadric_to_theta(p, kind)

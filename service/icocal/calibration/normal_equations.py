@@ -21,7 +21,7 @@ Two exact ways to get them, both with working memory independent of N:
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -78,6 +78,7 @@ _UNIT: dict[str, FloatArray] = {kind: _unit_perturbations(kind) for kind in ("di
 _DIAG_I = np.array([0, 1, 2])
 _CROSS_I = np.array([0, 0, 1])
 _CROSS_J = np.array([1, 2, 2])
+_CROSS_FLAT = _CROSS_I * 3 + _CROSS_J  # (0, 1), (0, 2), (1, 2) of a 3x3 in row-major order
 
 
 # Flat positions in the (10, 6) derivative of the diagonal model (row-major):
@@ -92,8 +93,8 @@ def _quadric_coefficients(A: FloatArray, b: FloatArray, Ab: FloatArray) -> Float
     a = np.empty(MONOMIAL_COUNT)
     a[0] = b @ Ab
     a[1:4] = 2.0 * Ab
-    a[4:7] = A[_DIAG_I, _DIAG_I]
-    a[7:10] = 2.0 * A[_CROSS_I, _CROSS_J]
+    a[4:7] = A.diagonal()
+    a[7:10] = 2.0 * A.reshape(-1)[_CROSS_FLAT]
     return a
 
 
@@ -174,8 +175,7 @@ def coefficients_and_derivative(
     return a, _derivative(theta, kind, parts)
 
 
-@dataclass(frozen=True)
-class NormalEquations:
+class NormalEquations(NamedTuple):  # (a named tuple: LM builds one per step, cheaply)
     gamma: FloatArray  # J^T W J
     phi: FloatArray  # J^T W (y - f)
     cost: float  # sum w (y - f)^2

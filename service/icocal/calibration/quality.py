@@ -75,7 +75,7 @@ def equilibrated_condition(gamma: FloatArray) -> float:
     d = np.sqrt(np.clip(np.diag(gamma), 0.0, None))
     if np.any(d == 0.0):
         return math.inf
-    scaled = gamma / np.outer(d, d)
+    scaled = gamma / (d[:, None] * d)  # (np.outer's products, without its call overhead)
     values = np.linalg.eigvalsh(scaled)
     if values[0] <= 0.0:
         return math.inf
@@ -95,7 +95,7 @@ def condition_and_standard_errors(
     nan = np.full(p, math.nan)
     if np.any(d == 0.0):
         return math.inf, nan
-    values, vectors = np.linalg.eigh(gamma / np.outer(d, d))
+    values, vectors = np.linalg.eigh(gamma / (d[:, None] * d))
     if values[0] <= 0.0:
         return math.inf, nan
     condition = float(values[-1] / values[0])

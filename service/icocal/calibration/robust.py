@@ -83,33 +83,41 @@ def _studentized(
     j_k Gamma^-1 j_k^T: 1 - h_kk for a fitted sample, 1 + q for a left-out one
     (a prediction error). Fractional weights use the same formula.
     """
-    used = problem.used
     J = m @ coefficients_and_derivative(theta, problem.model)[1]  # m: monomials of used samples
-    prior = problem.prior[used]
-    omega = prior * w[used]
+    # Every prior weight 1: the scalar 1.0 gives the same products without the masked copies.
+    prior: FloatArray | float = 1.0 if problem.plain else problem.prior[problem.used]
+    w_used = problem.on_used(w)
+    omega = prior * w_used
     try:
         inverse = small_linalg.inv((J * omega[:, None]).T @ J)
     except np.linalg.LinAlgError:
         inverse = None
-    scaled = np.zeros_like(eps)
     if inverse is None:
-        scaled[used] = np.sqrt(prior) * eps[used]
-        return scaled
+        return _on_all(problem, np.sqrt(prior) * problem.on_used(eps))
     q = np.einsum("ij,jk,ik->i", J, inverse, J)
-    factor = np.clip(1.0 + prior * q * (1.0 - 2.0 * w[used]), 0.05, None)
-    scaled[used] = np.sqrt(prior / factor) * eps[used]
-    return scaled
+    factor = np.clip(1.0 + prior * q * (1.0 - 2.0 * w_used), 0.05, None)
+    return _on_all(problem, np.sqrt(prior / factor) * problem.on_used(eps))
+
+
+def _on_all(problem: Problem, values: FloatArray) -> FloatArray:
+    """Values of the used samples spread over all samples (0 for the unused)."""
+    if problem.plain:
+        return values
+    spread = np.zeros(problem.used.shape[0])
+    spread[problem.used] = values
+    return spread
 
 
 def _evidence(
-    problem: Problem, first: LmOutcome, eps: FloatArray, search: bool
+    problem: Problem, first: LmOutcome, eps: FloatArray, search: bool, m: FloatArray
 ) -> tuple[float, FloatArray | None, BoolArray | None]:
     """(strength, least-median start, samples to start without) for the plain fit ``first``.
 
     strength: the test statistic over its bound (above 1: outliers evident).
     Small N: ``search`` runs the least-median search (compared with ``first``;
     adopting it counts as infinitely strong); the sequential t-test needs a
-    converged fit, runs only on one and names the samples it flagged."""
+    converged fit, runs only on one and names the samples it flagged. m: the
+    monomials of the used samples (small N; robust_loop builds them once)."""
     used = problem.used
     prior = problem.prior
     n = int(used.sum())
@@ -120,8 +128,7 @@ def _evidence(
         weights = None if problem.plain else prior
         z = evidence.max_robust_z(distance, weights, overwrite=True)
         return z / evidence.z_bound(n), None, None
-    xu = problem.x[used]
-    m = monomials(xu)
+    xu = problem.on_used(problem.x)
     if search:
         quadric, score = least_median_fit(xu, kind, m)
         rank = coverage_rank(n, n_params)
@@ -136,7 +143,9 @@ def _evidence(
     # J = m D: f is linear in the monomials.
     J = m @ coefficients_and_derivative(first.theta, kind)[1]
     steps = min(evidence.SEQUENTIAL_STEPS, max(n - n_params - 2, 0))
-    strength, flagged = evidence.sequential_t_excess(J, eps[used], prior[used], n_params, steps)
+    strength, flagged = evidence.sequential_t_excess(
+        J, problem.on_used(eps), problem.on_used(prior), n_params, steps
+    )
     drop = np.zeros(used.shape[0], dtype=bool)
     drop[np.flatnonzero(used)[flagged]] = True
     return strength, None, drop if flagged else None
@@ -160,15 +169,17 @@ def robust_loop(
     eps = problem.residuals(first.theta)
     lm_iterations = first.iterations
     small = int(used.sum()) <= SMALL_SAMPLE_LIMIT
+    # Monomials of the used samples, built once for the outlier tests and the weights (small N).
+    m = monomials(problem.on_used(problem.x)) if small else problem.x[:0]
     strength, lms, drop = 0.0, None, None
     if small or first.converged or _remaining_gain(first) <= SETTLED_GAIN:
-        strength, lms, drop = _evidence(problem, first, eps, search=True)
+        strength, lms, drop = _evidence(problem, first, eps, True, m)
     if not (first.converged or strength > STRONG_EVIDENCE):
         # No clear sign of outliers in the capped first fit: finish it and ask again.
         first = problem.lm(first.theta, first_cost, problem.max_iterations, first.normal)
         lm_iterations += first.iterations
         eps = problem.residuals(first.theta)
-        strength, lms, drop = _evidence(problem, first, eps, search=False)
+        strength, lms, drop = _evidence(problem, first, eps, False, m)
     found = strength > 1.0
     result = LoopResult(first, ones, 1, lm_iterations, not found, residuals=eps)
     if settings.record:
@@ -204,7 +215,6 @@ def robust_loop(
             result.history.append((result.outcome.theta, eps, result.weights))
     result.residuals = eps
     del eps  # (held by result alone: iterate frees it when it has the next residuals)
-    m = monomials(problem.x[used]) if small else problem.x[:0]
 
     def rule(theta: FloatArray, residuals: FloatArray, weights: FloatArray) -> FloatArray:
         if small:
