@@ -1,11 +1,15 @@
 """Benchmark of the calibration fit against scipy.optimize.least_squares and an oracle.
 
-Run: .venv/bin/python -m benchmarks.fit_benchmark [--quick]   (or python -m benchmarks.fit)
+Run: .venv/bin/python -m benchmarks.fit [--quick]   (or python -m benchmarks.fit_benchmark)
 
 For N = 20 (accelerometer face means on the 20 icosahedron faces), 2 000, 20 000
 and 200 000 (magnetometer samples on the sphere), clean and with 15 % scattered
-outliers (icocal.calibration.synthetic), both models: max bias error, max scale
-error, RMS calibrated-magnitude error against the truth, median fit time.
+outliers (icocal.calibration.synthetic; 3 of the 20 faces), plus 10 % at
+N = 200 000 (issue 12's case), both models: max bias error, max scale error,
+RMS calibrated-magnitude error against the truth, median fit time. A last
+table checks issue 12's targets: robust at least 5x faster than scipy-cauchy
+on 200 000 samples with 10 % disturbed (with an error no worse) and on 20
+face means, and a peak memory under 3x the input at 200 000 samples.
 scipy: trf with loss cauchy / soft_l1 on the same normalised residuals
 1 - |K (x + b)|^2, the same algebraic starting point, the analytic Jacobian,
 x_scale="jac" and f_scale = 2 x 1.4826 MAD of the residuals at the start.
@@ -47,6 +51,16 @@ MAG_REF = 32.0  # uT, the paper's field (Peng et al. 2022, Sec. IV-A)
 MAG_NOISE = 0.6  # uT, roughly one AK8963 sample's noise at 0.15 uT/LSB
 FACE_NOISE = 5e-3  # m/s^2, a 10 s face mean at 400 Hz (paper Sec. V)
 METHODS = ("lm", "paper", "robust", "scipy-cauchy", "scipy-soft_l1", "oracle")
+# Shares of disturbed samples per size: none and 15 % everywhere (the earlier tables'
+# cases, same seeds), and issue 12's 10 % at 200 000.
+FRACTIONS: dict[int, tuple[float, ...]] = {
+    20: (0.0, 0.15),
+    2000: (0.0, 0.15),
+    20000: (0.0, 0.15),
+    200000: (0.0, 0.15, 0.10),
+}
+SPEED_TARGET = 5.0  # issue 12: at least 5x faster than scipy-cauchy
+MEMORY_TARGET = 3.0  # issue 12: peak under 3x the input's size
 
 
 def scipy_fit(raw: np.ndarray, reference: float, kind: str, loss: str) -> SensorModel:
@@ -71,22 +85,30 @@ def scipy_fit(raw: np.ndarray, reference: float, kind: str, loss: str) -> Sensor
     return SensorModel(est.K, reference * est.b - centre, kind)  # type: ignore[arg-type]
 
 
-def make_set(n: int, kind: str, outliers: bool, rng: np.random.Generator) -> syn.SyntheticSet:
+def make_set(n: int, kind: str, fraction: float, rng: np.random.Generator) -> syn.SyntheticSet:
     if n == 20:
         ref = STANDARD_GRAVITY
         truth = syn.random_model(rng, kind, ref, bias_fraction=0.1)
         return syn.face_means_set(
-            truth, ref, Icosahedron().normals, FACE_NOISE, rng, outlier_count=3 if outliers else 0
+            truth, ref, Icosahedron().normals, FACE_NOISE, rng, outlier_count=round(fraction * n)
         )
     truth = syn.random_model(rng, kind, MAG_REF)
-    return syn.sphere_set(
-        truth, MAG_REF, n, MAG_NOISE, rng, outlier_fraction=0.15 if outliers else 0.0
-    )
+    return syn.sphere_set(truth, MAG_REF, n, MAG_NOISE, rng, outlier_fraction=fraction)
+
+
+def seed_of(n: int, fraction: float) -> int:
+    """The earlier tables' seeds (n, n + 1 for 15 %), so their error columns stay comparable."""
+    return n + {0.0: 0, 0.15: 1}.get(fraction, 2)
+
+
+def label(fraction: float) -> str:
+    return f"{round(100 * fraction)} %" if fraction else "none"
 
 
 def run_method(method: str, data: syn.SyntheticSet, kind: str) -> tuple[SensorModel, float, bool]:
     """(model, CPU seconds, whether a robust fit found no outliers: one outer iteration)."""
     ref = data.reference
+    sensor = "accel" if data.raw.shape[0] == 20 else "mag"
     call: Callable[[], tuple[SensorModel, bool]]
     if method.startswith("scipy-"):
         loss = method.split("-", 1)[1]
@@ -98,7 +120,7 @@ def run_method(method: str, data: syn.SyntheticSet, kind: str) -> tuple[SensorMo
         name = "lm" if method == "oracle" else method
 
         def call() -> tuple[SensorModel, bool]:
-            r = fit(raw, sensor="mag", reference=ref, model=kind, method=name)  # type: ignore[arg-type]
+            r = fit(raw, sensor=sensor, reference=ref, model=kind, method=name)  # type: ignore[arg-type]
             return r.model, r.quality.outer_iterations == 1
 
     t0 = time.process_time()
@@ -107,7 +129,7 @@ def run_method(method: str, data: syn.SyntheticSet, kind: str) -> tuple[SensorMo
 
 
 def bench_case(
-    n: int, kind: str, outliers: bool, trials: int, seed: int
+    n: int, kind: str, fraction: float, trials: int, seed: int
 ) -> dict[str, dict[str, float]]:
     rng = np.random.default_rng(seed)
     acc: dict[str, dict[str, list[float]]] = {
@@ -116,7 +138,7 @@ def bench_case(
     failures = dict.fromkeys(METHODS, 0)
     kept = 0
     for _ in range(trials):
-        data = make_set(n, kind, outliers, rng)
+        data = make_set(n, kind, fraction, rng)
         for method in METHODS:
             try:
                 model, seconds, lm_kept = run_method(method, data, kind)
@@ -143,8 +165,8 @@ def bench_case(
     }
 
 
-def peak_memory_mb(n: int, kind: str) -> tuple[float, float]:
-    data = make_set(n, kind, True, np.random.default_rng(1))
+def peak_memory_mb(n: int, kind: str, fraction: float) -> tuple[float, float]:
+    data = make_set(n, kind, fraction, np.random.default_rng(1))
     tracemalloc.start()
     fit(data.raw, sensor="mag", reference=data.reference, model=kind)  # type: ignore[arg-type]
     _, peak = tracemalloc.get_traced_memory()
@@ -182,23 +204,27 @@ def main(argv: list[str] | None = None) -> int:
     )
     print("|---:|---|---|---|---:|---:|---:|---:|---:|")
     summary: list[str] = []
+    targets: list[str] = []
     for n in sizes:
-        for outliers in (False, True):
+        for fraction in FRACTIONS[n]:
             for kind in ("diagonal", "full"):
                 res = bench_case(
-                    n, kind, outliers, 2 if args.quick else trials[n], seed=n + outliers
+                    n, kind, fraction, 2 if args.quick else trials[n], seed=seed_of(n, fraction)
                 )
                 for m in METHODS:
                     r = res[m]
                     print(
-                        f"| {n} | {'15 %' if outliers else 'none'} | {kind} | {m} | "
+                        f"| {n} | {label(fraction)} | {kind} | {m} | "
                         f"{r['bias']:.2e} | {r['scale']:.2e} | {r['mag_pct']:.4f} | "
                         f"{r['time_ms']:.2f} | {r['failed']}/{r['trials']} |"
                     )
                 rob = res["robust"]
                 best_scipy = min(("scipy-cauchy", "scipy-soft_l1"), key=lambda k: res[k]["mag_pct"])
+                speed_row = speed_target(n, fraction, kind, res)
+                if speed_row:
+                    targets.append(speed_row)
                 summary.append(
-                    f"| {n} | {'15 %' if outliers else 'none'} | {kind} | "
+                    f"| {n} | {label(fraction)} | {kind} | "
                     f"{rob['mag_pct'] / res['oracle']['mag_pct']:.2f} | "
                     f"{rob['mag_pct'] / res['lm']['mag_pct']:.2f} | "
                     f"{rob['mag_pct'] / res['paper']['mag_pct']:.2f} | "
@@ -219,12 +245,49 @@ def main(argv: list[str] | None = None) -> int:
     print("\nPeak traced memory of one robust fit (tracemalloc), input size beside it:\n")
     for kind in ("diagonal", "full"):
         for n in sorted({2000, n_mem}):
-            peak, size = peak_memory_mb(n, kind)
-            print(
-                f"- {kind}, N = {n}: peak {peak:.2f} MB for {size:.2f} MB of input "
-                f"({peak / size:.2f}x)"
-            )
+            for fraction in (0.15, 0.10) if n == 200000 else (0.15,):
+                peak, size = peak_memory_mb(n, kind, fraction)
+                print(
+                    f"- {kind}, N = {n}, {label(fraction)} disturbed: peak {peak:.2f} MB "
+                    f"for {size:.2f} MB of input ({peak / size:.2f}x)"
+                )
+                if n == 200000 and fraction == 0.10:
+                    met = "yes" if peak / size < MEMORY_TARGET else "NO"
+                    targets.append(
+                        f"| memory, N = {n}, 10 % disturbed, {kind} | peak {peak:.2f} MB | "
+                        f"input {size:.2f} MB | {peak / size:.2f}x | "
+                        f"< {MEMORY_TARGET:g}x the input | {met} |"
+                    )
+    print("\nIssue 12 targets (robust against scipy-cauchy, same run):\n")
+    print("| case | ours | scipy-cauchy | ratio | target | met? |")
+    print("|---|---:|---:|---:|---|---|")
+    print("\n".join(targets))
+    if args.quick:
+        print("\n(--quick: no N = 200 000 rows; run without it for the magnetometer targets.)")
     return 0
+
+
+def speed_target(n: int, fraction: float, kind: str, res: dict[str, dict[str, float]]) -> str:
+    """A row of the targets table for issue 12's cases, or "" for the other cases."""
+    ours, scipy = res["robust"], res["scipy-cauchy"]
+    ratio = scipy["time_ms"] / ours["time_ms"]
+    if n == 20:
+        met = ratio >= SPEED_TARGET
+        return (
+            f"| accel, 20 face means, {round(fraction * n) or 'none'} of 20 disturbed, {kind} | "
+            f"{ours['time_ms']:.2f} ms | {scipy['time_ms']:.2f} ms | {ratio:.1f}x | "
+            f">= {SPEED_TARGET:g}x | {'yes' if met else 'NO'} |"
+        )
+    if n == 200000 and fraction == 0.10:
+        no_worse = ours["mag_pct"] <= scipy["mag_pct"]
+        met = ratio >= SPEED_TARGET and no_worse
+        return (
+            f"| mag, N = {n}, 10 % disturbed, {kind} (mag err {ours['mag_pct']:.4f} % "
+            f"vs {scipy['mag_pct']:.4f} %) | {ours['time_ms']:.2f} ms | "
+            f"{scipy['time_ms']:.2f} ms | {ratio:.1f}x | >= {SPEED_TARGET:g}x, error no worse | "
+            f"{'yes' if met else 'NO'} |"
+        )
+    return ""
 
 
 if __name__ == "__main__":
