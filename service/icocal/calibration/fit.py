@@ -18,6 +18,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
+from icocal.calibration import small_linalg
 from icocal.calibration.errors import (
     InsufficientPoseDiversityError,
     InvalidArgumentError,
@@ -35,11 +36,12 @@ from icocal.calibration.models import (
     FloatArray,
     ModelKind,
     SensorModel,
+    k_from_theta,
     parameter_count,
     positive_root,
 )
 from icocal.calibration.normal_equations import CHUNK_ROWS, MomentSums, NormalEquations
-from icocal.calibration.outer import LoopSettings, Problem, paper_loop
+from icocal.calibration.outer import LoopSettings, Problem, paper_loop, unit_weights
 from icocal.calibration.quality import (
     OUTLIER_WEIGHT,
     QualityReport,
@@ -95,7 +97,7 @@ def _validated_input(
     if sample_weights is None:
         # Every prior weight 1: a read-only view of one number, not N of them (the
         # memory target is a peak under 3x the input; an (N,) array costs 1/3 of it).
-        prior = np.broadcast_to(np.float64(1.0), (data.shape[0],))
+        prior = unit_weights(data.shape[0])
         used = data.shape[0]  # (no count over the weights needed)
     else:
         prior = np.asarray(sample_weights, dtype=np.float64).reshape(-1)
@@ -141,7 +143,7 @@ def _no_convergence_error(max_iterations: int, outer_iterations: int) -> NoConve
 def _check_not_planar(G: FloatArray) -> None:
     """From the moment sums: G[1:4, 1:4] = sum w x x^T, G[0, 1:4] = sum w x, G[0, 0] = sum w."""
     mean = G[0, 1:4] / G[0, 0]
-    values = np.linalg.eigvalsh(G[1:4, 1:4] / G[0, 0] - mean[:, None] * mean)
+    values = small_linalg.eigvalsh(G[1:4, 1:4] / G[0, 0] - mean[:, None] * mean)
     if not values[0] > PLANAR_COVARIANCE_RATIO * values[-1]:
         # (all samples equal: every eigenvalue 0, ratio 0 rather than 0 / 0)
         ratio = max(values[0], 0.0) / values[-1] if values[-1] > 0.0 else 0.0
@@ -209,9 +211,11 @@ def _numpy_core(req: _Request) -> _Core:
     x = data - centre
     x /= reference
 
+    n_k = len(K_ENTRIES[model])
+
     def to_physical(theta: FloatArray) -> SensorModel:
-        fitted = SensorModel.from_theta(theta, model)
-        return SensorModel(positive_root(fitted.K), reference * fitted.b - centre, model)
+        K = positive_root(k_from_theta(theta[:n_k], model))
+        return SensorModel(K, reference * theta[n_k:] - centre, model)
 
     problem = Problem(x, prior, used, model, req.accumulation, req.chunk_rows, max_iterations)
     start_sums = MomentSums(x, prior, req.chunk_rows)

@@ -41,6 +41,19 @@ INNER_ITERATIONS = 1
 REBUILD_SHARE = 0.3
 
 
+# Above this many samples a vector of unit weights is a read-only view of one
+# number (np.broadcast_to: no (N,) array, for the memory target); below, a real
+# array (the view's construction cost more than 20 ones, measured).
+VIEW_ROWS = 4096
+
+
+def unit_weights(n: int) -> FloatArray:
+    """n weights of 1 (read-only when n > VIEW_ROWS)."""
+    if n > VIEW_ROWS:
+        return np.broadcast_to(np.float64(1.0), (n,))
+    return np.ones(n)
+
+
 class WeightedCost:
     """The weighted cost and its normal equations for one weight vector."""
 
@@ -98,7 +111,7 @@ class Problem:
         With every prior weight 1 it is a read-only view of one number (no (N,)
         array: the memory target); fit copies it before handing it out."""
         if self.plain:
-            return np.broadcast_to(np.float64(1.0), self.used.shape)
+            return unit_weights(self.used.shape[0])
         return self.used.astype(np.float64)
 
     def prior_times(self, w: FloatArray) -> FloatArray:

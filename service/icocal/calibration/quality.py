@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from icocal.calibration import small_linalg
 from icocal.calibration.models import FloatArray
 from icocal.calibration.normal_equations import NormalEquations
 
@@ -76,7 +77,7 @@ def equilibrated_condition(gamma: FloatArray) -> float:
     if np.any(d == 0.0):
         return math.inf
     scaled = gamma / (d[:, None] * d)  # (np.outer's products, without its call overhead)
-    values = np.linalg.eigvalsh(scaled)
+    values = small_linalg.eigvalsh(scaled)
     if values[0] <= 0.0:
         return math.inf
     return float(values[-1] / values[0])

@@ -9,6 +9,10 @@ fit of the benchmark's cases and on 3000 random 6x6 and 9x9 systems.
 gave last-bit differences inside fits, which moved full-model fits by
 1e-14 and an LM iteration count here and there.)
 A singular matrix raises numpy.linalg.LinAlgError, as numpy does.
+
+``eigvalsh`` (dsyevd without vectors) serves only the pass/fail checks on
+the samples (planarity, the condition at the start), whose numbers reach no
+result: there a last-bit difference cannot move a fit.
 """
 
 from __future__ import annotations
@@ -29,3 +33,11 @@ def solve(A: FloatArray, b: FloatArray) -> FloatArray:
 
 def inv(A: FloatArray) -> FloatArray:
     return solve(A, np.eye(A.shape[0]))
+
+
+def eigvalsh(A: FloatArray) -> FloatArray:
+    """Eigenvalues (ascending) of symmetric A from its lower triangle."""
+    values, _, info = lapack.dsyevd(A, compute_v=0, lower=1)
+    if info != 0:
+        raise np.linalg.LinAlgError("Eigenvalues did not converge")
+    return np.asarray(values, dtype=np.float64)
