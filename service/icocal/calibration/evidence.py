@@ -63,7 +63,7 @@ MAD_SCATTER_MARGIN = 2.0
 
 
 def sequential_t_excess(
-    J: FloatArray, eps: FloatArray, weights: FloatArray, n_params: int, steps: int
+    J: FloatArray, eps: FloatArray, weights: FloatArray | None, n_params: int, steps: int
 ) -> tuple[float, list[int]]:
     """(max over k of R_k / bound_k, the samples flagged): generalised ESD (Rosner 1983).
 
@@ -75,25 +75,31 @@ def sequential_t_excess(
     (J^T W J)^-1, residuals and leverages; residual scales and bounds use each
     round's own sample count. Flagged: the samples dropped in
     rounds 1..k for the last round k with R_k above its bound (indices into
-    the samples with positive weight).
+    the samples with positive weight). weights None: every weight 1 (no
+    masked or scaled copies; multiplying by 1 would change nothing).
     """
-    used = np.flatnonzero(weights > 0.0)
-    root = np.sqrt(weights[used])
-    Jw = J[used] * root[:, None]
-    r = eps[used] * root
+    if weights is None:
+        count = eps.shape[0]
+        Jw, r = J, eps
+    else:
+        used = np.flatnonzero(weights > 0.0)
+        count = used.size
+        root = np.sqrt(weights[used])
+        Jw = J[used] * root[:, None]
+        r = eps[used] * root
     try:
         inverse = small_linalg.inv(Jw.T @ Jw)
     except np.linalg.LinAlgError:
         return 0.0, []
     r = r - Jw @ (inverse @ (Jw.T @ r))  # (zero change at LM's solution: J^T W eps = 0)
     h = np.einsum("ij,jk,ik->i", Jw, inverse, Jw)
-    active = np.ones(used.size, dtype=bool)
+    active = np.ones(count, dtype=bool)
     worst = 0.0
     dropped: list[int] = []
     flagged: list[int] = []
     # (Each round drops exactly one active sample, so n is counted, not summed;
     # dropped samples get their fill values by index rather than np.where.)
-    n = used.size
+    n = count
     for _ in range(steps):
         bound = t_bound(n, n_params)
         if not math.isfinite(bound):

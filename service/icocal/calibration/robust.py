@@ -143,8 +143,9 @@ def _evidence(
     # J = m D: f is linear in the monomials.
     J = m @ coefficients_and_derivative(first.theta, kind)[1]
     steps = min(evidence.SEQUENTIAL_STEPS, max(n - n_params - 2, 0))
+    weights = None if problem.plain else problem.on_used(prior)
     strength, flagged = evidence.sequential_t_excess(
-        J, problem.on_used(eps), problem.on_used(prior), n_params, steps
+        J, problem.on_used(eps), weights, n_params, steps
     )
     drop = np.zeros(used.shape[0], dtype=bool)
     drop[np.flatnonzero(used)[flagged]] = True
