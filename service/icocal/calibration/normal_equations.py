@@ -186,9 +186,11 @@ class MomentSums:
 
     def __init__(self, x: FloatArray, weights: FloatArray, chunk_rows: int = CHUNK_ROWS) -> None:
         G = np.zeros((MONOMIAL_COUNT, MONOMIAL_COUNT))
+        # A stride-0 view repeats one number; if it is 1 the product m * w is m itself.
+        unit = x.shape[0] > 0 and weights.strides[0] == 0 and float(weights[0]) == 1.0
         for sl in chunks(x.shape[0], chunk_rows):
             m = _monomial_rows(x[sl])
-            G += (m * weights[sl]) @ m.T
+            G += (m if unit else m * weights[sl]) @ m.T
         self.G = G
         self._last: tuple[FloatArray, ModelKind, float, _Evaluated] | None = None
 
