@@ -309,13 +309,19 @@ def _calibrate(u: FloatArray, theta: FloatArray, kind: ModelKind, K: FloatArray)
 
 
 def squared_norm_residuals(
-    x: FloatArray, theta: FloatArray, kind: ModelKind, y: float, chunk_rows: int = CHUNK_ROWS
+    x: FloatArray,
+    theta: FloatArray,
+    kind: ModelKind,
+    y: float,
+    chunk_rows: int = CHUNK_ROWS,
+    *,
+    out: FloatArray | None = None,
 ) -> FloatArray:
-    """eps_k = y - |K (x_k + b)|^2 (eq. 22) for every sample."""
+    """eps_k = y - |K (x_k + b)|^2 (eq. 22) for every sample (into ``out`` if given)."""
     n_k = len(K_ENTRIES[kind])
     K = k_from_theta(theta[:n_k], kind)
     b = theta[n_k:]
-    eps = np.empty(x.shape[0])
+    eps = np.empty(x.shape[0]) if out is None else out
     for sl in chunks(x.shape[0], chunk_rows):
         c = _calibrate(x[sl] + b, theta, kind, K)
         eps[sl] = y - np.einsum("ij,ij->i", c, c)

@@ -136,8 +136,8 @@ class Problem:
             theta, cost.evaluate, cost.cost, max_iterations=max_iterations, initial=initial
         )
 
-    def residuals(self, theta: FloatArray) -> FloatArray:
-        return squared_norm_residuals(self.x, theta, self.model, 1.0, self.chunk_rows)
+    def residuals(self, theta: FloatArray, out: FloatArray | None = None) -> FloatArray:
+        return squared_norm_residuals(self.x, theta, self.model, 1.0, self.chunk_rows, out=out)
 
 
 @dataclass
@@ -212,7 +212,6 @@ def iterate(
         if change <= settings.weight_tol:
             result.settled = True
             break
-        del eps  # (the refit below needs new residuals; two alive at once cost 1/3 of the input)
         cost = cost.reweighted(problem.prior_times(new_w), delta if problem.plain else None)
         del delta
         w = new_w
@@ -222,7 +221,9 @@ def iterate(
         result.outer_iterations += 1
         result.lm_iterations += outcome.iterations
         del new_w  # (w holds it)
-        eps = problem.residuals(outcome.theta)
+        # The next residuals overwrite the last ones (no fresh (N,) buffer: memory and
+        # page faults), unless the history keeps them.
+        eps = problem.residuals(outcome.theta, None if settings.record else eps)
         if settings.record:
             result.history.append((outcome.theta, eps, w))
     result.residuals = eps

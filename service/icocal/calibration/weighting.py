@@ -83,21 +83,28 @@ def column_medians(values: FloatArray) -> FloatArray:
     return even
 
 
-def _robust_scale_and_deviation(eps: FloatArray) -> tuple[float, float, FloatArray]:
-    mu = median(eps)
+def _robust_scale_and_deviation(eps: FloatArray) -> tuple[float, float, FloatArray, FloatArray]:
+    """(mu, sigma, |eps - mu|, scratch): the scratch buffer held the partitions.
+
+    Two (N,) buffers instead of four (two partition copies, the deviations, the
+    weights): at N = 200 000 each fresh one costs page faults as well as memory."""
+    scratch = eps.copy()
+    mu = median(scratch, overwrite=True)
     deviation = np.subtract(eps, mu)
     np.abs(deviation, out=deviation)
-    sigma = MAD_TO_SIGMA * median(deviation)
+    np.copyto(scratch, deviation)
+    sigma = MAD_TO_SIGMA * median(scratch, overwrite=True)
     largest = max(float(eps.max()), -float(eps.min()))  # max |eps| without a temporary
     floor = 1e-12 * max(largest, 1e-300)
-    return mu, max(sigma, floor), deviation
+    return mu, max(sigma, floor), deviation, scratch
 
 
 def robust_weights(eps: FloatArray, kappa: float) -> FloatArray:
-    _, sigma, deviation = _robust_scale_and_deviation(eps)
+    _, sigma, deviation, scratch = _robust_scale_and_deviation(eps)
     c = SMALL_SAMPLE_HALF_WIDTH if eps.size <= SMALL_SAMPLE_COUNT else INLIER_HALF_WIDTH
     # The flat top keeps most samples at exactly 1: the kernel is evaluated on the tail only.
     tail = np.flatnonzero(deviation > c * sigma)
-    w: FloatArray = np.ones_like(eps)
+    w: FloatArray = scratch  # (the partitions are done with it)
+    w.fill(1.0)
     w[tail] = np.exp(-(((deviation[tail] / sigma - c) / kappa) ** 2))
     return w
