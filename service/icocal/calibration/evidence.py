@@ -42,6 +42,7 @@ from functools import lru_cache
 import numpy as np
 from scipy.special import ndtri, stdtrit
 
+from icocal.calibration import small_linalg
 from icocal.calibration.models import FloatArray
 from icocal.calibration.weighting import MAD_TO_SIGMA, median
 
@@ -62,7 +63,7 @@ MAD_SCATTER_MARGIN = 2.0
 
 
 def sequential_t_excess(
-    J: FloatArray, eps: FloatArray, weights: FloatArray, n_params: int, steps: int
+    J: FloatArray, eps: FloatArray, weights: FloatArray | None, n_params: int, steps: int
 ) -> tuple[float, list[int]]:
     """(max over k of R_k / bound_k, the samples flagged): generalised ESD (Rosner 1983).
 
@@ -74,36 +75,48 @@ def sequential_t_excess(
     (J^T W J)^-1, residuals and leverages; residual scales and bounds use each
     round's own sample count. Flagged: the samples dropped in
     rounds 1..k for the last round k with R_k above its bound (indices into
-    the samples with positive weight).
+    the samples with positive weight). weights None: every weight 1 (no
+    masked or scaled copies; multiplying by 1 would change nothing).
     """
-    used = np.flatnonzero(weights > 0.0)
-    root = np.sqrt(weights[used])
-    Jw = J[used] * root[:, None]
-    r = eps[used] * root
+    if weights is None:
+        count = eps.shape[0]
+        Jw, r = J, eps
+    else:
+        used = np.flatnonzero(weights > 0.0)
+        count = used.size
+        root = np.sqrt(weights[used])
+        Jw = J[used] * root[:, None]
+        r = eps[used] * root
     try:
-        inverse = np.linalg.inv(Jw.T @ Jw)
+        inverse = small_linalg.inv(Jw.T @ Jw)
     except np.linalg.LinAlgError:
         return 0.0, []
     r = r - Jw @ (inverse @ (Jw.T @ r))  # (zero change at LM's solution: J^T W eps = 0)
     h = np.einsum("ij,jk,ik->i", Jw, inverse, Jw)
-    active = np.ones(used.size, dtype=bool)
+    active = np.ones(count, dtype=bool)
     worst = 0.0
     dropped: list[int] = []
     flagged: list[int] = []
+    # (Each round drops exactly one active sample, so n is counted, not summed;
+    # dropped samples get their fill values by index rather than np.where.)
+    n = count
     for _ in range(steps):
-        n = int(active.sum())
         bound = t_bound(n, n_params)
         if not math.isfinite(bound):
             break
-        one_minus_h = np.where(active, np.maximum(1.0 - h, 1e-12), 1.0)
-        rss = float(r[active] @ r[active])
+        one_minus_h = np.maximum(1.0 - h, 1e-12)
+        one_minus_h[dropped] = 1.0
+        r_active = r[active]
+        rss = float(r_active @ r_active)
         scale2 = np.maximum((rss - r * r / one_minus_h) / (n - n_params - 1), 1e-300 + 1e-30 * rss)
-        t = np.where(active, np.abs(r) / np.sqrt(scale2 * one_minus_h), -1.0)
+        t = np.abs(r) / np.sqrt(scale2 * one_minus_h)
+        t[dropped] = -1.0
         k = int(np.argmax(t))
         excess = float(t[k]) / bound
         worst = max(worst, excess)
         active[k] = False
         dropped.append(k)
+        n -= 1
         if excess > 1.0:
             flagged = list(dropped)
         # Drop sample k (Sherman-Morrison): its influence leaves fit, residuals and leverages.
@@ -112,7 +125,7 @@ def sequential_t_excess(
         c = 1.0 / one_minus_h[k]
         r = r + Jv * (r[k] * c)
         h = h + Jv * Jv * c
-        inverse = inverse + np.outer(v, v) * c
+        inverse = inverse + (v[:, None] * v) * c  # (np.outer's products, without its overhead)
     return worst, flagged
 
 
@@ -124,18 +137,22 @@ def t_bound(n: int, n_params: int, alpha: float = ALPHA) -> float:
     return float(stdtrit(dof, 1.0 - alpha / (2.0 * n)))
 
 
-def max_robust_z(eps: FloatArray, weights: FloatArray | None) -> float:
+def max_robust_z(eps: FloatArray, weights: FloatArray | None, *, overwrite: bool = False) -> float:
     """Largest |r - median(r)| / (1.4826 MAD(r)), r = sqrt(w) eps over used samples.
 
-    weights None: every weight is 1 (r = eps, no masking copies)."""
+    weights None: every weight is 1 (r = eps, no masking copies). overwrite:
+    eps is scratch the caller no longer needs; medians and deviations are then
+    worked out in it (none of the three statistics depends on sample order)."""
     if weights is None:
         r = eps
     else:
         used = weights > 0.0
         r = np.sqrt(weights[used]) * eps[used]
-    centre = median(r)
-    deviation = np.abs(r - centre)
-    sigma = MAD_TO_SIGMA * median(deviation)
+        overwrite = True  # r is our own copy
+    centre = median(r, overwrite=overwrite)
+    deviation = np.subtract(r, centre, out=r if overwrite else None)
+    np.abs(deviation, out=deviation)
+    sigma = MAD_TO_SIGMA * median(deviation, overwrite=True)
     if not sigma > 0.0:
         return math.inf if float(deviation.max()) > 0.0 else 0.0
     return float(deviation.max()) / sigma

@@ -18,6 +18,7 @@ from typing import Literal, NamedTuple
 import numpy as np
 from numpy.typing import ArrayLike
 
+from icocal.calibration import small_linalg
 from icocal.calibration.errors import (
     InsufficientPoseDiversityError,
     InvalidArgumentError,
@@ -33,11 +34,12 @@ from icocal.calibration.models import (
     PARAMETER_NAMES,
     FloatArray,
     SensorModel,
+    k_from_theta,
     parameter_count,
     positive_root,
 )
 from icocal.calibration.normal_equations import CHUNK_ROWS, MomentSums, NormalEquations
-from icocal.calibration.outer import LoopSettings, Problem, paper_loop
+from icocal.calibration.outer import LoopSettings, Problem, paper_loop, unit_weights
 from icocal.calibration.quality import (
     OUTLIER_WEIGHT,
     QualityReport,
@@ -90,7 +92,9 @@ def _validated_input(
             f"{int(bad.sum())} sample(s) contain NaN or infinity (first at row {first})"
         )
     if sample_weights is None:
-        prior = np.ones(data.shape[0])
+        # Every prior weight 1: a read-only view of one number, not N of them (the
+        # memory target is a peak under 3x the input; an (N,) array costs 1/3 of it).
+        prior = unit_weights(data.shape[0])
         used = data.shape[0]  # (no count over the weights needed)
     else:
         prior = np.asarray(sample_weights, dtype=np.float64).reshape(-1)
@@ -136,7 +140,7 @@ def _no_convergence_error(max_iterations: int, outer_iterations: int) -> NoConve
 def _check_not_planar(G: FloatArray) -> None:
     """From the moment sums: G[1:4, 1:4] = sum w x x^T, G[0, 1:4] = sum w x, G[0, 0] = sum w."""
     mean = G[0, 1:4] / G[0, 0]
-    values = np.linalg.eigvalsh(G[1:4, 1:4] / G[0, 0] - np.outer(mean, mean))
+    values = small_linalg.eigvalsh(G[1:4, 1:4] / G[0, 0] - mean[:, None] * mean)
     if not values[0] > PLANAR_COVARIANCE_RATIO * values[-1]:
         # (all samples equal: every eigenvalue 0, ratio 0 rather than 0 / 0)
         ratio = max(values[0], 0.0) / values[-1] if values[-1] > 0.0 else 0.0
@@ -190,6 +194,11 @@ class _Core(NamedTuple):
     history: tuple[OuterIteration, ...] = ()
 
 
+def _writable(w: FloatArray) -> FloatArray:
+    """w itself, or a copy if it is the loop's read-only view of ones (Problem.ones)."""
+    return w if w.flags.writeable else np.array(w)
+
+
 def _numpy_core(req: _Request) -> _Core:
     data, prior, model, settings = req.data, req.prior, req.model, req.settings
     reference, max_iterations = req.reference, req.max_iterations
@@ -199,9 +208,11 @@ def _numpy_core(req: _Request) -> _Core:
     x = data - centre
     x /= reference
 
+    n_k = len(K_ENTRIES[model])
+
     def to_physical(theta: FloatArray) -> SensorModel:
-        fitted = SensorModel.from_theta(theta, model)
-        return SensorModel(positive_root(fitted.K), reference * fitted.b - centre, model)
+        K = positive_root(k_from_theta(theta[:n_k], model))
+        return SensorModel(K, reference * theta[n_k:] - centre, model)
 
     problem = Problem(x, prior, used, model, req.accumulation, req.chunk_rows, max_iterations)
     start_sums = MomentSums(x, prior, req.chunk_rows)
@@ -221,7 +232,7 @@ def _numpy_core(req: _Request) -> _Core:
     )
     if req.method == "lm":
         eps = problem.residuals(first.theta) if settings.record else None
-        ones = used.astype(np.float64)
+        ones = problem.ones()
         history_raw = [(first.theta, eps, ones)] if eps is not None else []
         outcome, outer_w, final_eps = first, ones, eps
         outer_iterations, lm_iterations, settled = 1, first.iterations, True
@@ -235,7 +246,8 @@ def _numpy_core(req: _Request) -> _Core:
     if not outcome.converged:
         _check_diversity(outcome.normal, "after the iteration limit")
         raise _no_convergence_error(max_iterations, outer_iterations)
-    final_w = prior * outer_w
+    # (a real array: dot products over a stride-0 view sum in another order)
+    final_w = _writable(problem.prior_times(outer_w))
     total = float(final_w.sum())
     condition, se = condition_and_standard_errors(outcome.normal, total)
     _check_diversity(outcome.normal, "at the solution", condition)
@@ -243,14 +255,15 @@ def _numpy_core(req: _Request) -> _Core:
         final_eps = problem.residuals(outcome.theta)
     inlier = used & (outer_w >= OUTLIER_WEIGHT)
     rms_rel, _, max_pct = magnitude_errors_from_residuals(final_eps, 1.0, final_w, inlier)
+    del final_eps, inlier
     history = tuple(
-        OuterIteration(to_physical(theta), eps * reference**2, w)
+        OuterIteration(to_physical(theta), eps * reference**2, _writable(w))
         for theta, eps, w in history_raw
         if eps is not None
     )
     return _Core(
         to_physical(outcome.theta),
-        outer_w,
+        _writable(outer_w),
         outer_iterations,
         lm_iterations,
         settled,
@@ -307,7 +320,7 @@ def fit(
         raise InvalidArgumentError("max_outer and max_iterations must be at least 1")
     n_params = parameter_count(model)
     data, prior, n_used = _validated_input(raw, sample_weights, n_params)
-    largest = float(np.abs(data).max())
+    largest = max(float(data.max()), -float(data.min()))  # max |x| without an (N, 3) copy
     if not largest <= MAX_SAMPLE_TO_REFERENCE * reference:
         raise InvalidArgumentError(
             f"raw samples reach {largest:.3g}, {largest / reference:.3g} times the reference "

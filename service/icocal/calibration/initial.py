@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from icocal.calibration import small_linalg
 from icocal.calibration.models import FloatArray, theta_from
 from icocal.vocabulary import ModelKind
 
@@ -26,6 +27,12 @@ from icocal.vocabulary import ModelKind
 QUADRIC_TERMS: dict[ModelKind, tuple[int, ...]] = {
     "diagonal": (4, 5, 6, 1, 2, 3),
     "full": (4, 5, 6, 7, 8, 9, 1, 2, 3),
+}
+
+
+# (np.ix_ once, not per fit: it cost more than the solve it feeds.)
+_TERM_INDEX = {
+    kind: (np.ix_(terms, terms), np.array(terms)) for kind, terms in QUADRIC_TERMS.items()
 }
 
 
@@ -53,9 +60,9 @@ def quadric_to_theta(p: FloatArray, kind: ModelKind) -> FloatArray | None:
 
 def algebraic_start(G: FloatArray, kind: ModelKind) -> FloatArray | None:
     """theta of the algebraic ellipsoid fit from monomial sums G, or None if not an ellipsoid."""
-    terms = list(QUADRIC_TERMS[kind])
+    grid, terms = _TERM_INDEX[kind]
     try:
-        p = np.asarray(np.linalg.solve(G[np.ix_(terms, terms)], G[terms, 0]), dtype=np.float64)
+        p = small_linalg.solve(G[grid], G[terms, 0])
     except np.linalg.LinAlgError:
         return None
     return quadric_to_theta(p, kind)

@@ -21,7 +21,7 @@ Two exact ways to get them, both with working memory independent of N:
 from __future__ import annotations
 
 from collections.abc import Iterator
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -79,6 +79,14 @@ _UNIT: dict[str, FloatArray] = {kind: _unit_perturbations(kind) for kind in ("di
 _DIAG_I = np.array([0, 1, 2])
 _CROSS_I = np.array([0, 0, 1])
 _CROSS_J = np.array([1, 2, 2])
+_CROSS_FLAT = _CROSS_I * 3 + _CROSS_J  # (0, 1), (0, 2), (1, 2) of a 3x3 in row-major order
+
+
+# Flat positions in the (10, 6) derivative of the diagonal model (row-major):
+# rows 1-3 (x, y, z) against s and b, rows 4-6 (squares) against s.
+_DIAG_D_LINEAR_S = (_DIAG_I + 1) * 6 + _DIAG_I
+_DIAG_D_LINEAR_B = (_DIAG_I + 1) * 6 + _DIAG_I + 3
+_DIAG_D_SQUARE_S = (_DIAG_I + 4) * 6 + _DIAG_I
 
 
 def _quadric_coefficients(A: FloatArray, b: FloatArray, Ab: FloatArray) -> FloatArray:
@@ -86,8 +94,8 @@ def _quadric_coefficients(A: FloatArray, b: FloatArray, Ab: FloatArray) -> Float
     a = np.empty(MONOMIAL_COUNT)
     a[0] = b @ Ab
     a[1:4] = 2.0 * Ab
-    a[4:7] = A[_DIAG_I, _DIAG_I]
-    a[7:10] = 2.0 * A[_CROSS_I, _CROSS_J]
+    a[4:7] = A.diagonal()
+    a[7:10] = 2.0 * A.reshape(-1)[_CROSS_FLAT]
     return a
 
 
@@ -103,40 +111,45 @@ def _diagonal_coefficients(theta: FloatArray) -> tuple[FloatArray, FloatArray, F
     return a, s2, s2b
 
 
-def quadric_coefficients(theta: FloatArray, kind: ModelKind) -> FloatArray:
-    """a(theta) alone (what a cost evaluation needs)."""
-    if kind == "diagonal":
-        return _diagonal_coefficients(theta)[0]
-    n_k = len(K_ENTRIES[kind])
-    K = k_from_theta(theta, kind)
-    b = theta[n_k:]
-    A = K @ K
-    return _quadric_coefficients(A, b, A @ b)
+# What the derivative needs besides theta: (s^2, s^2 b) for the diagonal model,
+# (K, A = K K, A b) for the full one.
+_Parts = tuple[FloatArray, ...]
+# (a, parts, G a, cost) at one theta (MomentSums._at).
+_Evaluated = tuple[FloatArray, _Parts, FloatArray, float]
 
 
-def coefficients_and_derivative(
-    theta: FloatArray, kind: ModelKind
-) -> tuple[FloatArray, FloatArray]:
-    """a(theta) (10,) and D = da/dtheta (10, P) for f = |K (x + b)|^2 = (x+b)^T K^2 (x+b)."""
+def _coefficients(theta: FloatArray, kind: ModelKind) -> tuple[FloatArray, _Parts]:
+    """a(theta) and the intermediate products _derivative reuses."""
     if kind == "diagonal":
-        # Closed form of the general expressions below for K = diag(s) (about
-        # 3x fewer numpy calls; LM evaluates this once or twice per iteration).
         a, s2, s2b = _diagonal_coefficients(theta)
-        s, b = theta[:3], theta[3:6]
-        two_s = 2.0 * s
-        D = np.zeros((MONOMIAL_COUNT, 6))
-        D[0, :3] = two_s * b * b
-        D[0, 3:] = 2.0 * s2b
-        D[_DIAG_I + 1, _DIAG_I] = 2.0 * two_s * b
-        D[_DIAG_I + 1, _DIAG_I + 3] = 2.0 * s2
-        D[_DIAG_I + 4, _DIAG_I] = two_s
-        return a, D
+        return a, (s2, s2b)
     n_k = len(K_ENTRIES[kind])
     K = k_from_theta(theta, kind)
     b = theta[n_k:]
     A = K @ K
     Ab = A @ b
-    a = _quadric_coefficients(A, b, Ab)
+    return _quadric_coefficients(A, b, Ab), (K, A, Ab)
+
+
+def _derivative(theta: FloatArray, kind: ModelKind, parts: _Parts) -> FloatArray:
+    """D = da/dtheta (10, P) from theta and _coefficients' intermediate products."""
+    if kind == "diagonal":
+        # Closed form of the general expressions below for K = diag(s) (about
+        # 3x fewer numpy calls; LM evaluates this once per accepted step).
+        s2, s2b = parts
+        s, b = theta[:3], theta[3:6]
+        two_s = 2.0 * s
+        D = np.zeros((MONOMIAL_COUNT, 6))
+        D[0, :3] = two_s * b * b
+        D[0, 3:] = 2.0 * s2b
+        flat = D.reshape(-1)  # (a view: one 1-D index per block instead of two 2-D ones)
+        flat[_DIAG_D_LINEAR_S] = 2.0 * two_s * b
+        flat[_DIAG_D_LINEAR_B] = 2.0 * s2
+        flat[_DIAG_D_SQUARE_S] = two_s
+        return D
+    K, A, Ab = parts
+    n_k = len(K_ENTRIES[kind])
+    b = theta[n_k:]
     EK = _UNIT[kind] @ K
     dA = EK + EK.transpose(0, 2, 1)  # d(K K) per unit perturbation E: E K + K E = E K + (E K)^T
     dAb = dA @ b
@@ -147,11 +160,23 @@ def coefficients_and_derivative(
     D[7:10, :n_k] = 2.0 * dA[:, _CROSS_I, _CROSS_J].T
     D[0, n_k:] = 2.0 * Ab
     D[1:4, n_k:] = 2.0 * A
-    return a, D
+    return D
 
 
-@dataclass(frozen=True)
-class NormalEquations:
+def quadric_coefficients(theta: FloatArray, kind: ModelKind) -> FloatArray:
+    """a(theta) alone (what a cost evaluation needs)."""
+    return _coefficients(theta, kind)[0]
+
+
+def coefficients_and_derivative(
+    theta: FloatArray, kind: ModelKind
+) -> tuple[FloatArray, FloatArray]:
+    """a(theta) (10,) and D = da/dtheta (10, P) for f = |K (x + b)|^2 = (x+b)^T K^2 (x+b)."""
+    a, parts = _coefficients(theta, kind)
+    return a, _derivative(theta, kind, parts)
+
+
+class NormalEquations(NamedTuple):  # (a named tuple: LM builds one per step, cheaply)
     gamma: FloatArray  # J^T W J
     phi: FloatArray  # J^T W (y - f)
     cost: float  # sum w (y - f)^2
@@ -162,35 +187,64 @@ class MomentSums:
 
     def __init__(self, x: FloatArray, weights: FloatArray, chunk_rows: int = CHUNK_ROWS) -> None:
         G = np.zeros((MONOMIAL_COUNT, MONOMIAL_COUNT))
+        # A stride-0 view repeats one number; if it is 1 the product m * w is m itself.
+        unit = x.shape[0] > 0 and weights.strides[0] == 0 and float(weights[0]) == 1.0
         for sl in chunks(x.shape[0], chunk_rows):
             m = _monomial_rows(x[sl])
-            G += (m * weights[sl]) @ m.T
+            G += (m if unit else m * weights[sl]) @ m.T
         self.G = G
+        self._last: tuple[FloatArray, ModelKind, float, _Evaluated] | None = None
 
-    def reweighted(self, x: FloatArray, weight_change: FloatArray) -> MomentSums:
-        """The sums after adding weight_change[k] to the weight of sample x[k].
+    def reweighted(
+        self,
+        x: FloatArray,
+        weight_change: FloatArray,
+        rows: NDArray[np.intp],
+        chunk_rows: int = CHUNK_ROWS,
+    ) -> MomentSums:
+        """The sums after adding weight_change[k] to the weight of sample x[k], k in rows.
 
         The outer loop changes only the weights of tail samples (the flat-topped
         kernel keeps the bulk at exactly 1), so updating G from those rows costs
-        O(changed) instead of a pass over all N samples.
+        O(changed) instead of a pass over all N samples. The rows are gathered
+        a chunk at a time (no copy of all changed samples at once).
         """
+        change = np.zeros((MONOMIAL_COUNT, MONOMIAL_COUNT))
+        for sl in chunks(rows.shape[0], chunk_rows):
+            picked = rows[sl]
+            m = _monomial_rows(x[picked])
+            change += (m * weight_change[picked]) @ m.T
         updated = MomentSums(x[:0], weight_change[:0])
-        updated.G = self.G + MomentSums(x, weight_change).G
+        updated.G = self.G + change
         return updated
 
-    def cost(self, theta: FloatArray, kind: ModelKind, y: float) -> float:
-        a = quadric_coefficients(theta, kind)
+    def _at(self, theta: FloatArray, kind: ModelKind, y: float) -> _Evaluated:
+        """(a, parts, G a, cost) at theta, kept for the last theta seen.
+
+        LM prices a trial point (cost) and, when it accepts it, asks for the
+        normal equations at the same array: the second call reuses a, G a and
+        the cost instead of computing them again. Keyed on the array object
+        (held here, so its id cannot be reused); the fit never writes into a
+        theta it has evaluated."""
+        last = self._last
+        if last is not None and last[0] is theta and last[1] == kind and last[2] == y:
+            return last[3]
+        a, parts = _coefficients(theta, kind)
         Ga = self.G @ a
-        return float(y * y * self.G[0, 0] - 2.0 * y * Ga[0] + a @ Ga)
+        cost = float(y * y * self.G[0, 0] - 2.0 * y * Ga[0] + a @ Ga)
+        value = (a, parts, Ga, cost)
+        self._last = (theta, kind, y, value)
+        return value
+
+    def cost(self, theta: FloatArray, kind: ModelKind, y: float) -> float:
+        return self._at(theta, kind, y)[3]
 
     def normal_equations(self, theta: FloatArray, kind: ModelKind, y: float) -> NormalEquations:
-        a, D = coefficients_and_derivative(theta, kind)
-        G = self.G
-        Ga = G @ a
-        GD = G @ D
+        _, parts, Ga, cost = self._at(theta, kind, y)
+        D = _derivative(theta, kind, parts)
+        GD = self.G @ D
         gamma = D.T @ GD
         phi = y * GD[0] - D.T @ Ga
-        cost = float(y * y * G[0, 0] - 2.0 * y * Ga[0] + a @ Ga)
         return NormalEquations(0.5 * (gamma + gamma.T), phi, max(cost, 0.0))
 
 
@@ -242,16 +296,35 @@ def direct_normal_equations(
     return NormalEquations(gamma, phi, cost)
 
 
+def _calibrate(u: FloatArray, theta: FloatArray, kind: ModelKind, K: FloatArray) -> FloatArray:
+    """u K for rows u (K symmetric: the rows of (K u^T)^T), in place when K is diagonal.
+
+    For a diagonal K the product is u * s, bit for bit what the matrix product
+    gives (the zero terms add nothing), at half its cost on 8192-row chunks
+    (measured: 0.06 against 0.11 ms)."""
+    if kind == "diagonal":
+        u *= theta[:3]
+        return u
+    product: FloatArray = u @ K
+    return product
+
+
 def squared_norm_residuals(
-    x: FloatArray, theta: FloatArray, kind: ModelKind, y: float, chunk_rows: int = CHUNK_ROWS
+    x: FloatArray,
+    theta: FloatArray,
+    kind: ModelKind,
+    y: float,
+    chunk_rows: int = CHUNK_ROWS,
+    *,
+    out: FloatArray | None = None,
 ) -> FloatArray:
-    """eps_k = y - |K (x_k + b)|^2 (eq. 22) for every sample."""
+    """eps_k = y - |K (x_k + b)|^2 (eq. 22) for every sample (into ``out`` if given)."""
     n_k = len(K_ENTRIES[kind])
     K = k_from_theta(theta[:n_k], kind)
     b = theta[n_k:]
-    eps = np.empty(x.shape[0])
+    eps = np.empty(x.shape[0]) if out is None else out
     for sl in chunks(x.shape[0], chunk_rows):
-        c = (x[sl] + b) @ K
+        c = _calibrate(x[sl] + b, theta, kind, K)
         eps[sl] = y - np.einsum("ij,ij->i", c, c)
     return eps
 
@@ -271,8 +344,8 @@ def geometric_residuals(
     b = theta[n_k:]
     out = np.empty(x.shape[0])
     for sl in chunks(x.shape[0], chunk_rows):
-        c = (x[sl] + b) @ K
-        grad = c @ K
+        c = _calibrate(x[sl] + b, theta, kind, K)
+        grad = _calibrate(c.copy(), theta, kind, K)
         out[sl] = (1.0 - np.einsum("ij,ij->i", c, c)) / np.maximum(
             2.0 * np.sqrt(np.einsum("ij,ij->i", grad, grad)), 1e-300
         )
@@ -283,18 +356,20 @@ def gradient_weights(
     x: FloatArray,
     theta: FloatArray,
     kind: ModelKind,
-    used: NDArray[np.bool_],
+    used: NDArray[np.bool_] | None,
     chunk_rows: int = CHUNK_ROWS,
 ) -> FloatArray:
     """1 / |grad f_k|^2 scaled to mean 1 over the used samples (robust.geometric_refinement).
 
-    grad f = 2 K K (x + b); the factor 4 cancels in the scaling."""
+    used None: every sample (no masked copy). grad f = 2 K K (x + b); the
+    factor 4 cancels in the scaling."""
     n_k = len(K_ENTRIES[kind])
     K = k_from_theta(theta[:n_k], kind)
     b = theta[n_k:]
     out = np.empty(x.shape[0])
     for sl in chunks(x.shape[0], chunk_rows):
-        grad = ((x[sl] + b) @ K) @ K
+        c = _calibrate(x[sl] + b, theta, kind, K)
+        grad = _calibrate(c, theta, kind, K)
         out[sl] = 1.0 / np.maximum(np.einsum("ij,ij->i", grad, grad), 1e-300)
-    out /= float(np.mean(out[used]))
+    out /= float(np.mean(out if used is None else out[used]))
     return out

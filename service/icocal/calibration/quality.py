@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from icocal.calibration import small_linalg
 from icocal.calibration.models import FloatArray
 from icocal.calibration.normal_equations import NormalEquations
 
@@ -75,8 +76,8 @@ def equilibrated_condition(gamma: FloatArray) -> float:
     d = np.sqrt(np.clip(np.diag(gamma), 0.0, None))
     if np.any(d == 0.0):
         return math.inf
-    scaled = gamma / np.outer(d, d)
-    values = np.linalg.eigvalsh(scaled)
+    scaled = gamma / (d[:, None] * d)  # (np.outer's products, without its call overhead)
+    values = small_linalg.eigvalsh(scaled)
     if values[0] <= 0.0:
         return math.inf
     return float(values[-1] / values[0])
@@ -95,7 +96,7 @@ def condition_and_standard_errors(
     nan = np.full(p, math.nan)
     if np.any(d == 0.0):
         return math.inf, nan
-    values, vectors = np.linalg.eigh(gamma / np.outer(d, d))
+    values, vectors = np.linalg.eigh(gamma / (d[:, None] * d))
     if values[0] <= 0.0:
         return math.inf, nan
     condition = float(values[-1] / values[0])
@@ -116,10 +117,19 @@ def magnitude_errors_from_residuals(
     sqrt(1 - eps) - 1 = -eps / (1 + sqrt(1 - eps)) (the form without
     cancellation): no second pass calibrating every raw sample.
     """
-    root = np.sqrt(np.clip(1.0 - eps, 0.0, None))
-    rel = eps / (1.0 + root)  # sign dropped: only squares and |.| are used
+    # One (N,) buffer for every step: the memory target (peak under 3x the input).
+    rel = np.subtract(1.0, eps)
+    np.clip(rel, 0.0, None, out=rel)
+    np.sqrt(rel, out=rel)
+    rel += 1.0
+    np.divide(eps, rel, out=rel)  # sign dropped: only squares and |.| are used
     total = float(weights.sum())
-    rms_rel = math.sqrt(float(weights @ (rel * rel)) / total) if total > 0 else math.nan
-    chosen = np.abs(rel[inlier])
-    max_rel = float(chosen.max()) if chosen.size else 0.0
+    if inlier.any():  # max |rel| over the inliers, without a masked copy
+        high = float(rel.max(where=inlier, initial=-math.inf))
+        low = float(rel.min(where=inlier, initial=math.inf))
+        max_rel = max(high, -low)
+    else:
+        max_rel = 0.0
+    np.multiply(rel, rel, out=rel)
+    rms_rel = math.sqrt(float(weights @ rel) / total) if total > 0 else math.nan
     return rms_rel * reference, 100.0 * rms_rel, 100.0 * max_rel

@@ -26,7 +26,7 @@ import math
 
 import numpy as np
 
-from icocal.calibration import evidence
+from icocal.calibration import evidence, small_linalg
 from icocal.calibration.initial import quadric_to_theta
 from icocal.calibration.lm import LmOutcome
 from icocal.calibration.models import FloatArray, parameter_count
@@ -83,33 +83,41 @@ def _studentized(
     j_k Gamma^-1 j_k^T: 1 - h_kk for a fitted sample, 1 + q for a left-out one
     (a prediction error). Fractional weights use the same formula.
     """
-    used = problem.used
     J = m @ coefficients_and_derivative(theta, problem.model)[1]  # m: monomials of used samples
-    prior = problem.prior[used]
-    omega = prior * w[used]
+    # Every prior weight 1: the scalar 1.0 gives the same products without the masked copies.
+    prior: FloatArray | float = 1.0 if problem.plain else problem.prior[problem.used]
+    w_used = problem.on_used(w)
+    omega = prior * w_used
     try:
-        inverse = np.linalg.inv((J * omega[:, None]).T @ J)
+        inverse = small_linalg.inv((J * omega[:, None]).T @ J)
     except np.linalg.LinAlgError:
         inverse = None
-    scaled = np.zeros_like(eps)
     if inverse is None:
-        scaled[used] = np.sqrt(prior) * eps[used]
-        return scaled
+        return _on_all(problem, np.sqrt(prior) * problem.on_used(eps))
     q = np.einsum("ij,jk,ik->i", J, inverse, J)
-    factor = np.clip(1.0 + prior * q * (1.0 - 2.0 * w[used]), 0.05, None)
-    scaled[used] = np.sqrt(prior / factor) * eps[used]
-    return scaled
+    factor = np.clip(1.0 + prior * q * (1.0 - 2.0 * w_used), 0.05, None)
+    return _on_all(problem, np.sqrt(prior / factor) * problem.on_used(eps))
+
+
+def _on_all(problem: Problem, values: FloatArray) -> FloatArray:
+    """Values of the used samples spread over all samples (0 for the unused)."""
+    if problem.plain:
+        return values
+    spread = np.zeros(problem.used.shape[0])
+    spread[problem.used] = values
+    return spread
 
 
 def _evidence(
-    problem: Problem, first: LmOutcome, eps: FloatArray, search: bool
+    problem: Problem, first: LmOutcome, eps: FloatArray, search: bool, m: FloatArray
 ) -> tuple[float, FloatArray | None, BoolArray | None]:
     """(strength, least-median start, samples to start without) for the plain fit ``first``.
 
     strength: the test statistic over its bound (above 1: outliers evident).
     Small N: ``search`` runs the least-median search (compared with ``first``;
     adopting it counts as infinitely strong); the sequential t-test needs a
-    converged fit, runs only on one and names the samples it flagged."""
+    converged fit, runs only on one and names the samples it flagged. m: the
+    monomials of the used samples (small N; robust_loop builds them once)."""
     used = problem.used
     prior = problem.prior
     n = int(used.sum())
@@ -118,9 +126,9 @@ def _evidence(
     if n > SMALL_SAMPLE_LIMIT:
         distance = geometric_residuals(problem.x, first.theta, kind, problem.chunk_rows)
         weights = None if problem.plain else prior
-        return evidence.max_robust_z(distance, weights) / evidence.z_bound(n), None, None
-    xu = problem.x[used]
-    m = monomials(xu)
+        z = evidence.max_robust_z(distance, weights, overwrite=True)
+        return z / evidence.z_bound(n), None, None
+    xu = problem.on_used(problem.x)
     if search:
         quadric, score = least_median_fit(xu, kind, m)
         rank = coverage_rank(n, n_params)
@@ -135,7 +143,10 @@ def _evidence(
     # J = m D: f is linear in the monomials.
     J = m @ coefficients_and_derivative(first.theta, kind)[1]
     steps = min(evidence.SEQUENTIAL_STEPS, max(n - n_params - 2, 0))
-    strength, flagged = evidence.sequential_t_excess(J, eps[used], prior[used], n_params, steps)
+    weights = None if problem.plain else problem.on_used(prior)
+    strength, flagged = evidence.sequential_t_excess(
+        J, problem.on_used(eps), weights, n_params, steps
+    )
     drop = np.zeros(used.shape[0], dtype=bool)
     drop[np.flatnonzero(used)[flagged]] = True
     return strength, None, drop if flagged else None
@@ -145,7 +156,7 @@ def _remaining_gain(outcome: LmOutcome) -> float:
     """Share of the cost a full Gauss-Newton step from ``outcome`` would still remove."""
     normal = outcome.normal
     try:
-        gain = float(normal.phi @ np.linalg.solve(normal.gamma, normal.phi))
+        gain = float(normal.phi @ small_linalg.solve(normal.gamma, normal.phi))
     except np.linalg.LinAlgError:
         return math.inf
     return gain / max(normal.cost, 1e-300)
@@ -155,19 +166,21 @@ def robust_loop(
     problem: Problem, first: LmOutcome, first_cost: WeightedCost, settings: LoopSettings
 ) -> LoopResult:
     used = problem.used
-    ones = used.astype(np.float64)
+    ones = problem.ones()
     eps = problem.residuals(first.theta)
     lm_iterations = first.iterations
     small = int(used.sum()) <= SMALL_SAMPLE_LIMIT
+    # Monomials of the used samples, built once for the outlier tests and the weights (small N).
+    m = monomials(problem.on_used(problem.x)) if small else problem.x[:0]
     strength, lms, drop = 0.0, None, None
     if small or first.converged or _remaining_gain(first) <= SETTLED_GAIN:
-        strength, lms, drop = _evidence(problem, first, eps, search=True)
+        strength, lms, drop = _evidence(problem, first, eps, True, m)
     if not (first.converged or strength > STRONG_EVIDENCE):
         # No clear sign of outliers in the capped first fit: finish it and ask again.
         first = problem.lm(first.theta, first_cost, problem.max_iterations, first.normal)
         lm_iterations += first.iterations
         eps = problem.residuals(first.theta)
-        strength, lms, drop = _evidence(problem, first, eps, search=False)
+        strength, lms, drop = _evidence(problem, first, eps, False, m)
     found = strength > 1.0
     result = LoopResult(first, ones, 1, lm_iterations, not found, residuals=eps)
     if settings.record:
@@ -201,7 +214,8 @@ def robust_loop(
         eps = problem.residuals(result.outcome.theta)
         if settings.record:
             result.history.append((result.outcome.theta, eps, result.weights))
-    m = monomials(problem.x[used]) if small else problem.x[:0]
+    result.residuals = eps
+    del eps  # (held by result alone: iterate frees it when it has the next residuals)
 
     def rule(theta: FloatArray, residuals: FloatArray, weights: FloatArray) -> FloatArray:
         if small:
@@ -212,7 +226,7 @@ def robust_loop(
             scaled = np.sqrt(problem.prior) * residuals
         return robust_weights(problem.on_used(scaled), settings.kappa)
 
-    result = iterate(problem, settings, result, cost=cost, eps=eps, rule=rule, capped=True)
+    result = iterate(problem, settings, result, cost=cost, rule=rule, capped=True)
     return geometric_refinement(problem, result, settings)
 
 
@@ -239,8 +253,11 @@ def geometric_refinement(
     n_used = int(problem.used.sum())
     if n_used <= SMALL_SAMPLE_LIMIT or not outcome.converged:
         return result
-    spread = gradient_weights(problem.x, outcome.theta, problem.model, problem.used)
-    cost = problem.cost_for(problem.prior_times(result.weights) * spread)
+    spread = gradient_weights(
+        problem.x, outcome.theta, problem.model, None if problem.plain else problem.used
+    )
+    spread *= problem.prior_times(result.weights)  # (in place: no second (N,) array)
+    cost = problem.cost_for(spread)
     refined = problem.lm(outcome.theta, cost, problem.max_iterations)
     result.lm_iterations += refined.iterations
     if not refined.converged:

@@ -42,19 +42,32 @@ def paper_weights(eps: FloatArray, kappa: float) -> FloatArray:
     sigma = float(np.std(eps))
     if sigma <= 0.0:
         return np.ones_like(eps)
-    w: FloatArray = np.exp(-((np.abs(eps - mu) / (kappa * sigma)) ** 2))
+    # exp(-(|eps - mu| / (kappa sigma))^2), each step in one buffer (no (N,) temporaries).
+    w: FloatArray = np.subtract(eps, mu)
+    np.abs(w, out=w)
+    w /= kappa * sigma
+    np.square(w, out=w)
+    np.negative(w, out=w)
+    np.exp(w, out=w)
     return w
 
 
-def median(values: FloatArray) -> float:
-    """Median of a 1-D array by partition (np.median's overhead dominates at N = 20)."""
+def median(values: FloatArray, *, overwrite: bool = False) -> float:
+    """Median of a 1-D array by partition (np.median's overhead dominates at N = 20).
+
+    overwrite: partition ``values`` in place instead of a copy (the caller's
+    scratch; its order changes, its contents do not)."""
     n = values.shape[0]
     k = n // 2
+    if overwrite:
+        values.partition(k)
+        part = values
+    else:
+        part = np.partition(values, k)
     if n % 2:
-        return float(np.partition(values, k)[k])
+        return float(part[k])
     # One kth and the maximum below it: np.partition with two kth values was
     # measured 8x slower (0.20 ms against 0.025 ms at N = 20 000).
-    part = np.partition(values, k)
     return 0.5 * float(part[:k].max() + part[k])
 
 
@@ -70,20 +83,28 @@ def column_medians(values: FloatArray) -> FloatArray:
     return even
 
 
-def _robust_scale_and_deviation(eps: FloatArray) -> tuple[float, float, FloatArray]:
-    mu = median(eps)
-    deviation = np.abs(eps - mu)
-    sigma = MAD_TO_SIGMA * median(deviation)
+def _robust_scale_and_deviation(eps: FloatArray) -> tuple[float, float, FloatArray, FloatArray]:
+    """(mu, sigma, |eps - mu|, scratch): the scratch buffer held the partitions.
+
+    Two (N,) buffers instead of four (two partition copies, the deviations, the
+    weights): at N = 200 000 each fresh one costs page faults as well as memory."""
+    scratch = eps.copy()
+    mu = median(scratch, overwrite=True)
+    deviation = np.subtract(eps, mu)
+    np.abs(deviation, out=deviation)
+    np.copyto(scratch, deviation)
+    sigma = MAD_TO_SIGMA * median(scratch, overwrite=True)
     largest = max(float(eps.max()), -float(eps.min()))  # max |eps| without a temporary
     floor = 1e-12 * max(largest, 1e-300)
-    return mu, max(sigma, floor), deviation
+    return mu, max(sigma, floor), deviation, scratch
 
 
 def robust_weights(eps: FloatArray, kappa: float) -> FloatArray:
-    _, sigma, deviation = _robust_scale_and_deviation(eps)
+    _, sigma, deviation, scratch = _robust_scale_and_deviation(eps)
     c = SMALL_SAMPLE_HALF_WIDTH if eps.size <= SMALL_SAMPLE_COUNT else INLIER_HALF_WIDTH
     # The flat top keeps most samples at exactly 1: the kernel is evaluated on the tail only.
     tail = np.flatnonzero(deviation > c * sigma)
-    w: FloatArray = np.ones_like(eps)
+    w: FloatArray = scratch  # (the partitions are done with it)
+    w.fill(1.0)
     w[tail] = np.exp(-(((deviation[tail] / sigma - c) / kappa) ** 2))
     return w
