@@ -9,7 +9,7 @@ import numpy as np
 
 from icocal.daemon.acquisition import BlockQueue
 from icocal.daemon.pacing import PacedClock
-from icocal.daemon.session_model import EventLog
+from icocal.daemon.sessions.model import EventLog
 from icocal.samples import SampleBlock
 
 

@@ -7,7 +7,7 @@ import asyncio
 import pytest
 
 from icocal.daemon.errors import SessionStateError
-from icocal.daemon.session_model import (
+from icocal.daemon.sessions.model import (
     CalibrationSession,
     DeviceRun,
     DeviceState,
@@ -16,7 +16,7 @@ from icocal.daemon.session_model import (
     SessionSpec,
     SessionState,
 )
-from icocal.daemon.stored_sessions import replay_events
+from icocal.daemon.sessions.stored import replay_events
 
 LOST = "no calibration stored (the reason is not kept)"
 SPEC = SessionSpec({"dev-a": "A-1", "dev-b": "B-1"}, ("accel",), "auto", 10.0, 20, 0.0, None)

@@ -22,7 +22,7 @@ from fastapi import FastAPI
 
 from icocal.api.app import create_app
 from icocal.api.runtime import daemon_runtime
-from icocal.daemon.sessions import SessionManager
+from icocal.daemon.sessions.lifecycle import SessionManager
 from icocal.settings import load_settings
 from tests.support.env import ISOLATED_VARIABLES
 from tests.support.live_server import live_server

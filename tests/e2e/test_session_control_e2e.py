@@ -13,7 +13,7 @@ from typing import Any
 import httpx
 import pytest
 
-from icocal.daemon.sessions import CANCEL_WAIT_S
+from icocal.daemon.sessions.lifecycle import CANCEL_WAIT_S
 from icocal.daemon.workers import ProcessActor
 from icocal.store import Registry
 from tests.e2e.harness import (

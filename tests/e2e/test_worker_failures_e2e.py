@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-import icocal.daemon.sessions as sessions_module
+import icocal.daemon.sessions.lifecycle as sessions_module
 from tests.e2e.harness import (
     TERMINAL,
     LiveDaemon,

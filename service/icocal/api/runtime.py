@@ -21,7 +21,7 @@ from icocal.calibration.reference import (
 )
 from icocal.daemon.acquisition import Acquisition
 from icocal.daemon.bench import HardwareBench, open_bench
-from icocal.daemon.sessions import References, SessionManager
+from icocal.daemon.sessions.lifecycle import References, SessionManager
 from icocal.daemon.workers import WorkerPool
 from icocal.hardware import Mpu9255
 from icocal.samples import SampleBlock

@@ -12,7 +12,7 @@ from icocal.api.schemas import (
     SessionOut,
 )
 from icocal.daemon.bench import HardwareBench
-from icocal.daemon.session_model import CalibrationSession, DeviceRun
+from icocal.daemon.sessions.model import CalibrationSession, DeviceRun
 from icocal.exports import provenance_dict
 from icocal.hardware import DeviceInfo
 from icocal.store import StoredCalibration

@@ -23,8 +23,8 @@ from icocal.api.schemas import (
 )
 from icocal.api.views import session_out
 from icocal.daemon.errors import SessionNotFoundError
-from icocal.daemon.session_model import SessionSpec
-from icocal.daemon.stored_sessions import load_stored_session, replay_events
+from icocal.daemon.sessions.model import SessionSpec
+from icocal.daemon.sessions.stored import load_stored_session, replay_events
 
 router = APIRouter(tags=["sessions"])
 SSE_MEDIA_TYPE = "text/event-stream"

@@ -11,7 +11,7 @@ from __future__ import annotations
 from typing import Any, cast
 
 from icocal.daemon.errors import SessionNotFoundError, SessionStateError
-from icocal.daemon.session_model import (
+from icocal.daemon.sessions.model import (
     CalibrationSession,
     DeviceRun,
     DeviceState,

@@ -17,13 +17,13 @@ import numpy as np
 
 from icocal import __version__
 from icocal.daemon.fitjob import FitJob, SensorOutcome
-from icocal.daemon.session_model import (
+from icocal.daemon.sessions.model import (
     CalibrationSession,
     DeviceRun,
     DeviceState,
     SensorResult,
 )
-from icocal.daemon.tracker import FitInputs
+from icocal.daemon.sessions.tracker import FitInputs
 from icocal.daemon.workers import WorkerError, WorkerPool
 from icocal.settings import Settings
 from icocal.store import CalibrationRecord, Provenance, Registry, as_matrix3, as_vector3

@@ -7,8 +7,8 @@ events and stored face captures, and when every device has collected, runs one
 fit job per device in the worker pool. The event loop never waits on I2C or math.
 
 This module holds the lifecycle and the public API (`SessionManager`); the
-collection loop is `icocal.daemon.collection`, the fits and stored results
-`icocal.daemon.session_fits`.
+collection loop is `icocal.daemon.sessions.collection`, the fits and stored results
+`icocal.daemon.sessions.fits`.
 """
 
 from __future__ import annotations
@@ -25,7 +25,6 @@ from typing import Any
 from icocal import __version__
 from icocal.daemon.acquisition import Acquisition
 from icocal.daemon.bench import HardwareBench
-from icocal.daemon.collection import SessionCollection
 from icocal.daemon.errors import (
     DeviceBusyError,
     DeviceUnavailableError,
@@ -35,8 +34,9 @@ from icocal.daemon.errors import (
     UnknownDeviceError,
 )
 from icocal.daemon.fitjob import run_fit_job
-from icocal.daemon.session_fits import References, SessionFits
-from icocal.daemon.session_model import (
+from icocal.daemon.sessions.collection import SessionCollection
+from icocal.daemon.sessions.fits import References, SessionFits
+from icocal.daemon.sessions.model import (
     REGISTRY_STATE,
     CalibrationSession,
     DeviceRun,
@@ -44,7 +44,7 @@ from icocal.daemon.session_model import (
     SessionSpec,
     SessionState,
 )
-from icocal.daemon.tracker import SessionTracker
+from icocal.daemon.sessions.tracker import SessionTracker
 from icocal.daemon.workers import ProcessActor, WorkerError, WorkerPool
 from icocal.settings import Settings
 from icocal.store import Registry
@@ -54,7 +54,7 @@ __all__ = ["References", "SessionManager"]
 log = logging.getLogger(__name__)
 
 # Finished sessions held in memory (with their event logs) for GET and SSE; older
-# ones are answered from the registry (icocal.daemon.stored_sessions).
+# ones are answered from the registry (icocal.daemon.sessions.stored).
 FINISHED_SESSIONS_KEPT = 50
 
 # How long a cancel waits for the session's task to clean up before it records the

@@ -17,13 +17,13 @@ from typing import Any
 
 from icocal.daemon.acquisition import Acquisition
 from icocal.daemon.bench import HardwareBench
-from icocal.daemon.session_model import (
+from icocal.daemon.sessions.model import (
     CalibrationSession,
     DeviceRun,
     DeviceState,
     SessionSpec,
 )
-from icocal.daemon.tracker import DeviceView, FitInputs, SessionTracker
+from icocal.daemon.sessions.tracker import DeviceView, FitInputs, SessionTracker
 from icocal.daemon.workers import ProcessActor
 from icocal.hardware.config import DLPF_BANDWIDTH_HZ
 from icocal.hardware.sim import Perturbations
