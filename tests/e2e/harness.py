@@ -8,6 +8,7 @@ one after another because the simulated bench has one fixture and one operator.
 from __future__ import annotations
 
 import contextlib
+import functools
 import json
 import os
 import tempfile
@@ -22,7 +23,8 @@ from fastapi import FastAPI
 
 from icocal.api.app import create_app
 from icocal.api.runtime import daemon_runtime
-from icocal.daemon.sessions.lifecycle import SessionManager
+from icocal.daemon.fitjob import run_fit_job
+from icocal.daemon.sessions.lifecycle import Fit, SessionManager
 from icocal.settings import load_settings
 from tests.support.env import ISOLATED_VARIABLES
 from tests.support.live_server import live_server
@@ -66,8 +68,11 @@ def clean_environment() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def live_daemon(devices: int, *, speed: float = SPEED, **overrides: Any) -> Iterator[LiveDaemon]:
-    """A full daemon runtime (registry, workers, simulated bench, acquisition, sessions)."""
+def live_daemon(
+    devices: int, *, speed: float = SPEED, fit: Fit = run_fit_job, **overrides: Any
+) -> Iterator[LiveDaemon]:
+    """A full daemon runtime (registry, workers, simulated bench, acquisition, sessions);
+    `fit` fits each device (a test passes one that fails or waits)."""
     with clean_environment(), tempfile.TemporaryDirectory(prefix="icocal-e2e-") as tmp:
         settings = load_settings(
             state_dir=tmp,
@@ -75,7 +80,7 @@ def live_daemon(devices: int, *, speed: float = SPEED, **overrides: Any) -> Iter
             simulation={"devices": devices, "speed": speed},
             **overrides,
         )
-        app = create_app(settings, runtime_factory=daemon_runtime)
+        app = create_app(settings, runtime_factory=functools.partial(daemon_runtime, fit=fit))
         with live_server(app) as url:
             yield LiveDaemon(url, app, Path(tmp))
 

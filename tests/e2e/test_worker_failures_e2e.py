@@ -5,12 +5,12 @@ from __future__ import annotations
 import os
 import re
 import signal
+import tempfile
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 
-import icocal.daemon.sessions.lifecycle as sessions_module
 from tests.e2e.harness import (
     TERMINAL,
     LiveDaemon,
@@ -27,16 +27,26 @@ SENSORS = ["accel", "gyro"]  # the fit pool's behaviour does not depend on the s
 
 
 @pytest.fixture(scope="module")
-def daemon() -> Iterator[LiveDaemon]:
-    with live_daemon(2) as d:
+def fit_markers() -> Iterator[Path]:
+    """Where the slow fit records which worker took each device's job."""
+    with tempfile.TemporaryDirectory(prefix="icocal-fits-") as tmp:
+        yield Path(tmp)
+
+
+@pytest.fixture(scope="module")
+def daemon(fit_markers: Path) -> Iterator[LiveDaemon]:
+    # Every fit of this daemon goes through the slow fit: it says which worker runs
+    # it and waits, so a test can kill exactly that worker mid-fit.
+    with live_daemon(2, fit=SlowFit(str(fit_markers), FIT_DELAY_S)) as d:
         yield d
 
 
 @pytest.fixture
-def slow_fits(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> Path:
-    # The session manager looks run_fit_job up at call time: every fit goes through the hook.
-    monkeypatch.setattr(sessions_module, "run_fit_job", SlowFit(str(tmp_path), FIT_DELAY_S))
-    return tmp_path
+def slow_fits(fit_markers: Path) -> Path:
+    """The slow fits' markers, empty: each test sees only its own session's fits."""
+    for marker in fit_markers.iterdir():
+        marker.unlink()
+    return fit_markers
 
 
 def _restarts(daemon: LiveDaemon) -> float:
@@ -135,26 +145,6 @@ def test_the_segmenter_actor_killed_mid_collection_restarts_from_its_snapshot(
         assert all(r["accepted"] for r in device["results"]), device["results"]
 
 
-def test_a_fit_that_raises_fails_only_its_device_and_the_others_are_stored(
-    daemon: LiveDaemon, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    with daemon.client() as client:
-        devices = device_ids(client)
-        victim, survivor = devices
-        monkeypatch.setattr(sessions_module, "run_fit_job", RaisingFit(victim))
-        response = client.post("/v1/sessions", json=session_body(devices, "RAISE", sensors=SENSORS))
-        session = wait_for(client, response.json()["id"], TERMINAL)
-        victim_history = client.get("/v1/units/RAISE-0/calibrations").json()
-        survivor_doc = client.get("/v1/units/RAISE-1/calibration").json()
-    assert session["state"] == "completed", session["reason"]
-    by_id = {d["device_id"]: d for d in session["devices"]}
-    assert by_id[victim]["state"] == "failed"
-    assert "ValueError" in by_id[victim]["reason"] and "simulated defect" in by_id[victim]["reason"]
-    assert victim_history == []
-    assert by_id[survivor]["state"] == "done"
-    assert sorted(survivor_doc["sensors"]) == SENSORS
-
-
 def test_a_session_cannot_be_cancelled_while_it_stores_its_fits(
     daemon: LiveDaemon, slow_fits: Path
 ) -> None:
@@ -169,3 +159,35 @@ def test_a_session_cannot_be_cancelled_while_it_stores_its_fits(
     assert refused.json()["code"] == "session-state" and "fitting" in refused.json()["detail"]
     assert session["state"] == "completed"
     assert all(d["state"] == "done" for d in session["devices"])
+
+
+# A simulated bench puts its first two devices on i2c-1 at 0x68 and 0x69 (SimBench.create).
+RAISING_DEVICE = "i2c-1/0x68"
+
+
+@pytest.fixture
+def raising_daemon() -> Iterator[LiveDaemon]:
+    # For one test, and last in the module: two live benches at once would share the
+    # machine's cores.
+    with live_daemon(2, fit=RaisingFit(RAISING_DEVICE)) as d:
+        yield d
+
+
+def test_a_fit_that_raises_fails_only_its_device_and_the_others_are_stored(
+    raising_daemon: LiveDaemon,
+) -> None:
+    with raising_daemon.client() as client:
+        devices = device_ids(client)
+        victim, survivor = devices
+        assert victim == RAISING_DEVICE  # set-up: the fit raises for this one
+        response = client.post("/v1/sessions", json=session_body(devices, "RAISE", sensors=SENSORS))
+        session = wait_for(client, response.json()["id"], TERMINAL)
+        victim_history = client.get("/v1/units/RAISE-0/calibrations").json()
+        survivor_doc = client.get("/v1/units/RAISE-1/calibration").json()
+    assert session["state"] == "completed", session["reason"]
+    by_id = {d["device_id"]: d for d in session["devices"]}
+    assert by_id[victim]["state"] == "failed"
+    assert "ValueError" in by_id[victim]["reason"] and "simulated defect" in by_id[victim]["reason"]
+    assert victim_history == []
+    assert by_id[survivor]["state"] == "done"
+    assert sorted(survivor_doc["sensors"]) == SENSORS

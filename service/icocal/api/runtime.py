@@ -6,6 +6,7 @@ sessions.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 from collections.abc import AsyncIterator, Sequence
 from contextlib import asynccontextmanager
@@ -21,7 +22,8 @@ from icocal.calibration.reference import (
 )
 from icocal.daemon.acquisition import Acquisition
 from icocal.daemon.bench import HardwareBench, open_bench
-from icocal.daemon.sessions.lifecycle import References, SessionManager
+from icocal.daemon.fitjob import run_fit_job
+from icocal.daemon.sessions.lifecycle import Fit, References, SessionManager
 from icocal.daemon.workers import WorkerPool
 from icocal.hardware import Mpu9255
 from icocal.samples import SampleBlock
@@ -117,7 +119,9 @@ async def open_unit_cache(state: AppState) -> AsyncIterator[UnitDocumentCache]:
 
 
 @asynccontextmanager
-async def open_sessions(state: AppState) -> AsyncIterator[SessionManager]:
+async def open_sessions(
+    state: AppState, *, fit: Fit = run_fit_job
+) -> AsyncIterator[SessionManager]:
     bench = state.resource("hardware", HardwareBench)
     manager = SessionManager(
         state.settings,
@@ -127,6 +131,7 @@ async def open_sessions(state: AppState) -> AsyncIterator[SessionManager]:
         workers=state.resource("workers", WorkerPool),
         references=resolve_references(state.settings, bench),
         on_stored=state.resource("unit_cache", UnitDocumentCache).invalidate,
+        fit=fit,
     )
     await manager.start()
     reporter = asyncio.create_task(_report_sessions(state, manager))
@@ -146,13 +151,13 @@ async def _report_sessions(state: AppState, manager: SessionManager) -> None:
         await asyncio.sleep(METRICS_INTERVAL_S)
 
 
-def daemon_runtime(settings: Settings) -> Sequence[Resource]:
-    """Everything `icocal serve` runs, in acquisition order."""
+def daemon_runtime(settings: Settings, *, fit: Fit = run_fit_job) -> Sequence[Resource]:
+    """Everything `icocal serve` runs, in acquisition order; `fit` fits each device."""
     return [
         Resource("registry", open_registry),
         Resource("unit_cache", open_unit_cache),
         Resource("workers", open_worker_pool),
         Resource("hardware", open_hardware),
         Resource("acquisition", open_acquisition),
-        Resource("sessions", open_sessions),
+        Resource("sessions", functools.partial(open_sessions, fit=fit)),
     ]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import asyncio
 import json
 from collections.abc import AsyncIterator
 from typing import Annotated
@@ -22,9 +21,7 @@ from icocal.api.schemas import (
     SessionSummary,
 )
 from icocal.api.views import session_out
-from icocal.daemon.errors import SessionNotFoundError
-from icocal.daemon.sessions.model import SessionSpec
-from icocal.daemon.sessions.stored import load_stored_session, replay_events
+from icocal.daemon.sessions.lifecycle import SessionRequest
 
 router = APIRouter(tags=["sessions"])
 SSE_MEDIA_TYPE = "text/event-stream"
@@ -38,23 +35,16 @@ SSE_MEDIA_TYPE = "text/event-stream"
 async def create_session(
     body: SessionCreate, _: OperatorDep, sessions: SessionsDep, response: Response
 ) -> SessionOut:
-    defaults = sessions.settings.sessions
-    spec = SessionSpec(
+    request = SessionRequest(
         serials={d.device_id: d.serial for d in body.devices},
         sensors=tuple(body.sensors),
         mode=body.mode,
-        hold_s=body.hold_s if body.hold_s is not None else defaults.hold_s,
-        faces_required=(
-            body.faces_required if body.faces_required is not None else defaults.faces_required
-        ),
-        mag_coverage_required=(
-            body.mag_coverage_required
-            if body.mag_coverage_required is not None
-            else defaults.mag_coverage_required
-        ),
-        timeout_s=body.timeout_s if body.timeout_s is not None else defaults.timeout_s,
+        hold_s=body.hold_s,
+        faces_required=body.faces_required,
+        mag_coverage_required=body.mag_coverage_required,
+        timeout_s=body.timeout_s,
     )
-    session = await sessions.create(spec)
+    session = await sessions.create(request)
     response.headers["Location"] = f"/v1/sessions/{session.session_id}"
     return session_out(session)
 
@@ -69,18 +59,13 @@ async def list_sessions(_: OperatorDep, sessions: SessionsDep) -> list[SessionSu
             created_at=s.created_at,
             finished_at=s.finished_at,
         )
-        for s in sorted(sessions.sessions.values(), key=lambda s: s.created_at, reverse=True)
+        for s in sessions.recent()
     ]
 
 
 @router.get("/sessions/{session_id}", responses=problem_responses(401, 403, 404, 503))
 async def get_session(session_id: str, _: OperatorDep, sessions: SessionsDep) -> SessionOut:
-    try:
-        return session_out(sessions.get(session_id))
-    except SessionNotFoundError:
-        # Not held in memory (e.g. from before a restart): what the registry kept.
-        stored = await asyncio.to_thread(load_stored_session, sessions.registry, session_id)
-        return session_out(stored)
+    return session_out(await sessions.find(session_id))
 
 
 @router.post(
@@ -120,13 +105,8 @@ async def session_events(
     after: Annotated[int | None, Query(ge=0, description="Resume after this event id")] = None,
 ) -> StreamingResponse:
     start = after if after is not None else _parse_id(last_event_id)
-    try:
-        events = sessions.get(session_id).events
-    except SessionNotFoundError:
-        # Not held in memory (e.g. from before a restart): a replay of what was stored,
-        # numbered after the client's last id so that all of it is sent.
-        stored = await asyncio.to_thread(load_stored_session, sessions.registry, session_id)
-        events = replay_events(stored, after=start)
+    # Not held in memory (e.g. from before a restart): a replay of what was stored.
+    events = await sessions.event_log(session_id, after=start)
 
     async def stream() -> AsyncIterator[str]:
         yield "retry: 2000\n\n"

@@ -19,8 +19,9 @@ import contextlib
 import logging
 import uuid
 from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, Literal
 
 from icocal import __version__
 from icocal.daemon.acquisition import Acquisition
@@ -33,7 +34,7 @@ from icocal.daemon.errors import (
     SessionStateError,
     UnknownDeviceError,
 )
-from icocal.daemon.fitjob import run_fit_job
+from icocal.daemon.fitjob import FitJob, SensorOutcome, run_fit_job
 from icocal.daemon.sessions.collection import SessionCollection
 from icocal.daemon.sessions.fits import References, SessionFits
 from icocal.daemon.sessions.model import (
@@ -41,15 +42,18 @@ from icocal.daemon.sessions.model import (
     CalibrationSession,
     DeviceRun,
     DeviceState,
+    EventLog,
+    Sensor,
     SessionSpec,
     SessionState,
 )
+from icocal.daemon.sessions.stored import load_stored_session, replay_events
 from icocal.daemon.sessions.tracker import SessionTracker
 from icocal.daemon.workers import ProcessActor, WorkerError, WorkerPool
 from icocal.settings import Settings
 from icocal.store import Registry
 
-__all__ = ["References", "SessionManager"]
+__all__ = ["Fit", "References", "SessionManager", "SessionRequest"]
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +64,22 @@ FINISHED_SESSIONS_KEPT = 50
 # How long a cancel waits for the session's task to clean up before it records the
 # end itself; well inside a client's usual 10 s request timeout.
 CANCEL_WAIT_S = 3.0
+
+# What fits one device's collected data, in a worker process: importable and picklable.
+Fit = Callable[[FitJob], list[SensorOutcome]]
+
+
+@dataclass(frozen=True)
+class SessionRequest:
+    """What a client asks for; a setting left None takes the bench's session default."""
+
+    serials: dict[str, str]  # device id -> unit serial
+    sensors: tuple[Sensor, ...]
+    mode: Literal["auto", "triggered"]
+    hold_s: float | None = None
+    faces_required: int | None = None
+    mag_coverage_required: float | None = None
+    timeout_s: float | None = None
 
 
 class SessionManager:
@@ -75,6 +95,7 @@ class SessionManager:
         workers: WorkerPool,
         references: References,
         on_stored: Callable[[str], None] | None = None,
+        fit: Fit = run_fit_job,
     ) -> None:
         self.settings = settings
         self.registry = registry
@@ -86,6 +107,7 @@ class SessionManager:
         self._lock = asyncio.Lock()
         self._actors: dict[str, ProcessActor[SessionTracker]] = {}
         self.references = references
+        self.fit = fit
         # Told the unit serial after each stored calibration (e.g. to drop a cached export).
         self.on_stored = on_stored
         # (sensor, seconds) of finished fits, drained by the metrics reporter.
@@ -132,8 +154,53 @@ class SessionManager:
             out[session.state.value] += 1
         return out
 
+    # ------------------------------------------------------------------ queries
+    def recent(self) -> list[CalibrationSession]:
+        """The sessions held in memory (running and recently finished), newest first."""
+        return sorted(self.sessions.values(), key=lambda s: s.created_at, reverse=True)
+
+    async def find(self, session_id: str) -> CalibrationSession:
+        """A session held in memory, else what the registry kept of it (e.g. before a
+        restart); SessionNotFoundError if neither knows it."""
+        try:
+            return self.get(session_id)
+        except SessionNotFoundError:
+            return await asyncio.to_thread(load_stored_session, self.registry, session_id)
+
+    async def event_log(self, session_id: str, *, after: int = 0) -> EventLog:
+        """The live event log of a session held in memory; otherwise a closed replay of
+        what the registry kept, numbered after `after` (the client's last event id) so
+        that a client resuming from the live stream still gets all of it."""
+        try:
+            return self.get(session_id).events
+        except SessionNotFoundError:
+            stored = await asyncio.to_thread(load_stored_session, self.registry, session_id)
+            return replay_events(stored, after=after)
+
     # ------------------------------------------------------------------ commands
-    async def create(self, spec: SessionSpec) -> CalibrationSession:
+    def spec(self, request: SessionRequest) -> SessionSpec:
+        """The request with every setting it left open filled in from the settings."""
+        defaults = self.settings.sessions
+        return SessionSpec(
+            serials=request.serials,
+            sensors=request.sensors,
+            mode=request.mode,
+            hold_s=request.hold_s if request.hold_s is not None else defaults.hold_s,
+            faces_required=(
+                request.faces_required
+                if request.faces_required is not None
+                else defaults.faces_required
+            ),
+            mag_coverage_required=(
+                request.mag_coverage_required
+                if request.mag_coverage_required is not None
+                else defaults.mag_coverage_required
+            ),
+            timeout_s=request.timeout_s if request.timeout_s is not None else defaults.timeout_s,
+        )
+
+    async def create(self, request: SessionRequest) -> CalibrationSession:
+        spec = self.spec(request)
         known = sorted(self.bench.drivers)
         for dev in spec.serials:
             if dev not in self.bench.drivers:
@@ -346,8 +413,7 @@ class SessionManager:
                 registry=self.registry,
                 workers=self.workers,
                 references=self.references,
-                # Looked up here, at call time, so a test can swap the fit for a hook.
-                fit=run_fit_job,
+                fit=self.fit,
                 fit_seconds=self.fit_seconds,
                 on_stored=self.on_stored,
             )
