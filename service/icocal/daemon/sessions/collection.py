@@ -11,7 +11,7 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from collections.abc import Awaitable, Callable, Mapping, MutableMapping
+from collections.abc import Awaitable, Callable, MutableMapping
 from datetime import UTC, datetime
 from typing import Any
 
@@ -137,7 +137,7 @@ class SessionCollection:
                         self.acquisition.unsubscribe(run.queue)
                         run.queue = None
                     if run.state is DeviceState.COLLECTED:
-                        inputs[dev] = await actor.call("fit_inputs", dev)
+                        inputs[dev] = await actor.call(SessionTracker.fit_inputs, dev)
                 return inputs
             finally:
                 actors.pop(session.session_id, None)
@@ -230,7 +230,7 @@ class SessionCollection:
             blocks[dev] = run.queue.drain()
         if not blocks:
             return
-        progress: Mapping[str, tuple[list[Any], DeviceView]] = await actor.call("feed", blocks)
+        progress = await actor.call(SessionTracker.feed, blocks)
         if session.cancel_requested:
             raise asyncio.CancelledError  # see the collection loop; nothing more is stored
         for dev, (events, view) in progress.items():

@@ -313,7 +313,7 @@ class SessionManager:
                 }
                 continue
             try:
-                result = await actor.call("declare", dev, face)
+                result = await actor.call(SessionTracker.declare, dev, face)
             except WorkerError as exc:  # collection ended (or the actor died) meanwhile
                 raise SessionStateError(
                     f"session {session_id} is no longer collecting: {exc}"

@@ -4,8 +4,8 @@
   (``await pool.run(fit, arrays)``); a dead worker is replaced and the job
   retried once.
 - `ProcessActor`: one long-lived child hosting one picklable object
-  (``await actor.call("feed", block)``), restarted from its last snapshot if
-  the child dies.
+  (``await actor.call(Tracker.feed, block)``, typed as that method), restarted
+  from its last snapshot if the child dies.
 
 Processes come from an explicit forkserver context (spawn where forkserver is
 missing), never fork: the daemon has threads, and forking a threaded process

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import asyncio
-import collections
 import logging
 import pickle
+from collections.abc import Callable
 from multiprocessing.context import BaseContext
 from types import TracebackType
-from typing import Any, Generic, TypeVar
+from typing import Any, Concatenate, Generic, ParamSpec, TypeVar, cast
 
 from icocal.daemon.workers.channel import ChildChannel, ChildDiedError
 from icocal.daemon.workers.child import actor_main
@@ -18,6 +18,9 @@ from icocal.daemon.workers.pool import decode_reply
 
 log = logging.getLogger(__name__)
 T = TypeVar("T")
+P = ParamSpec("P")
+R = TypeVar("R")
+# What crosses the pipe for one call: the method's name, its args and kwargs.
 Call = tuple[str, tuple[Any, ...], dict[str, Any]]
 
 
@@ -31,8 +34,9 @@ class ProcessActor(Generic[T]):
     object is deterministic given its inputs, as the segmenter is (its clock is
     the sample timestamps). A second death in one call raises WorkerCrashedError.
 
-    ``send`` queues a call without waiting; ``drain`` returns the results of the
-    queued calls in order (raising the first error among them).
+    Calls name the method by the hosted class's own function
+    (``await actor.call(SessionTracker.feed, blocks)``), so the arguments and the
+    result are typed as that method's.
     """
 
     def __init__(
@@ -51,11 +55,11 @@ class ProcessActor(Generic[T]):
         self.call_timeout_s = call_timeout_s
         self.restarts = 0
         self._context = context
+        self._hosted_type = type(initial)
         self._snapshot = pickle.dumps(initial)
         self._since_snapshot: list[Call] = []
         self._child: ChildChannel | None = None
         self._lock = asyncio.Lock()
-        self._queued: collections.deque[asyncio.Task[Any]] = collections.deque()
         self._closed = False
 
     @property
@@ -88,48 +92,25 @@ class ProcessActor(Generic[T]):
         # polite stop waits for the child to finish what it is doing: kill it instead.
         await self.aclose(grace_s=5.0 if exc_type is None else 0.0)
 
-    async def call(self, method: str, *args: Any, **kwargs: Any) -> Any:
-        """Call ``hosted.method(*args, **kwargs)`` in the child and return the result."""
+    async def call(
+        self, method: Callable[Concatenate[T, P], R], *args: P.args, **kwargs: P.kwargs
+    ) -> R:
+        """Run ``method(hosted, *args, **kwargs)`` in the child and return the result.
+
+        `method` is a function of the hosted object's class (``Tracker.feed``); only its
+        name crosses the pipe, so it must be that class's own attribute of that name.
+        """
+        name = method.__name__
+        if getattr(self._hosted_type, name, None) is not method:
+            raise TypeError(
+                f"{method.__qualname__} is not a method of {self._hosted_type.__qualname__}"
+            )
         async with self._lock:
-            return await self._call_locked((method, args, kwargs))
-
-    def send(self, method: str, *args: Any, **kwargs: Any) -> None:
-        """Queue a call and return at once; collect results with `drain`."""
-        task = asyncio.get_running_loop().create_task(self.call(method, *args, **kwargs))
-        self._queued.append(task)
-
-    async def drain(self) -> list[Any]:
-        """Results of every call queued with `send` so far, in order."""
-        tasks = list(self._queued)
-        self._queued.clear()
-        results = await asyncio.gather(*tasks, return_exceptions=True)
-        for result in results:
-            if isinstance(result, BaseException):
-                raise result
-        return results
-
-    async def snapshot(self) -> T:
-        """The hosted object as it is now (taken in the child; also resets the replay log)."""
-        async with self._lock:
-            for attempt in (1, 2):
-                try:
-                    child = await self._live_child()
-                    _, _, snap = await child.request("snapshot", None)
-                except ChildDiedError as died:
-                    self._raise_if_final(died, "snapshot", attempt)
-                    continue
-                assert snap is not None
-                self._snapshot, self._since_snapshot = snap, []
-                return pickle.loads(snap)  # type: ignore[no-any-return]
-        raise AssertionError("unreachable")
+            return cast(R, await self._call_locked((name, args, kwargs)))
 
     async def aclose(self, grace_s: float = 5.0) -> None:
         """Stop the child: asked politely for `grace_s`, then signalled; 0 kills at once."""
         self._closed = True
-        for task in self._queued:
-            task.cancel()
-        await asyncio.gather(*self._queued, return_exceptions=True)
-        self._queued.clear()
         if self._child is not None:
             await self._child.close(grace_s)
 

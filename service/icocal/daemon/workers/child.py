@@ -76,9 +76,6 @@ def actor_main(conn: Connection, snapshot_every: int) -> None:
             if kind == "load":
                 hosted, calls = pickle.loads(payload), 0
                 ok, body = True, pickle.dumps(None)
-            elif kind == "snapshot":
-                snapshot = pickle.dumps(hosted)
-                ok, body = True, pickle.dumps(None)
             else:  # "call"
                 method, args, kwargs = payload
                 try:
