@@ -21,8 +21,12 @@ from tests.e2e.harness import (
     wait_until,
 )
 
-# Slower than the other modules: each declaration is an HTTP round trip that has to
-# land inside the hold (hold_s + 3.5 s of simulated time in triggered mode).
+# The virtual operator leaves a face only once every device has captured it, so no
+# declaration has to land within a time window. Slower than the other modules all the
+# same: the daemon's samples lag the simulated fixture by up to one poll (0.1 s of wall
+# time, 0.8 s simulated at 8x), and that lag must stay under a turn (1.5 s) so that a
+# face declared on seeing the fixture rest never reaches the segmenters before the
+# turn that brought it there.
 SPEED = 8.0
 WRONG_FACE = 20  # face 1 points down when face 20 points up: as wrong as it gets
 
@@ -64,6 +68,8 @@ def test_declared_faces_are_captured_and_a_wrong_face_is_refused(daemon: LiveDae
             if face is None or face in declared:
                 time.sleep(0.02)
                 continue
+            if not declared:
+                _declare_wrong(client, session_id, face, events)
             answer = client.post(f"/v1/sessions/{session_id}/captures", json={"face": face})
             assert answer.status_code == 200, answer.text
             assert {d: a["status"] for d, a in answer.json()["devices"].items()} == dict.fromkeys(
@@ -71,7 +77,7 @@ def test_declared_faces_are_captured_and_a_wrong_face_is_refused(daemon: LiveDae
             )
             declared.append(face)
             if len(declared) == 1:
-                _declare_wrong_then_repeat(client, session_id, face, captured, events)
+                _declare_again(client, session_id, face, captured)
         state = wait_for(client, session_id, TERMINAL)
         reader.join(30)
     assert state["state"] == "completed", state["reason"]
@@ -84,11 +90,9 @@ def test_declared_faces_are_captured_and_a_wrong_face_is_refused(daemon: LiveDae
     assert events[-1].data["state"] in TERMINAL
 
 
-def _declare_wrong_then_repeat(
-    client: httpx.Client, session_id: str, face: int, captured: object, events: list[Sse]
-) -> None:
-    """While the fixture still rests on `face` (already captured), claim another face."""
-    wait_until(lambda: captured(face), 10, f"face {face} captured")  # type: ignore[operator]
+def _declare_wrong(client: httpx.Client, session_id: str, face: int, events: list[Sse]) -> None:
+    """While the fixture rests on `face` (the operator stays until it is captured), claim
+    another face."""
     url = f"/v1/sessions/{session_id}/captures"
     wrong = client.post(url, json={"face": WRONG_FACE}).json()
     assert {a["status"] for a in wrong["devices"].values()} == {"pending"}
@@ -101,7 +105,12 @@ def _declare_wrong_then_repeat(
         assert event.data["code"] == "wrong_face"
         assert event.data["measured_face"] == face
         assert f"gravity says face {face} is down" in event.data["reason"]
-    # Declaring a face that is already captured is refused in the response itself.
+
+
+def _declare_again(client: httpx.Client, session_id: str, face: int, captured: object) -> None:
+    """Declaring a face that is already captured is refused in the response itself."""
+    wait_until(lambda: captured(face), 10, f"face {face} captured")  # type: ignore[operator]
+    url = f"/v1/sessions/{session_id}/captures"
     again = client.post(url, json={"face": face}).json()
     for answer in again["devices"].values():
         assert (answer["status"], answer["code"]) == ("refused", "already_captured")

@@ -62,7 +62,7 @@ class FullRun:
     def __init__(self) -> None:
         self.bench = SimBench.stepped(2, seed=21, spread=RANDOM_MOUNTING, record_truth=True)
         self.session = Session(self.bench, _segmenter_factory(self.bench, hold_s=0.8), seed=5)
-        # the daemon's dance length (icocal.daemon.sessions.collection.SIM_DANCE_S)
+        # the virtual operator's dance length (icocal.hardware.sim.virtual_operator.DANCE_S)
         self.script = self.bench.operator.run("random", hold_s=2.0, transition_s=1.5, dance_s=20.0)
         self.dance_start = self.script.holds[-1].t1
         self.session.run_until(self.dance_start)

@@ -1,8 +1,9 @@
 """The hardware the daemon runs on: real I2C buses, or the simulated bench.
 
-Both paths end in the same thing, a set of initialised `Mpu9255` drivers; from
-here on nothing knows which it has, except the simulation-only API routes that
-ask `HardwareBench.sim` for ground truth.
+Both paths end in the same thing, a set of initialised `Mpu9255` drivers. A simulated
+bench also brings its own operator, reached through the `FixtureOperator` hook, and
+its ground truth (`HardwareBench.sim`) for the simulation routes; this module's
+`open_simulated` is the one place in the daemon that builds from the simulator.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ import logging
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import cast
+from typing import Protocol, cast
 
 import numpy as np
 
@@ -21,10 +22,33 @@ from icocal.hardware import DeviceInfo, DriverConfig, HardwareError, I2CBus, Mpu
 from icocal.hardware.bus import SystemTimebase, Timebase, open_bus
 from icocal.hardware.sim import SimBench
 from icocal.hardware.sim.clock import SimClock
+from icocal.hardware.sim.virtual_operator import VirtualOperator
 from icocal.settings import Settings
 
 log = logging.getLogger(__name__)
 _BUS_PATH = re.compile(r"^(?:/dev/)?i2c-(\d+)$")
+
+
+class OperatorSession(Protocol):
+    """What the bench's own operator does for one session."""
+
+    @property
+    def finished(self) -> bool:
+        """True once the operator is done and the devices had their grace to finish."""
+        ...
+
+    def faces_captured(self, faces: frozenset[int]) -> None:
+        """The faces every device still collecting has captured so far (each poll)."""
+        ...
+
+
+class FixtureOperator(Protocol):
+    """Whoever turns the fixture, when the bench brings its own: the simulated bench's
+    virtual operator. On real hardware a person does it and there is none."""
+
+    def session_started(
+        self, *, hold_s: float, triggered: bool, magnetometer: bool
+    ) -> OperatorSession: ...
 
 
 @dataclass
@@ -35,6 +59,7 @@ class HardwareBench:
     found: dict[str, DeviceInfo]
     timebase: Timebase
     sim: SimBench | None = None
+    operator: FixtureOperator | None = None
     paced_clock: PacedClock | None = None
     _buses: dict[str, I2CBus] = field(default_factory=dict)  # by bus name (i2c-N)
     # Buses whose acquisition thread never came back from a transfer (Acquisition.stop):
@@ -104,7 +129,15 @@ def open_simulated(settings: Settings) -> HardwareBench:
         for dev_id, info in found.items()
         if info.status != "unknown-chip"
     )
-    return HardwareBench(drivers, found, clock, sim=sim, paced_clock=clock)
+    op = sim_settings.operator
+    operator = VirtualOperator(
+        sim.operator,
+        clock,
+        face_order=op.face_order,
+        transition_s=op.transition_s,
+        perturbations=op.perturbations,
+    )
+    return HardwareBench(drivers, found, clock, sim=sim, operator=operator, paced_clock=clock)
 
 
 def open_real(settings: Settings) -> HardwareBench:

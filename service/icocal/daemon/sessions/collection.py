@@ -16,7 +16,7 @@ from datetime import UTC, datetime
 from typing import Any
 
 from icocal.daemon.acquisition import Acquisition
-from icocal.daemon.bench import HardwareBench
+from icocal.daemon.bench import HardwareBench, OperatorSession
 from icocal.daemon.sessions.model import (
     CalibrationSession,
     DeviceRun,
@@ -26,7 +26,6 @@ from icocal.daemon.sessions.model import (
 from icocal.daemon.sessions.tracker import DeviceView, FitInputs, SessionTracker
 from icocal.daemon.workers import ProcessActor
 from icocal.hardware.config import DLPF_BANDWIDTH_HZ
-from icocal.hardware.sim import Perturbations
 from icocal.segmentation import (
     Complete,
     FaceCaptured,
@@ -41,11 +40,6 @@ from icocal.store import Registry
 
 POLL_INTERVAL_S = 0.1  # how often a session hands its queued blocks to the segmenters
 POSE_EVENT_INTERVAL_S = 0.25  # at most 4 pose events per second per device (SSE budget)
-# After the virtual operator's script ends, devices get this much simulated time to
-# finish their last hold before they are failed as incomplete.
-SIM_GRACE_S = 3.0
-# The simulated operator ends its script with a hand-held rotation for the magnetometer.
-SIM_DANCE_S = 20.0
 # A segmenter call that takes longer than this has hung: the actor is killed and
 # restarted from its snapshot (one poll's blocks take milliseconds).
 SEGMENTER_CALL_TIMEOUT_S = 60.0
@@ -118,9 +112,9 @@ class SessionCollection:
                 for run in session.devices.values():
                     run.queue = self.acquisition.subscribe(run.device_id)
                 await mark_collecting()
-                script_end = self._start_virtual_operator()
+                operator = self._start_operator()
                 deadline = time.monotonic() + spec.timeout_s if spec.timeout_s else None
-                while not self._collection_over(script_end):
+                while not self._collection_over(operator):
                     if session.cancel_requested:
                         # The cancel itself arrives as CancelledError; this is for
                         # one that a library swallowed on its way.
@@ -130,6 +124,8 @@ class SessionCollection:
                         break
                     await asyncio.sleep(POLL_INTERVAL_S)
                     await self._poll(actor)
+                    if operator is not None:
+                        operator.faces_captured(self._captured_by_all())
                 await self._poll(actor)
                 inputs = {}
                 for dev, run in session.devices.items():
@@ -158,40 +154,30 @@ class SessionCollection:
             progress_interval_s=POSE_EVENT_INTERVAL_S,
         )
 
-    def _start_virtual_operator(self) -> float | None:
-        sim = self.bench.sim
-        if sim is None:
+    def _start_operator(self) -> OperatorSession | None:
+        """Hand the session to the bench's own operator, if it has one (a simulated bench)."""
+        operator = self.bench.operator
+        if operator is None:
             return None
         spec = self.session.spec
-        op = self.settings.simulation.operator
-        faces: Any = "random" if op.face_order == "random" else "all"
-        perturb = (
-            Perturbations(bumps_per_hold=0.5, vibration_ms2=0.01, mag_disturbances_per_hold=0.05)
-            if op.perturbations
-            else None
+        return operator.session_started(
+            hold_s=spec.hold_s,
+            triggered=spec.mode == "triggered",
+            magnetometer="mag" in spec.sensors,
         )
-        # The operator holds each face a little longer than the session's hold time,
-        # so that settling and a bump restart still fit inside one hold.
-        # In triggered mode the client declares each face after seeing it placed
-        # (GET /v1/simulation/fixture), so the hold also covers that round trip.
-        hold = spec.hold_s + (3.5 if spec.mode == "triggered" else 1.5)
-        wants_mag = "mag" in spec.sensors
-        script = sim.operator.run(
-            faces,
-            hold_s=hold,
-            transition_s=op.transition_s,
-            perturbations=perturb,
-            dance_s=SIM_DANCE_S if wants_mag else 0.0,
-            start_delay_s=0.5,
-        )
-        return script.t_end
 
-    def _collection_over(self, script_end: float | None) -> bool:
+    def _captured_by_all(self) -> frozenset[int]:
+        collecting = [r for r in self.session.devices.values() if r.state is DeviceState.COLLECTING]
+        if not collecting:
+            return frozenset()
+        return frozenset(set.intersection(*(set(r.faces) for r in collecting)))
+
+    def _collection_over(self, operator: OperatorSession | None) -> bool:
         runs = self.session.devices.values()
         collecting = [r for r in runs if r.state is DeviceState.COLLECTING]
         if not collecting:
             return True
-        if script_end is not None and self.bench.timebase.now() > script_end + SIM_GRACE_S:
+        if operator is not None and operator.finished:
             self._fail_collecting(
                 "incomplete", "the virtual operator finished before collection did"
             )

@@ -109,7 +109,7 @@ class Operator:
         t = max(self._clock.now(), self.motion.end_time) + start_delay_s
         t_start = t
         rot, centre, face = self.motion.final_pose()
-        order = self._plan(faces, face)
+        order = self.plan(faces, face)
         holds = []
         for target in order:
             if target != face:
@@ -143,7 +143,8 @@ class Operator:
 
         return np.array(DEFAULT_FIELD_UT, dtype=np.float64)
 
-    def _plan(self, faces: Sequence[int] | str, current: int | None) -> list[int]:
+    def plan(self, faces: Sequence[int] | str, current: int | None) -> list[int]:
+        """The faces `run` would visit, in order, starting from `current`."""
         if faces == "all":
             return list(range(1, 21))
         if faces == "random":

@@ -1,0 +1,129 @@
+"""The simulated bench's operator as a session sees it: who turns the fixture once a session starts.
+
+A real bench has a person at the fixture; the simulated one has this, and the daemon
+reaches it only through the narrow hook it defines (`icocal.daemon.bench.FixtureOperator`),
+so no session code imports the simulator. In auto mode the operator runs one script over
+every face (ending with the hand-held rotation when the magnetometer is calibrated). In
+triggered mode it places one face at a time and turns to the next only once every device
+has captured it, as a person who declares each face and waits for the capture would: a
+client's declaration never races a script.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from icocal.hardware.bus import Timebase
+from icocal.hardware.sim.operator import Operator
+from icocal.hardware.sim.perturbations import Perturbations
+
+# After the operator's last motion, devices get this much simulated time to finish
+# their last hold before the session fails them as incomplete.
+GRACE_S = 3.0
+# The hand-held rotation for the magnetometer that ends a session's faces.
+DANCE_S = 20.0
+# The operator holds each face a little longer than the session's hold time, so that
+# settling and a bump restart still fit inside one hold; in triggered mode the hold
+# also covers the client's look at the fixture and its declaration.
+AUTO_EXTRA_HOLD_S = 1.5
+TRIGGERED_EXTRA_HOLD_S = 3.5
+START_DELAY_S = 0.5  # from the session's start to the operator's first move
+# What a real hand adds to each hold: an occasional bump, a little vibration, now
+# and then a magnetic disturbance (a phone, a screwdriver).
+PERTURBATIONS = Perturbations(
+    bumps_per_hold=0.5, vibration_ms2=0.01, mag_disturbances_per_hold=0.05
+)
+
+
+class SessionScript:
+    """What the virtual operator does for one session."""
+
+    def __init__(
+        self,
+        operator: Operator,
+        clock: Timebase,
+        faces: list[int],
+        *,
+        hold_s: float,
+        transition_s: float,
+        perturbations: Perturbations | None,
+        dance_s: float,
+        triggered: bool,
+    ) -> None:
+        self._operator = operator
+        self._clock = clock
+        self._hold_s = hold_s
+        self._transition_s = transition_s
+        self._perturbations = perturbations
+        self._dance_s = dance_s
+        self._end: float | None = None  # when the last motion ends, once it is scheduled
+        self._current: int | None = None  # triggered mode: the face waiting for captures
+        self._waiting = faces if triggered else []
+        if triggered:
+            self._place_next(START_DELAY_S)
+        else:
+            self._end = self._run(faces, dance_s, START_DELAY_S)
+
+    @property
+    def finished(self) -> bool:
+        """True once the operator's last motion, and the grace after it, are over."""
+        return self._end is not None and self._clock.now() > self._end + GRACE_S
+
+    def faces_captured(self, faces: frozenset[int]) -> None:
+        """The faces every device still collecting has captured so far."""
+        if self._current is not None and self._current in faces:
+            self._place_next(0.0)
+
+    def _place_next(self, delay_s: float) -> None:
+        if self._waiting:
+            self._current = self._waiting.pop(0)
+            self._run([self._current], 0.0, delay_s)
+        else:
+            self._current = None
+            self._end = self._run([], self._dance_s, delay_s)
+
+    def _run(self, faces: list[int], dance_s: float, delay_s: float) -> float:
+        script = self._operator.run(
+            faces,
+            hold_s=self._hold_s,
+            transition_s=self._transition_s,
+            perturbations=self._perturbations,
+            dance_s=dance_s,
+            start_delay_s=delay_s,
+        )
+        return script.t_end
+
+
+class VirtualOperator:
+    """Satisfies `icocal.daemon.bench.FixtureOperator` for a simulated bench."""
+
+    def __init__(
+        self,
+        operator: Operator,
+        clock: Timebase,
+        *,
+        face_order: Literal["sequential", "random"],
+        transition_s: float,
+        perturbations: bool,
+    ) -> None:
+        self._operator = operator
+        self._clock = clock
+        self._face_order: Literal["all", "random"] = "random" if face_order == "random" else "all"
+        self._transition_s = transition_s
+        self._perturbations = PERTURBATIONS if perturbations else None
+
+    def session_started(
+        self, *, hold_s: float, triggered: bool, magnetometer: bool
+    ) -> SessionScript:
+        extra = TRIGGERED_EXTRA_HOLD_S if triggered else AUTO_EXTRA_HOLD_S
+        _, _, face = self._operator.motion.final_pose()
+        return SessionScript(
+            self._operator,
+            self._clock,
+            self._operator.plan(self._face_order, face),
+            hold_s=hold_s + extra,
+            transition_s=self._transition_s,
+            perturbations=self._perturbations,
+            dance_s=DANCE_S if magnetometer else 0.0,
+            triggered=triggered,
+        )
