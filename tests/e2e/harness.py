@@ -22,8 +22,8 @@ import httpx
 from fastapi import FastAPI
 
 from icocal.api.app import create_app
-from icocal.api.runtime import daemon_runtime
 from icocal.daemon.fitjob import run_fit_job
+from icocal.daemon.runtime import daemon_runtime
 from icocal.daemon.sessions.lifecycle import Fit, SessionManager
 from icocal.settings import load_settings
 from tests.support.env import ISOLATED_VARIABLES

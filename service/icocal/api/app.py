@@ -11,12 +11,12 @@ from fastapi import FastAPI
 from fastapi.routing import APIRoute
 
 from icocal.api.domain_errors import install_domain_handlers
-from icocal.api.metrics import Metrics
 from icocal.api.problems import install_problem_handlers, problem_openapi
 from icocal.api.routes import devices, sessions, simulation, system, units
 from icocal.api.state import AppState, Resource, RuntimeFactory
 from icocal.api.tokens import TokenVerifier
 from icocal.api.versioning import API_PREFIX, API_VERSION, ApiVersionHeader
+from icocal.daemon.metrics import Metrics
 from icocal.daemon.notify import READY, STOPPING, notify
 from icocal.daemon.workers import WorkerPool
 from icocal.settings import Settings

@@ -7,8 +7,8 @@ from typing import Annotated, TypeVar
 
 from fastapi import Depends, Request
 
-from icocal.api.metrics import Metrics
 from icocal.api.state import AppState
+from icocal.daemon.metrics import Metrics
 from icocal.daemon.workers import WorkerPool
 from icocal.settings import Settings
 

@@ -7,9 +7,9 @@ from typing import Annotated
 from fastapi import Depends
 
 from icocal.api.deps import resource_dependency
-from icocal.api.unit_cache import UnitDocumentCache
 from icocal.daemon.bench import HardwareBench
 from icocal.daemon.sessions.lifecycle import SessionManager
+from icocal.daemon.unit_cache import UnitDocumentCache
 from icocal.store import Registry
 
 SessionsDep = Annotated[SessionManager, Depends(resource_dependency("sessions", SessionManager))]

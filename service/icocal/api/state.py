@@ -8,9 +8,9 @@ from contextlib import AbstractAsyncContextManager
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
-from icocal.api.metrics import Metrics
 from icocal.api.problems import UnavailableError
 from icocal.api.tokens import TokenVerifier
+from icocal.daemon.metrics import Metrics
 from icocal.settings import Settings
 
 T = TypeVar("T")

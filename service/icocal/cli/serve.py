@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
 
     from icocal.api.app import create_app  # noqa: PLC0415
     from icocal.api.auth import BindRefusedError, check_bind_allowed  # noqa: PLC0415
-    from icocal.api.runtime import daemon_runtime  # noqa: PLC0415
+    from icocal.daemon.runtime import daemon_runtime  # noqa: PLC0415
     from icocal.settings import SettingsError, load_settings  # noqa: PLC0415
 
     try:

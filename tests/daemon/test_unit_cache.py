@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 
-from icocal.api.unit_cache import UnitDocumentCache
+from icocal.daemon.unit_cache import UnitDocumentCache
 
 
 class FakeTime:

@@ -15,7 +15,6 @@ from pathlib import Path
 
 from icocal.api.app import open_worker_pool
 from icocal.api.state import AppState, Resource
-from icocal.api.unit_cache import UnitDocumentCache
 from icocal.calibration.reference import (
     earth_field_magnitude_ut,
     normal_gravity,
@@ -24,6 +23,7 @@ from icocal.daemon.acquisition import Acquisition
 from icocal.daemon.bench import HardwareBench, open_bench
 from icocal.daemon.fitjob import run_fit_job
 from icocal.daemon.sessions.lifecycle import Fit, References, SessionManager
+from icocal.daemon.unit_cache import UnitDocumentCache
 from icocal.daemon.workers import WorkerPool
 from icocal.hardware import Mpu9255
 from icocal.samples import SampleBlock
