@@ -13,8 +13,8 @@ from fastapi import APIRouter
 from icocal import __version__
 from icocal.api.app import create_app
 from icocal.api.deps import MetricsDep, WorkersDep
-from icocal.api.state import AppState, Resource
 from icocal.api.versioning import API_VERSION
+from icocal.daemon.runtime import Resource, Runtime
 from icocal.settings import Settings, load_settings
 from tests.daemon import workloads
 from tests.support.live_server import live_server
@@ -23,9 +23,9 @@ from tests.support.live_server import live_server
 def recording_runtime(events: list[str], fail_on: str | None = None) -> Any:
     def opener(name: str) -> Any:
         @asynccontextmanager
-        async def open_resource(state: AppState) -> AsyncIterator[str]:
+        async def open_resource(runtime: Runtime) -> AsyncIterator[str]:
             # Each resource sees the ones opened before it, as acquisition will see the buses.
-            events.append(f"open {name} after {sorted(state.resources)}")
+            events.append(f"open {name} after {sorted(runtime.resources)}")
             if name == fail_on:
                 raise OSError(f"{name} is not there")
             try:

@@ -1,11 +1,13 @@
-"""The FastAPI app factory and its lifespan."""
+"""The FastAPI app factory: routes, problem details and auth over a daemon runtime.
+
+The runtime (what it opens, in which order) is built in `icocal.daemon.runtime`; the
+app's lifespan only runs it, and routes reach its resources through `AppState`.
+"""
 
 from __future__ import annotations
 
-import gc
-import logging
-from collections.abc import AsyncIterator, Sequence
-from contextlib import AbstractAsyncContextManager, AsyncExitStack, asynccontextmanager
+from collections.abc import AsyncIterator
+from contextlib import AbstractAsyncContextManager, asynccontextmanager
 
 from fastapi import FastAPI
 from fastapi.routing import APIRoute
@@ -13,15 +15,11 @@ from fastapi.routing import APIRoute
 from icocal.api.domain_errors import install_domain_handlers
 from icocal.api.problems import install_problem_handlers, problem_openapi
 from icocal.api.routes import devices, sessions, simulation, system, units
-from icocal.api.state import AppState, Resource, RuntimeFactory
+from icocal.api.state import AppState
 from icocal.api.tokens import TokenVerifier
 from icocal.api.versioning import API_PREFIX, API_VERSION, ApiVersionHeader
-from icocal.daemon.metrics import Metrics
-from icocal.daemon.notify import READY, STOPPING, notify
-from icocal.daemon.workers import WorkerPool
+from icocal.daemon.runtime import Runtime, RuntimeFactory, infrastructure_runtime
 from icocal.settings import Settings
-
-log = logging.getLogger(__name__)
 
 
 def operation_id(route: APIRoute) -> str:
@@ -29,61 +27,23 @@ def operation_id(route: APIRoute) -> str:
     return f"{route.tags[0]}-{route.name}" if route.tags else route.name
 
 
-@asynccontextmanager
-async def open_worker_pool(state: AppState) -> AsyncIterator[WorkerPool]:
-    workers = state.settings.workers
-    pool = WorkerPool(
-        workers.count,
-        name="fit",
-        job_timeout_s=workers.job_timeout_s,
-        on_restart=state.metrics.record_worker_restart,
-    )
-    async with pool:
-        yield pool
-
-
-def infrastructure_runtime(settings: Settings) -> Sequence[Resource]:
-    """The default runtime until the store, buses and acquisition are wired in."""
-    return [Resource("workers", open_worker_pool)]
-
-
-def _lifespan(state: AppState, resources: Sequence[Resource]) -> AbstractAsyncContextManager[None]:
+def _lifespan(runtime: Runtime) -> AbstractAsyncContextManager[None]:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        async with AsyncExitStack() as stack:
-            for resource in resources:
-                log.info("opening %s", resource.name)
-                value = await stack.enter_async_context(resource.open(state))
-                state.resources[resource.name] = value
-                # Unpublished before it closes (LIFO), so late requests get a 503, not
-                # a half-closed object.
-                stack.callback(state.resources.pop, resource.name, None)
-            # Everything built so far (modules, numpy, the runtime) lives as long as the
-            # daemon; moving it out of the collector's reach keeps full collections from
-            # scanning it, which otherwise pause every request for tens of milliseconds.
-            gc.collect()
-            gc.freeze()
-            state.ready = True
-            notify(READY)
-            try:
-                yield
-            finally:
-                state.ready = False
-                notify(STOPPING)
-                log.info("releasing %s", ", ".join(reversed([r.name for r in resources])))
+        async with runtime.running():
+            yield
 
     return lifespan  # type: ignore[return-value]
 
 
 def create_app(settings: Settings, *, runtime_factory: RuntimeFactory | None = None) -> FastAPI:
-    """Build the app; nothing is opened until the lifespan runs (no import-time state)."""
-    resources = list((runtime_factory or infrastructure_runtime)(settings))
-    names = [r.name for r in resources]
-    if len(set(names)) != len(names):
-        raise ValueError(f"runtime resources must have unique names, got {names}")
-    state = AppState(
-        settings=settings, metrics=Metrics(), verifier=TokenVerifier(settings.auth.tokens)
-    )
+    """Build the app; nothing is opened until the lifespan runs (no import-time state).
+
+    `runtime_factory` lists what the daemon opens (`icocal.daemon.runtime.daemon_runtime`
+    for `icocal serve`); by default only a worker pool.
+    """
+    runtime = Runtime(settings, (runtime_factory or infrastructure_runtime)(settings))
+    state = AppState(runtime=runtime, verifier=TokenVerifier(settings.auth.tokens))
     app = FastAPI(
         title="icocal",
         summary="Calibrate many MPU-9255 IMUs at once on an icosahedron fixture.",
@@ -91,7 +51,7 @@ def create_app(settings: Settings, *, runtime_factory: RuntimeFactory | None = N
         openapi_url=f"{API_PREFIX}/openapi.json",
         docs_url=f"{API_PREFIX}/docs",
         redoc_url=None,
-        lifespan=_lifespan(state, resources),  # type: ignore[arg-type]
+        lifespan=_lifespan(runtime),  # type: ignore[arg-type]
         generate_unique_id_function=operation_id,
     )
     app.state.icocal = state

@@ -1,4 +1,5 @@
-"""Typed access to app state for route functions, as `Annotated` aliases."""
+"""Typed access to app state and the runtime's resources for route functions, as
+`Annotated` aliases (each a 503 problem while its resource is not open)."""
 
 from __future__ import annotations
 
@@ -8,9 +9,13 @@ from typing import Annotated, TypeVar
 from fastapi import Depends, Request
 
 from icocal.api.state import AppState
+from icocal.daemon.bench import HardwareBench
 from icocal.daemon.metrics import Metrics
+from icocal.daemon.sessions.lifecycle import SessionManager
+from icocal.daemon.unit_cache import UnitDocumentCache
 from icocal.daemon.workers import WorkerPool
 from icocal.settings import Settings
+from icocal.store import Registry
 
 T = TypeVar("T")
 
@@ -48,3 +53,9 @@ AppStateDep = Annotated[AppState, Depends(get_app_state)]
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 MetricsDep = Annotated[Metrics, Depends(get_metrics)]
 WorkersDep = Annotated[WorkerPool, Depends(resource_dependency("workers", WorkerPool))]
+SessionsDep = Annotated[SessionManager, Depends(resource_dependency("sessions", SessionManager))]
+BenchDep = Annotated[HardwareBench, Depends(resource_dependency("hardware", HardwareBench))]
+RegistryDep = Annotated[Registry, Depends(resource_dependency("registry", Registry))]
+UnitCacheDep = Annotated[
+    UnitDocumentCache, Depends(resource_dependency("unit_cache", UnitDocumentCache))
+]

@@ -1,20 +1,26 @@
-"""The daemon's resources, acquired in order by the app's lifespan and released in reverse:
-registry (migrations), worker processes, hardware (buses and probing), acquisition,
-sessions.
+"""What the daemon runs on, built here and nowhere else: the resources, opened in order
+and released in reverse: registry (migrations), unit document cache, worker processes,
+hardware (buses and probing), acquisition, sessions.
+
+`Runtime.running()` opens them (the HTTP layer's lifespan only enters it); a resource
+is published in `Runtime.resources` under its name once open, and unpublished before
+it closes.
 """
 
 from __future__ import annotations
 
 import asyncio
 import functools
+import gc
 import logging
-from collections.abc import AsyncIterator, Sequence
-from contextlib import asynccontextmanager
+import time
+from collections.abc import AsyncIterator, Callable, Sequence
+from contextlib import AbstractAsyncContextManager, AsyncExitStack, asynccontextmanager
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any, TypeVar
 
-from icocal.api.app import open_worker_pool
-from icocal.api.state import AppState, Resource
 from icocal.calibration.reference import (
     earth_field_magnitude_ut,
     normal_gravity,
@@ -22,6 +28,8 @@ from icocal.calibration.reference import (
 from icocal.daemon.acquisition import Acquisition
 from icocal.daemon.bench import HardwareBench, open_bench
 from icocal.daemon.fitjob import run_fit_job
+from icocal.daemon.metrics import Metrics
+from icocal.daemon.notify import READY, STOPPING, notify
 from icocal.daemon.sessions.lifecycle import Fit, References, SessionManager
 from icocal.daemon.unit_cache import UnitDocumentCache
 from icocal.daemon.workers import WorkerPool
@@ -33,6 +41,93 @@ from icocal.units import STANDARD_GRAVITY
 
 log = logging.getLogger(__name__)
 METRICS_INTERVAL_S = 1.0
+T = TypeVar("T")
+
+
+@dataclass(frozen=True)
+class Resource:
+    """One thing the runtime acquires, in list order, and releases in reverse.
+
+    `open` gets the Runtime (so later resources can use earlier ones through
+    `Runtime.resource`) and returns an async context manager; the value it yields
+    is published as ``runtime.resources[name]``.
+    """
+
+    name: str
+    open: Callable[[Runtime], AbstractAsyncContextManager[Any]]
+
+
+# Builds the resource list for a runtime: store, workers, buses, probing, acquisition.
+RuntimeFactory = Callable[[Settings], Sequence[Resource]]
+
+
+class Runtime:
+    """The daemon's settings, metrics and resources, and the order it opens them in."""
+
+    def __init__(self, settings: Settings, resources: Sequence[Resource]) -> None:
+        names = [r.name for r in resources]
+        if len(set(names)) != len(names):
+            raise ValueError(f"runtime resources must have unique names, got {names}")
+        self.settings = settings
+        self.metrics = Metrics()
+        self.plan = tuple(resources)
+        self.resources: dict[str, Any] = {}
+        self.started_at = time.monotonic()
+        self.ready = False  # every resource is open and the daemon has said so
+
+    def resource(self, name: str, kind: type[T]) -> T:
+        """The open resource `name`, for the resources opened after it."""
+        value = self.resources.get(name)
+        if not isinstance(value, kind):
+            raise RuntimeError(
+                f"resource {name!r} is {'not open' if value is None else type(value).__name__}"
+                f", not a {kind.__name__}: list it before the resources that use it"
+            )
+        return value
+
+    @asynccontextmanager
+    async def running(self) -> AsyncIterator[None]:
+        """Open every resource in order, tell systemd the daemon is ready; on leaving,
+        say it is stopping and release them in reverse."""
+        async with AsyncExitStack() as stack:
+            for resource in self.plan:
+                log.info("opening %s", resource.name)
+                value = await stack.enter_async_context(resource.open(self))
+                self.resources[resource.name] = value
+                # Unpublished before it closes (LIFO), so late requests get a 503, not
+                # a half-closed object.
+                stack.callback(self.resources.pop, resource.name, None)
+            # Everything built so far (modules, numpy, the runtime) lives as long as the
+            # daemon; moving it out of the collector's reach keeps full collections from
+            # scanning it, which otherwise pause every request for tens of milliseconds.
+            gc.collect()
+            gc.freeze()
+            self.ready = True
+            notify(READY)
+            try:
+                yield
+            finally:
+                self.ready = False
+                notify(STOPPING)
+                log.info("releasing %s", ", ".join(reversed([r.name for r in self.plan])))
+
+
+@asynccontextmanager
+async def open_worker_pool(runtime: Runtime) -> AsyncIterator[WorkerPool]:
+    workers = runtime.settings.workers
+    pool = WorkerPool(
+        workers.count,
+        name="fit",
+        job_timeout_s=workers.job_timeout_s,
+        on_restart=runtime.metrics.record_worker_restart,
+    )
+    async with pool:
+        yield pool
+
+
+def infrastructure_runtime(settings: Settings) -> Sequence[Resource]:
+    """Only the worker pool: for an app that needs no store and no bench (tests)."""
+    return [Resource("workers", open_worker_pool)]
 
 
 def resolve_references(settings: Settings, bench: HardwareBench) -> References:
@@ -54,8 +149,8 @@ def resolve_references(settings: Settings, bench: HardwareBench) -> References:
 
 
 @asynccontextmanager
-async def open_registry(state: AppState) -> AsyncIterator[Registry]:
-    url = state.settings.store.url
+async def open_registry(runtime: Runtime) -> AsyncIterator[Registry]:
+    url = runtime.settings.store.url
     if url.startswith("sqlite:///"):
         Path(url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
     registry = await asyncio.to_thread(Registry.open, url)
@@ -68,8 +163,8 @@ async def open_registry(state: AppState) -> AsyncIterator[Registry]:
 
 
 @asynccontextmanager
-async def open_hardware(state: AppState) -> AsyncIterator[HardwareBench]:
-    bench = await asyncio.to_thread(open_bench, state.settings)
+async def open_hardware(runtime: Runtime) -> AsyncIterator[HardwareBench]:
+    bench = await asyncio.to_thread(open_bench, runtime.settings)
     log.info(
         "%s bench: %d devices (%s)",
         "simulated" if bench.simulated else "hardware",
@@ -83,9 +178,9 @@ async def open_hardware(state: AppState) -> AsyncIterator[HardwareBench]:
 
 
 @asynccontextmanager
-async def open_acquisition(state: AppState) -> AsyncIterator[Acquisition]:
-    bench = state.resource("hardware", HardwareBench)
-    metrics = state.metrics
+async def open_acquisition(runtime: Runtime) -> AsyncIterator[Acquisition]:
+    bench = runtime.resource("hardware", HardwareBench)
+    metrics = runtime.metrics
     last: dict[str, dict[str, int]] = {}
 
     def publish(driver: Mpu9255, block: SampleBlock) -> None:
@@ -114,27 +209,27 @@ async def open_acquisition(state: AppState) -> AsyncIterator[Acquisition]:
 
 
 @asynccontextmanager
-async def open_unit_cache(state: AppState) -> AsyncIterator[UnitDocumentCache]:
-    yield UnitDocumentCache(state.settings.server.unit_cache_s)
+async def open_unit_cache(runtime: Runtime) -> AsyncIterator[UnitDocumentCache]:
+    yield UnitDocumentCache(runtime.settings.server.unit_cache_s)
 
 
 @asynccontextmanager
 async def open_sessions(
-    state: AppState, *, fit: Fit = run_fit_job
+    runtime: Runtime, *, fit: Fit = run_fit_job
 ) -> AsyncIterator[SessionManager]:
-    bench = state.resource("hardware", HardwareBench)
+    bench = runtime.resource("hardware", HardwareBench)
     manager = SessionManager(
-        state.settings,
-        registry=state.resource("registry", Registry),
+        runtime.settings,
+        registry=runtime.resource("registry", Registry),
         bench=bench,
-        acquisition=state.resource("acquisition", Acquisition),
-        workers=state.resource("workers", WorkerPool),
-        references=resolve_references(state.settings, bench),
-        on_stored=state.resource("unit_cache", UnitDocumentCache).invalidate,
+        acquisition=runtime.resource("acquisition", Acquisition),
+        workers=runtime.resource("workers", WorkerPool),
+        references=resolve_references(runtime.settings, bench),
+        on_stored=runtime.resource("unit_cache", UnitDocumentCache).invalidate,
         fit=fit,
     )
     await manager.start()
-    reporter = asyncio.create_task(_report_sessions(state, manager))
+    reporter = asyncio.create_task(_report_sessions(runtime.metrics, manager))
     try:
         yield manager
     finally:
@@ -142,12 +237,12 @@ async def open_sessions(
         await manager.aclose()
 
 
-async def _report_sessions(state: AppState, manager: SessionManager) -> None:
+async def _report_sessions(metrics: Metrics, manager: SessionManager) -> None:
     while True:
-        state.metrics.set_sessions(manager.counts())
+        metrics.set_sessions(manager.counts())
         while manager.fit_seconds:
             sensor, seconds = manager.fit_seconds.popleft()
-            state.metrics.observe_fit(sensor, seconds)
+            metrics.observe_fit(sensor, seconds)
         await asyncio.sleep(METRICS_INTERVAL_S)
 
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from icocal.api.auth import ReaderDep
+from icocal.api.deps import BenchDep, SessionsDep
 from icocal.api.problems import problem_responses
-from icocal.api.runtime_deps import BenchDep, SessionsDep
 from icocal.api.schemas import DeviceOut
 from icocal.api.views import device_out
 

@@ -10,8 +10,8 @@ from fastapi import APIRouter, Header, Query, Response
 from fastapi.responses import StreamingResponse
 
 from icocal.api.auth import OperatorDep
+from icocal.api.deps import SessionsDep
 from icocal.api.problems import problem_responses
-from icocal.api.runtime_deps import SessionsDep
 from icocal.api.schemas import (
     CaptureAnswer,
     CaptureRequest,

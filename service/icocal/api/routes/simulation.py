@@ -7,8 +7,8 @@ from fastapi import APIRouter
 from scipy.linalg import sqrtm
 
 from icocal.api.auth import ReaderDep
+from icocal.api.deps import BenchDep
 from icocal.api.problems import NotFoundError, problem_responses
-from icocal.api.runtime_deps import BenchDep
 from icocal.api.schemas import FixtureOut, SensorTruth, SimulatedDeviceTruth
 from icocal.daemon.bench import HardwareBench
 from icocal.hardware.sim import SimBench

@@ -8,9 +8,9 @@ from typing import Annotated, Literal
 from fastapi import APIRouter, Path, Query, Response
 
 from icocal.api.auth import ReaderDep
+from icocal.api.deps import RegistryDep, UnitCacheDep
 from icocal.api.domain_errors import UnitNotFoundProblemError
 from icocal.api.problems import problem_responses
-from icocal.api.runtime_deps import RegistryDep, UnitCacheDep
 from icocal.api.schemas import SERIAL_PATTERN, CalibrationOut, UnitCalibration
 from icocal.api.views import calibration_out
 from icocal.exports import MEDIA_TYPES, unit_document
