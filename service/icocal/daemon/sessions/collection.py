@@ -23,14 +23,17 @@ from icocal.daemon.sessions.model import (
     DeviceState,
     SessionSpec,
 )
-from icocal.daemon.sessions.tracker import DeviceView, FitInputs, SessionTracker
+from icocal.daemon.sessions.tracker import DeviceView, FitInputs, FloatArray, SessionTracker
 from icocal.daemon.workers import ProcessActor
 from icocal.hardware.config import DLPF_BANDWIDTH_HZ
 from icocal.segmentation import (
+    ChannelStats,
     Complete,
+    FaceCapture,
     FaceCaptured,
     FaceRefused,
     PoseUpdate,
+    ProgressEvent,
     SegmenterConfig,
     SegmenterMode,
 )
@@ -45,8 +48,8 @@ POSE_EVENT_INTERVAL_S = 0.25  # at most 4 pose events per second per device (SSE
 SEGMENTER_CALL_TIMEOUT_S = 60.0
 
 
-def _capture_stats(capture: Any) -> dict[str, Any]:
-    def ch(stats: Any) -> dict[str, Any]:
+def _capture_stats(capture: FaceCapture) -> dict[str, Any]:
+    def ch(stats: ChannelStats) -> dict[str, Any]:
         return {
             "mean": [float(v) for v in stats.mean],
             "std_error": [float(v) if math.isfinite(v) else None for v in stats.std_error],
@@ -98,7 +101,7 @@ class SessionCollection:
         session = self.session
         spec = session.spec
         configs = {dev: self._segmenter_config(spec, dev) for dev in session.devices}
-        mountings: dict[str, Any] = {dev: None for dev in session.devices}
+        mountings: dict[str, FloatArray | None] = dict.fromkeys(session.devices)
         tracker = SessionTracker(configs, mountings)
         actor: ProcessActor[SessionTracker] = ProcessActor(
             tracker,
@@ -222,7 +225,7 @@ class SessionCollection:
         for dev, (events, view) in progress.items():
             await self._apply(session.devices[dev], events, view)
 
-    async def _apply(self, run: DeviceRun, events: list[Any], view: DeviceView) -> None:
+    async def _apply(self, run: DeviceRun, events: list[ProgressEvent], view: DeviceView) -> None:
         session = self.session
         run.pose, run.face, run.next_face = view.state, view.face, view.next_face
         run.coverage, run.samples = view.coverage, view.samples
