@@ -27,7 +27,6 @@ def test_a_full_queue_drops_the_oldest_and_flags_the_gap() -> None:
     drained = queue.drain()
     assert [b.first_index for b in drained] == [10, 15, 20]
     assert drained[0].discontinuity and not drained[1].discontinuity
-    assert queue.dropped == 2
     queue.put(block(25))
     assert not queue.drain()[0].discontinuity  # the gap is reported once
 

@@ -14,7 +14,6 @@ import logging
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass
 
 from icocal.daemon.pacing import PacedClock
 from icocal.hardware import Mpu9255
@@ -41,14 +40,12 @@ class BlockQueue:
         self._blocks: collections.deque[SampleBlock] = collections.deque()
         self._maxlen = maxlen
         self._lock = threading.Lock()
-        self.dropped = 0
         self._lost_since_drain = False
 
     def put(self, block: SampleBlock) -> None:
         with self._lock:
             if len(self._blocks) >= self._maxlen:
                 self._blocks.popleft()
-                self.dropped += 1
                 self._lost_since_drain = True
             self._blocks.append(block)
 
@@ -72,14 +69,6 @@ class BlockQueue:
                 discontinuity=True,
             )
         return blocks
-
-
-@dataclass
-class DeviceCounters:
-    """What the daemon reports per device besides the driver's own counters."""
-
-    blocks: int = 0
-    last_read_wall: float = 0.0
 
 
 class BusOwner(threading.Thread):
@@ -137,7 +126,6 @@ class Acquisition:
         self.drivers = {d.device_id: d for d in drivers}
         self.poll_interval_s = poll_interval_s
         self.stopping = threading.Event()
-        self.counters = {d: DeviceCounters() for d in self.drivers}
         self._paced = paced_clock
         self._on_block = on_block
         self._subscribers: dict[str, list[BlockQueue]] = collections.defaultdict(list)
@@ -227,11 +215,8 @@ class Acquisition:
         except Exception:  # a bug here must not kill the bus thread for its neighbours
             log.exception("reading %s failed", driver.device_id)
             return
-        counters = self.counters[driver.device_id]
-        counters.last_read_wall = time.monotonic()
         if len(block) == 0:
             return
-        counters.blocks += 1
         with self._lock:
             queues = list(self._subscribers.get(driver.device_id, ()))
         for queue in queues:
