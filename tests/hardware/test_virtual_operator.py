@@ -1,0 +1,58 @@
+"""The simulated bench's virtual operator as a session drives it (the daemon's hook)."""
+
+from __future__ import annotations
+
+from icocal.hardware.sim import SimBench
+from icocal.hardware.sim.virtual_operator import (
+    DANCE_S,
+    GRACE_S,
+    START_DELAY_S,
+    TRIGGERED_EXTRA_HOLD_S,
+    VirtualOperator,
+)
+
+HOLD_S = 1.5
+TRANSITION_S = 1.5
+
+
+def operator(bench: SimBench) -> VirtualOperator:
+    return VirtualOperator(
+        bench.operator,
+        bench.clock,
+        face_order="sequential",
+        transition_s=TRANSITION_S,
+        perturbations=False,
+    )
+
+
+def test_in_auto_mode_one_script_visits_every_face_and_then_finishes() -> None:
+    bench = SimBench.stepped(1)
+    session = operator(bench).session_started(hold_s=HOLD_S, triggered=False, magnetometer=True)
+    script = bench.operator.scripts[-1]
+    assert script.faces == list(range(1, 21))
+    assert bench.operator.end_time == script.t_end
+    # The hand-held rotation for the magnetometer comes after the last hold.
+    assert script.t_end - script.holds[-1].t1 >= DANCE_S
+    bench.clock.advance(script.t_end + GRACE_S - 0.1)
+    assert not session.finished
+    bench.clock.advance(0.2)
+    assert session.finished
+
+
+def test_in_triggered_mode_the_operator_leaves_a_face_only_once_it_is_captured() -> None:
+    bench = SimBench.stepped(1)
+    session = operator(bench).session_started(hold_s=HOLD_S, triggered=True, magnetometer=False)
+    hold_end = START_DELAY_S + HOLD_S + TRIGGERED_EXTRA_HOLD_S
+    bench.clock.advance(hold_end + 30.0)  # long after the hold: nobody has captured it
+    assert bench.operator.face() == 1
+    session.faces_captured(frozenset())
+    bench.clock.advance(10.0)
+    assert bench.operator.face() == 1 and not session.finished
+    session.faces_captured(frozenset({1}))
+    bench.clock.advance(TRANSITION_S + 0.1)
+    assert bench.operator.face() == 2
+    for face in range(2, 21):
+        assert bench.operator.face() == face
+        session.faces_captured(frozenset(range(1, face + 1)))
+        bench.clock.advance(HOLD_S + TRIGGERED_EXTRA_HOLD_S + TRANSITION_S + 0.1)
+    assert session.finished  # no magnetometer: no rotation after the last face
