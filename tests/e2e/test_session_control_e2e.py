@@ -6,6 +6,7 @@ import asyncio
 import contextlib
 import os
 import signal
+import threading
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -122,26 +123,38 @@ def test_a_cancel_answers_promptly_when_the_segmenter_process_hangs(
     assert all(d["session_id"] is None for d in client.get("/v1/devices").json())
 
 
-STUCK_CLEAN_UP_S = CANCEL_WAIT_S + 2.0
-
-
 def test_a_cancel_whose_clean_up_is_stuck_still_answers_and_frees_the_devices(
     daemon: LiveDaemon, client: httpx.Client, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    # The session's clean-up (closing its segmenter) ignores cancels for longer than the
-    # cancel waits, as a wedged one would: the cancel answers on its own anyway.
+    # The session's clean-up (closing its segmenter) ignores cancels until the test
+    # releases it, as a wedged one would: the cancel answers on its own anyway.
     stuck_actor: dict[str, str] = {}
+    release = threading.Event()
     close_actor = ProcessActor.aclose
 
     async def stuck_aclose(self: ProcessActor[Any], grace_s: float = 5.0) -> None:
         if self.name == stuck_actor.get("name"):
-            release = time.monotonic() + STUCK_CLEAN_UP_S
-            while (left := release - time.monotonic()) > 0:
+            while not release.is_set():
                 with contextlib.suppress(asyncio.CancelledError):
-                    await asyncio.sleep(left)
+                    await asyncio.sleep(0.01)
         await close_actor(self, grace_s)
 
     monkeypatch.setattr(ProcessActor, "aclose", stuck_aclose)
+    try:
+        _cancel_with_a_stuck_clean_up(daemon, client, stuck_actor, release)
+    finally:
+        release.set()  # whatever failed, the daemon must still be able to stop
+        for left in daemon.sessions.recent():  # and the next tests get the devices free
+            if not left.state.terminal:
+                client.post(f"/v1/sessions/{left.session_id}/cancel")
+
+
+def _cancel_with_a_stuck_clean_up(
+    daemon: LiveDaemon,
+    client: httpx.Client,
+    stuck_actor: dict[str, str],
+    release: threading.Event,
+) -> None:
     devices = device_ids(client)
     session_id = _start(client, devices, "STUCK")
     wait_for(client, session_id, ("collecting",))
@@ -161,7 +174,8 @@ def test_a_cancel_whose_clean_up_is_stuck_still_answers_and_frees_the_devices(
     task = daemon.sessions.sessions[session_id].task
     assert task is not None and not task.done()
 
-    wait_until(task.done, STUCK_CLEAN_UP_S + 5.0, "the stuck session task to end")
+    release.set()
+    wait_until(task.done, 10.0, "the stuck session task to end")
     assert pid is not None
     wait_until(lambda: process_gone(pid), 5.0, "the old segmenter to be reaped")
     # The old task ended without moving its session on or writing after its end.
