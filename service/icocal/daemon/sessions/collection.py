@@ -11,27 +11,29 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from collections.abc import Awaitable, Callable, Mapping, MutableMapping
+from collections.abc import Awaitable, Callable, MutableMapping
 from datetime import UTC, datetime
 from typing import Any
 
 from icocal.daemon.acquisition import Acquisition
-from icocal.daemon.bench import HardwareBench
-from icocal.daemon.session_model import (
+from icocal.daemon.bench import HardwareBench, OperatorSession
+from icocal.daemon.sessions.model import (
     CalibrationSession,
     DeviceRun,
     DeviceState,
     SessionSpec,
 )
-from icocal.daemon.tracker import DeviceView, FitInputs, SessionTracker
+from icocal.daemon.sessions.tracker import DeviceView, FitInputs, FloatArray, SessionTracker
 from icocal.daemon.workers import ProcessActor
 from icocal.hardware.config import DLPF_BANDWIDTH_HZ
-from icocal.hardware.sim import Perturbations
 from icocal.segmentation import (
+    ChannelStats,
     Complete,
+    FaceCapture,
     FaceCaptured,
     FaceRefused,
     PoseUpdate,
+    ProgressEvent,
     SegmenterConfig,
     SegmenterMode,
 )
@@ -41,18 +43,13 @@ from icocal.store import Registry
 
 POLL_INTERVAL_S = 0.1  # how often a session hands its queued blocks to the segmenters
 POSE_EVENT_INTERVAL_S = 0.25  # at most 4 pose events per second per device (SSE budget)
-# After the virtual operator's script ends, devices get this much simulated time to
-# finish their last hold before they are failed as incomplete.
-SIM_GRACE_S = 3.0
-# The simulated operator ends its script with a hand-held rotation for the magnetometer.
-SIM_DANCE_S = 20.0
 # A segmenter call that takes longer than this has hung: the actor is killed and
 # restarted from its snapshot (one poll's blocks take milliseconds).
 SEGMENTER_CALL_TIMEOUT_S = 60.0
 
 
-def _capture_stats(capture: Any) -> dict[str, Any]:
-    def ch(stats: Any) -> dict[str, Any]:
+def _capture_stats(capture: FaceCapture) -> dict[str, Any]:
+    def ch(stats: ChannelStats) -> dict[str, Any]:
         return {
             "mean": [float(v) for v in stats.mean],
             "std_error": [float(v) if math.isfinite(v) else None for v in stats.std_error],
@@ -104,7 +101,7 @@ class SessionCollection:
         session = self.session
         spec = session.spec
         configs = {dev: self._segmenter_config(spec, dev) for dev in session.devices}
-        mountings: dict[str, Any] = {dev: None for dev in session.devices}
+        mountings: dict[str, FloatArray | None] = dict.fromkeys(session.devices)
         tracker = SessionTracker(configs, mountings)
         actor: ProcessActor[SessionTracker] = ProcessActor(
             tracker,
@@ -118,9 +115,9 @@ class SessionCollection:
                 for run in session.devices.values():
                     run.queue = self.acquisition.subscribe(run.device_id)
                 await mark_collecting()
-                script_end = self._start_virtual_operator()
+                operator = self._start_operator()
                 deadline = time.monotonic() + spec.timeout_s if spec.timeout_s else None
-                while not self._collection_over(script_end):
+                while not self._collection_over(operator):
                     if session.cancel_requested:
                         # The cancel itself arrives as CancelledError; this is for
                         # one that a library swallowed on its way.
@@ -130,6 +127,8 @@ class SessionCollection:
                         break
                     await asyncio.sleep(POLL_INTERVAL_S)
                     await self._poll(actor)
+                    if operator is not None:
+                        operator.faces_captured(self._captured_by_all())
                 await self._poll(actor)
                 inputs = {}
                 for dev, run in session.devices.items():
@@ -137,7 +136,7 @@ class SessionCollection:
                         self.acquisition.unsubscribe(run.queue)
                         run.queue = None
                     if run.state is DeviceState.COLLECTED:
-                        inputs[dev] = await actor.call("fit_inputs", dev)
+                        inputs[dev] = await actor.call(SessionTracker.fit_inputs, dev)
                 return inputs
             finally:
                 actors.pop(session.session_id, None)
@@ -158,40 +157,30 @@ class SessionCollection:
             progress_interval_s=POSE_EVENT_INTERVAL_S,
         )
 
-    def _start_virtual_operator(self) -> float | None:
-        sim = self.bench.sim
-        if sim is None:
+    def _start_operator(self) -> OperatorSession | None:
+        """Hand the session to the bench's own operator, if it has one (a simulated bench)."""
+        operator = self.bench.operator
+        if operator is None:
             return None
         spec = self.session.spec
-        op = self.settings.simulation.operator
-        faces: Any = "random" if op.face_order == "random" else "all"
-        perturb = (
-            Perturbations(bumps_per_hold=0.5, vibration_ms2=0.01, mag_disturbances_per_hold=0.05)
-            if op.perturbations
-            else None
+        return operator.session_started(
+            hold_s=spec.hold_s,
+            triggered=spec.mode == "triggered",
+            magnetometer="mag" in spec.sensors,
         )
-        # The operator holds each face a little longer than the session's hold time,
-        # so that settling and a bump restart still fit inside one hold.
-        # In triggered mode the client declares each face after seeing it placed
-        # (GET /v1/simulation/fixture), so the hold also covers that round trip.
-        hold = spec.hold_s + (3.5 if spec.mode == "triggered" else 1.5)
-        wants_mag = "mag" in spec.sensors
-        script = sim.operator.run(
-            faces,
-            hold_s=hold,
-            transition_s=op.transition_s,
-            perturbations=perturb,
-            dance_s=SIM_DANCE_S if wants_mag else 0.0,
-            start_delay_s=0.5,
-        )
-        return script.t_end
 
-    def _collection_over(self, script_end: float | None) -> bool:
+    def _captured_by_all(self) -> frozenset[int]:
+        collecting = [r for r in self.session.devices.values() if r.state is DeviceState.COLLECTING]
+        if not collecting:
+            return frozenset()
+        return frozenset(set.intersection(*(set(r.faces) for r in collecting)))
+
+    def _collection_over(self, operator: OperatorSession | None) -> bool:
         runs = self.session.devices.values()
         collecting = [r for r in runs if r.state is DeviceState.COLLECTING]
         if not collecting:
             return True
-        if script_end is not None and self.bench.timebase.now() > script_end + SIM_GRACE_S:
+        if operator is not None and operator.finished:
             self._fail_collecting(
                 "incomplete", "the virtual operator finished before collection did"
             )
@@ -230,13 +219,13 @@ class SessionCollection:
             blocks[dev] = run.queue.drain()
         if not blocks:
             return
-        progress: Mapping[str, tuple[list[Any], DeviceView]] = await actor.call("feed", blocks)
+        progress = await actor.call(SessionTracker.feed, blocks)
         if session.cancel_requested:
             raise asyncio.CancelledError  # see the collection loop; nothing more is stored
         for dev, (events, view) in progress.items():
             await self._apply(session.devices[dev], events, view)
 
-    async def _apply(self, run: DeviceRun, events: list[Any], view: DeviceView) -> None:
+    async def _apply(self, run: DeviceRun, events: list[ProgressEvent], view: DeviceView) -> None:
         session = self.session
         run.pose, run.face, run.next_face = view.state, view.face, view.next_face
         run.coverage, run.samples = view.coverage, view.samples
