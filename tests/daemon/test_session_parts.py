@@ -9,8 +9,10 @@ import numpy as np
 
 from icocal.daemon.acquisition import BlockQueue
 from icocal.daemon.pacing import PacedClock
+from icocal.daemon.session_events import DeclaredEvent, PoseEvent
 from icocal.daemon.session_model import EventLog
 from icocal.samples import SampleBlock
+from icocal.segmentation.events import DeclareStatus, PoseState
 
 
 def block(first: int, n: int = 5) -> SampleBlock:
@@ -36,10 +38,23 @@ def test_the_event_log_trims_progress_but_keeps_every_capture() -> None:
     async def scenario() -> None:
         log = EventLog(limit=50)
         for i in range(200):
-            log.append("pose", {"i": i})
+            log.append(
+                PoseEvent(
+                    device_id="dev", state=PoseState.MOVING, face=None, fraction=0, next_face=1
+                )
+            )
             if i % 10 == 0:
-                log.append("face", {"face": i // 10 + 1})
-        faces = [e.data["face"] for e in log.since(0) if e.type == "face"]
+                face = i // 10 + 1
+                log.append(
+                    DeclaredEvent(
+                        device_id="dev",
+                        face=face,
+                        status=DeclareStatus.PENDING,
+                        code=None,
+                        reason="",
+                    )
+                )
+        faces = [e.data.face for e in log.since(0) if isinstance(e.data, DeclaredEvent)]
         assert faces == list(range(1, 21))
         assert len(log.since(0)) <= 60
         ids = [e.id for e in log.since(0)]

@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import asyncio
+from typing import Any
 
 import pytest
 
 from icocal.daemon.errors import SessionStateError
+from icocal.daemon.session_events import DeviceEvent, FaceEvent, ResultEvent, StateEvent
 from icocal.daemon.session_model import (
     CalibrationSession,
     DeviceRun,
@@ -22,9 +24,23 @@ LOST = "no calibration stored (the reason is not kept)"
 SPEC = SessionSpec({"dev-a": "A-1", "dev-b": "B-1"}, ("accel",), "auto", 10.0, 20, 0.0, None)
 
 
+def _stats(face: int, n: int) -> dict[str, Any]:
+    """Capture statistics as the registry keeps them (collection._capture_stats)."""
+    channel = {"mean": [0.0, 0.0, 1.0], "std_error": [None, 0.1, 0.1], "n": n}
+    return {
+        "face": face,
+        "n": n,
+        "t_start": 1.0,
+        "t_end": 2.0,
+        "excluded": 0,
+        "angle_deg": 0.5,
+        **{name: channel for name in ("accel", "gyro", "mag", "temp")},
+    }
+
+
 def _session(state: SessionState) -> CalibrationSession:
     done = DeviceRun("dev-a", "A-1", fingerprint="", registry_id=1, state=DeviceState.DONE)
-    done.faces = {3: {"n": 5}, 1: {"n": 4}}
+    done.faces = {3: _stats(3, 5), 1: _stats(1, 4)}
     done.results = [SensorResult("accel", "full", None, None, True, (), {}, None, calibration_id=7)]
     lost = DeviceRun("dev-b", "B-1", fingerprint="", registry_id=2, state=DeviceState.FAILED)
     lost.reason = LOST
@@ -41,11 +57,17 @@ def test_a_replay_ends_in_the_final_state_and_is_numbered_after_the_resume_id() 
         events = asyncio.run(_all(after, session))
         assert [e.type for e in events] == ["face", "face", "result", "device", "state"]
         assert [e.id for e in events] == list(range(after + 1, after + 6))
-        assert [e.data["face"] for e in events[:2]] == [1, 3]  # face order
-        assert [e.data["faces_captured"] for e in events[:2]] == [1, 2]
-        assert events[2].data["sensors"]["accel"]["calibration_id"] == 7
-        assert events[3].data == {"device_id": "dev-b", "state": "failed", "reason": LOST}
-        assert events[-1].data == {"state": "completed", "reason": None}
+        faces = [e.data for e in events[:2] if isinstance(e.data, FaceEvent)]
+        assert [f.face for f in faces] == [1, 3]  # face order
+        assert [f.faces_captured for f in faces] == [1, 2]
+        assert [f.statistics.n for f in faces] == [4, 5]
+        assert isinstance(events[2].data, ResultEvent)
+        assert events[2].data.sensors["accel"].calibration_id == 7
+        assert events[3].data == DeviceEvent(
+            device_id="dev-b", state=DeviceState.FAILED, reason=LOST
+        )
+        assert events[-1].data == StateEvent(state=SessionState.COMPLETED, reason=None)
+        assert events[-1].data.to_json() == '{"state":"completed","reason":null}'
 
 
 @pytest.mark.parametrize("state", [SessionState.CREATED, SessionState.COLLECTING])

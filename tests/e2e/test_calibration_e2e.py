@@ -19,6 +19,7 @@ import numpy as np
 import pytest
 import yaml
 
+from icocal.daemon.session_events import PoseEvent
 from icocal.hardware.sim.truth import TruthSpread
 from tests.e2e.harness import (
     HOLD_S,
@@ -190,8 +191,8 @@ def test_pose_events_stay_within_a_few_per_second_per_device(
     ]
     poses: dict[str, list[float]] = defaultdict(list)
     for event in logged:
-        if event.type == "pose":
-            poses[event.data["device_id"]].append(event.at)
+        if isinstance(event.data, PoseEvent):
+            poses[event.data.device_id].append(event.at)
     assert len(poses) == DEVICES
     for device, times in poses.items():
         gaps = np.diff(times)

@@ -12,6 +12,7 @@ from fastapi.routing import APIRoute
 
 from icocal.api.domain_errors import install_domain_handlers
 from icocal.api.metrics import Metrics
+from icocal.api.openapi import install_openapi
 from icocal.api.problems import install_problem_handlers, problem_openapi
 from icocal.api.routes import devices, sessions, simulation, system, units
 from icocal.api.state import AppState, Resource, RuntimeFactory
@@ -104,4 +105,5 @@ def create_app(settings: Settings, *, runtime_factory: RuntimeFactory | None = N
         app.include_router(module.router, prefix=API_PREFIX)
     app.include_router(system.metrics_router)
     problem_openapi(app)
+    install_openapi(app, settings)
     return app

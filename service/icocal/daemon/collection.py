@@ -17,6 +17,14 @@ from typing import Any
 
 from icocal.daemon.acquisition import Acquisition
 from icocal.daemon.bench import HardwareBench
+from icocal.daemon.session_events import (
+    CoverageEvent,
+    DeviceEvent,
+    FaceEvent,
+    FaceStatistics,
+    PoseEvent,
+    RefusedEvent,
+)
 from icocal.daemon.session_model import (
     CalibrationSession,
     DeviceRun,
@@ -209,8 +217,7 @@ class SessionCollection:
                     f"magnetometer coverage {run.coverage:.0%})"
                 )
                 session.events.append(
-                    "device",
-                    {"device_id": run.device_id, "state": run.state.value, "reason": run.reason},
+                    DeviceEvent(device_id=run.device_id, state=run.state, reason=run.reason)
                 )
 
     async def _poll(self, actor: ProcessActor[SessionTracker]) -> None:
@@ -224,7 +231,7 @@ class SessionCollection:
                 run.state = DeviceState.FAILED
                 run.reason = f"device_faulty: {driver.fault_reason}"
                 session.events.append(
-                    "device", {"device_id": dev, "state": run.state.value, "reason": run.reason}
+                    DeviceEvent(device_id=dev, state=run.state, reason=run.reason)
                 )
                 continue
             blocks[dev] = run.queue.drain()
@@ -244,13 +251,13 @@ class SessionCollection:
             if isinstance(event, PoseUpdate):
                 run.fraction = event.fraction
                 # Only the newest pose matters to a client; it goes out below, rate-limited.
-                run.pending_pose = {
-                    "device_id": run.device_id,
-                    "state": event.state.value,
-                    "face": event.face,
-                    "fraction": round(event.fraction, 3),
-                    "next_face": run.next_face,
-                }
+                run.pending_pose = PoseEvent(
+                    device_id=run.device_id,
+                    state=event.state,
+                    face=event.face,
+                    fraction=round(event.fraction, 3),
+                    next_face=run.next_face,
+                )
             elif isinstance(event, FaceCaptured):
                 if session.cancel_requested:
                     raise asyncio.CancelledError
@@ -268,25 +275,23 @@ class SessionCollection:
                 )
                 run.faces[event.capture.face] = stats
                 session.events.append(
-                    "face",
-                    {
-                        "device_id": run.device_id,
-                        "face": event.capture.face,
-                        "faces_captured": event.faces_captured,
-                        "next_face": run.next_face,
-                        "statistics": stats,
-                    },
+                    FaceEvent(
+                        device_id=run.device_id,
+                        face=event.capture.face,
+                        faces_captured=event.faces_captured,
+                        next_face=run.next_face,
+                        statistics=FaceStatistics.model_validate(stats),
+                    )
                 )
             elif isinstance(event, FaceRefused):
                 session.events.append(
-                    "refused",
-                    {
-                        "device_id": run.device_id,
-                        "face": event.face,
-                        "code": event.code.value,
-                        "reason": event.reason,
-                        "measured_face": event.measured_face,
-                    },
+                    RefusedEvent(
+                        device_id=run.device_id,
+                        face=event.face,
+                        code=event.code,
+                        reason=event.reason,
+                        measured_face=event.measured_face,
+                    )
                 )
             elif isinstance(event, Complete):
                 run.complete = True
@@ -296,13 +301,13 @@ class SessionCollection:
         now = time.monotonic()
         if run.pending_pose is not None and now - run.last_pose_event >= POSE_EVENT_INTERVAL_S:
             run.last_pose_event = now
-            session.events.append("pose", run.pending_pose)
+            session.events.append(run.pending_pose)
             run.pending_pose = None
         if run.complete and run.state is DeviceState.COLLECTING:
             run.state = DeviceState.COLLECTED
-            session.events.append("device", {"device_id": run.device_id, "state": "collected"})
+            session.events.append(DeviceEvent(device_id=run.device_id, state=run.state))
         if round(run.coverage, 2) != run.reported_coverage:
             run.reported_coverage = round(run.coverage, 2)
             session.events.append(
-                "coverage", {"device_id": run.device_id, "fraction": run.reported_coverage}
+                CoverageEvent(device_id=run.device_id, fraction=run.reported_coverage)
             )

@@ -17,6 +17,7 @@ import numpy as np
 
 from icocal import __version__
 from icocal.daemon.fitjob import FitJob, SensorOutcome
+from icocal.daemon.session_events import DeviceEvent, result_event
 from icocal.daemon.session_model import (
     CalibrationSession,
     DeviceRun,
@@ -115,7 +116,7 @@ class SessionFits:
                 run.state = DeviceState.FAILED
                 run.reason = f"fit_failed: {type(exc).__name__}: {exc}"
                 session.events.append(
-                    "device", {"device_id": dev, "state": "failed", "reason": run.reason}
+                    DeviceEvent(device_id=dev, state=run.state, reason=run.reason)
                 )
 
     async def _store_results(
@@ -185,4 +186,4 @@ class SessionFits:
                 )
             )
         run.state = DeviceState.DONE
-        session.events.append("result", run.result_event())
+        session.events.append(result_event(run))

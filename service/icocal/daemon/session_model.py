@@ -8,9 +8,12 @@ import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from icocal.daemon.acquisition import BlockQueue
+
+if TYPE_CHECKING:  # session_events imports this module's states at run time
+    from icocal.daemon.session_events import PoseEvent, SessionEventData
 
 Sensor = Literal["accel", "gyro", "mag"]
 SENSOR_ORDER: tuple[Sensor, ...] = ("accel", "gyro", "mag")
@@ -98,31 +101,19 @@ class DeviceRun:
     reason: str | None = None
     results: list[SensorResult] = field(default_factory=list)
     last_pose_event: float = 0.0
-    pending_pose: dict[str, Any] | None = None  # newest pose not yet sent (rate limit)
+    pending_pose: PoseEvent | None = None  # newest pose not yet sent (rate limit)
     reported_coverage: float = -1.0
-
-    def result_event(self) -> dict[str, Any]:
-        """The `result` event's data: each sensor's verdict and stored calibration id."""
-        return {
-            "device_id": self.device_id,
-            "serial": self.serial,
-            "sensors": {
-                r.sensor: {
-                    "accepted": r.accepted,
-                    "reasons": list(r.reasons),
-                    "calibration_id": r.calibration_id,
-                }
-                for r in self.results
-            },
-        }
 
 
 @dataclass(frozen=True)
 class SessionEvent:
     id: int
-    type: str
-    data: dict[str, Any]
+    data: SessionEventData
     at: float
+
+    @property
+    def type(self) -> str:
+        return self.data.event
 
 
 class EventLog:
@@ -147,13 +138,17 @@ class EventLog:
     def closed(self) -> bool:
         return self._closed
 
-    def append(self, type_: str, data: dict[str, Any]) -> SessionEvent | None:
-        """Add an event; once the log is closed (the session ended) nothing is added."""
+    def append(self, data: SessionEventData) -> SessionEvent | None:
+        """Add an event; once the log is closed (the session ended) nothing is added.
+
+        The one way into a session's stream: every event is a typed model
+        (session_events.py), so what is sent is what the OpenAPI document declares.
+        """
         if self._closed:
             # The stream's last event is the session's end; a task that outlived a
             # cancel (see SessionManager.cancel) must not write after it.
             return None
-        event = SessionEvent(self._next_id, type_, data, time.time())
+        event = SessionEvent(self._next_id, data, time.time())
         self._next_id += 1
         self._events.append(event)
         if len(self._events) > self._limit:

@@ -35,6 +35,7 @@ from icocal.daemon.errors import (
     UnknownDeviceError,
 )
 from icocal.daemon.fitjob import run_fit_job
+from icocal.daemon.session_events import DeclaredEvent, StateEvent
 from icocal.daemon.session_fits import References, SessionFits
 from icocal.daemon.session_model import (
     REGISTRY_STATE,
@@ -171,7 +172,7 @@ class SessionManager:
             for dev in spec.serials:
                 self._busy[dev] = session_id
             self.sessions[session_id] = session
-        session.events.append("state", {"state": session.state.value})
+        session.events.append(StateEvent(state=session.state))
         session.task = asyncio.create_task(self._run(session), name=f"session-{session_id[:8]}")
         return session
 
@@ -256,7 +257,15 @@ class SessionManager:
                 "code": result.code.value if result.code is not None else None,
                 "reason": result.reason,
             }
-            session.events.append("declared", {"device_id": dev, "face": face, **out[dev]})
+            session.events.append(
+                DeclaredEvent(
+                    device_id=dev,
+                    face=face,
+                    status=result.status,
+                    code=result.code,
+                    reason=result.reason,
+                )
+            )
         return out
 
     # ------------------------------------------------------------------ the run
@@ -290,7 +299,7 @@ class SessionManager:
             REGISTRY_STATE[state],
             reason=reason,
         )
-        session.events.append("state", {"state": state.value, "reason": reason})
+        session.events.append(StateEvent(state=state, reason=reason))
 
     async def _finish(
         self, session: CalibrationSession, state: SessionState, reason: str | None
@@ -313,7 +322,7 @@ class SessionManager:
         for dev in session.devices:
             if self._busy.get(dev) == session.session_id:
                 del self._busy[dev]
-        session.events.append("state", {"state": state.value, "reason": reason})
+        session.events.append(StateEvent(state=state, reason=reason))
         session.events.close()
         try:
             await asyncio.to_thread(

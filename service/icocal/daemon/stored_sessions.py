@@ -11,6 +11,13 @@ from __future__ import annotations
 from typing import Any, cast
 
 from icocal.daemon.errors import SessionNotFoundError, SessionStateError
+from icocal.daemon.session_events import (
+    DeviceEvent,
+    FaceEvent,
+    FaceStatistics,
+    StateEvent,
+    result_event,
+)
 from icocal.daemon.session_model import (
     CalibrationSession,
     DeviceRun,
@@ -129,21 +136,18 @@ def replay_events(session: CalibrationSession, after: int = 0) -> EventLog:
     for run in session.devices.values():
         for count, face in enumerate(sorted(run.faces), start=1):
             log.append(
-                "face",
-                {
-                    "device_id": run.device_id,
-                    "face": face,
-                    "faces_captured": count,
-                    "next_face": None,
-                    "statistics": run.faces[face],
-                },
+                FaceEvent(
+                    device_id=run.device_id,
+                    face=face,
+                    faces_captured=count,
+                    next_face=None,
+                    statistics=FaceStatistics.model_validate(run.faces[face]),
+                )
             )
         if run.state is DeviceState.FAILED:
-            log.append(
-                "device", {"device_id": run.device_id, "state": "failed", "reason": run.reason}
-            )
+            log.append(DeviceEvent(device_id=run.device_id, state=run.state, reason=run.reason))
         if run.results:
-            log.append("result", run.result_event())
-    log.append("state", {"state": session.state.value, "reason": session.reason})
+            log.append(result_event(run))
+    log.append(StateEvent(state=session.state, reason=session.reason))
     log.close()
     return log

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import json
 from collections.abc import AsyncIterator
 from typing import Annotated
 
@@ -21,13 +20,13 @@ from icocal.api.schemas import (
     SessionOut,
     SessionSummary,
 )
+from icocal.api.sse import SSE_MEDIA_TYPE, event_stream_response, frame, keep_alive, retry_field
 from icocal.api.views import session_out
 from icocal.daemon.errors import SessionNotFoundError
 from icocal.daemon.session_model import SessionSpec
 from icocal.daemon.stored_sessions import load_stored_session, replay_events
 
 router = APIRouter(tags=["sessions"])
-SSE_MEDIA_TYPE = "text/event-stream"
 
 
 @router.post(
@@ -103,14 +102,7 @@ async def cancel_session(session_id: str, _: OperatorDep, sessions: SessionsDep)
 @router.get(
     "/sessions/{session_id}/events",
     response_class=StreamingResponse,
-    responses={
-        200: {
-            "description": "Server-sent events: state, pose, face, refused, declared, coverage, "
-            "device and result; clients ignore types they do not know",
-            "content": {SSE_MEDIA_TYPE: {"schema": {"type": "string"}}},
-        },
-        **problem_responses(401, 403, 404, 409, 503),
-    },
+    responses={200: event_stream_response(), **problem_responses(401, 403, 404, 409, 503)},
 )
 async def session_events(
     session_id: str,
@@ -129,13 +121,9 @@ async def session_events(
         events = replay_events(stored, after=start)
 
     async def stream() -> AsyncIterator[str]:
-        yield "retry: 2000\n\n"
+        yield retry_field()
         async for event in events.follow(start):
-            if event is None:
-                yield ": keep-alive\n\n"
-                continue
-            data = json.dumps(event.data, separators=(",", ":"))
-            yield f"id: {event.id}\nevent: {event.type}\ndata: {data}\n\n"
+            yield keep_alive() if event is None else frame(event)
 
     return StreamingResponse(
         stream(),
