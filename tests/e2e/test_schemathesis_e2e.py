@@ -1,73 +1,85 @@
-"""Property-based API test: schemathesis drives every operation of the OpenAPI document.
+"""Property-based API test: `schemathesis run --checks all`, as a new user would run it.
 
-Checks: no 5xx, status codes, content types, headers and bodies as declared (the
-schemathesis defaults of `call_and_validate`). The app runs on a simulated bench
-with its real runtime. Operations are walked by hand with hypothesis, because the
-schemathesis pytest plugin's `from_fixture` does not run under pytest 9.
+The CLI walks every operation of the served OpenAPI document through all of its
+phases (coverage, fuzzing, stateful) and checks: no 5xx, status codes, content
+types, headers, bodies and server-sent events as declared, auth as declared,
+invalid input refused and valid input accepted. It runs against a daemon on a
+simulated bench with its real runtime, once with no tokens configured (the
+document then declares no security) and once with tokens (the requests carry
+the admin token; schemathesis also sends none and a made-up one, which must get
+401). The one adjustment is the repository's schemathesis.toml, which says why.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
-from typing import Any
+import os
+import re
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
 
 import pytest
-import schemathesis
-from hypothesis import HealthCheck, given, settings
 
 from icocal.api.tokens import generate_token, hash_token
 from tests.e2e.harness import LiveDaemon, live_daemon
+from tests.support.env import ISOLATED_VARIABLES
 
-MAX_EXAMPLES = 30
-# With tokens configured, so that schemathesis's auth checks (a made-up token must
-# get 401) apply too; every generated request carries the admin token otherwise.
+ROOT = Path(__file__).resolve().parents[2]
+SCHEMATHESIS = Path(sys.executable).parent / "schemathesis"
 ADMIN_TOKEN = generate_token()
-# The one check left out, on one operation: POST /v1/sessions refuses two devices
-# with the same serial (or device id) with a 422, as it must, but JSON Schema cannot
-# say "unique by member" across array items, so schemathesis counts such a body as
-# schema-valid and expects it accepted. Every other check runs everywhere.
-NOT_APPLICABLE = {"POST /v1/sessions": [schemathesis.checks.positive_data_acceptance]}
+# Fewer than the CLI's default 100 per operation, to keep the suite short on 2 cores;
+# the coverage phase still sends every boundary and missing-part case.
+MAX_EXAMPLES = 25
+OPERATIONS = 14
+RUN_TIMEOUT_S = 240.0
 
 
-@pytest.fixture(scope="module")
-def daemon() -> Iterator[LiveDaemon]:
-    admin = {"name": "admin", "sha256": hash_token(ADMIN_TOKEN), "scopes": ["admin"]}
-    with live_daemon(2, auth={"tokens": [admin]}) as d:
-        yield d
+@pytest.fixture(scope="module", params=[False, True], ids=["no-tokens", "tokens"])
+def daemon(request: pytest.FixtureRequest) -> Iterator[tuple[LiveDaemon, bool]]:
+    tokens: bool = request.param
+    auth = {"tokens": [{"name": "admin", "sha256": hash_token(ADMIN_TOKEN), "scopes": ["admin"]}]}
+    with live_daemon(2, **({"auth": auth} if tokens else {})) as d:
+        yield d, tokens
 
 
-def _exercise(operation: Any, url: str) -> Callable[[], None]:
-    """A hypothesis test of one operation (a factory, so each binds its own operation)."""
-    excluded = NOT_APPLICABLE.get(operation.label)
+def _environment() -> dict[str, str]:
+    return {
+        k: v
+        for k, v in os.environ.items()
+        if not k.startswith(("ICOCAL_", "SCHEMATHESIS_")) and k not in ISOLATED_VARIABLES
+    }
 
-    @given(case=operation.as_strategy())
-    @settings(
-        max_examples=MAX_EXAMPLES,
-        deadline=None,
-        suppress_health_check=list(HealthCheck),
-        database=None,
+
+def test_schemathesis_run_checks_all_finds_nothing(
+    daemon: tuple[LiveDaemon, bool], tmp_path: Path
+) -> None:
+    live, tokens = daemon
+    command = [
+        str(SCHEMATHESIS),
+        "--no-color",
+        "--config-file",
+        str(ROOT / "schemathesis.toml"),
+        "run",
+        "--checks",
+        "all",
+        "--max-examples",
+        str(MAX_EXAMPLES),
+        *(["-H", f"Authorization: Bearer {ADMIN_TOKEN}"] if tokens else []),
+        f"{live.url}/v1/openapi.json",
+    ]
+    # cwd: the CLI keeps its cache and reports in the working directory.
+    run = subprocess.run(
+        command,
+        cwd=tmp_path,
+        env=_environment(),
+        capture_output=True,
+        text=True,
+        timeout=RUN_TIMEOUT_S,
+        check=False,
     )
-    def exercise(case: Any) -> None:
-        case.call_and_validate(
-            base_url=url,
-            headers={"Authorization": f"Bearer {ADMIN_TOKEN}"},
-            excluded_checks=excluded,
-        )
-
-    return exercise
-
-
-def test_every_operation_keeps_to_its_schema(daemon: LiveDaemon) -> None:
-    schema = schemathesis.openapi.from_url(f"{daemon.url}/v1/openapi.json")
-    failures: dict[str, str] = {}
-    operations = 0
-    for result in schema.get_all_operations():
-        operation = result.ok()  # type: ignore[union-attr]  # an Err fails the test here
-        operations += 1
-        try:
-            _exercise(operation, daemon.url)()
-        # Collect every operation's failure, then report them all.
-        except (Exception, BaseExceptionGroup) as exc:
-            failures[operation.label] = f"{type(exc).__name__}: {exc}"[:3000]
-    assert operations >= 14
-    assert not failures, "\n\n".join(f"{k}:\n{v}" for k, v in failures.items())
+    output = run.stdout + run.stderr
+    assert run.returncode == 0, output[-12000:]
+    tested = re.search(r"Tested: (\d+)", output)
+    assert tested is not None and int(tested.group(1)) >= OPERATIONS, output[-4000:]
+    assert re.search(r"\d+ generated, \d+ passed", output), output[-4000:]

@@ -210,6 +210,21 @@ def test_device_busy_in_another_session_is_409(client: httpx.Client) -> None:
         ),
         ({"devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}], "colour": "red"}, "colour"),
         ({"devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}], "hold_s": -1}, "hold_s"),
+        # The smallest positive double was once accepted as a hold.
+        ({"devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}], "hold_s": 5e-324}, "0.2"),
+        ({"devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}], "timeout_s": 0.5}, "timeout"),
+        # Strict: JSON false is no coverage fraction, "3" no face count.
+        (
+            {"devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}], "faces_required": "3"},
+            "faces_required",
+        ),
+        (
+            {
+                "devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}],
+                "mag_coverage_required": False,
+            },
+            "mag_coverage_required",
+        ),
         ({"devices": [{"device_id": "i2c-1/0x68", "serial": "bad serial!"}]}, "serial"),
         # a serial with a slash could be stored but never fetched under /v1/units/{serial}
         ({"devices": [{"device_id": "i2c-1/0x68", "serial": "A/B"}]}, "serial"),
@@ -219,6 +234,10 @@ def test_device_busy_in_another_session_is_409(client: httpx.Client) -> None:
         "duplicate-serial",
         "unknown-field",
         "negative-hold",
+        "tiny-hold",
+        "short-timeout",
+        "string-count",
+        "bool-fraction",
         "bad-serial",
         "slash-serial",
     ],

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 import uuid
 from http import HTTPStatus
 from typing import Any, ClassVar
@@ -166,8 +167,28 @@ def _http_code(status: int) -> tuple[str, str]:
     return phrase.lower().replace(" ", "-").replace("'", ""), phrase
 
 
+def _allowed_methods(request: Request) -> str | None:
+    """The methods the OpenAPI document declares at this path (RFC 9110 15.5.6: a 405
+    lists them), or None for a path it does not describe.
+
+    Starlette's own Allow names only the first route whose path matched, so a path
+    served by GET and POST in two routes answered OPTIONS with `Allow: POST`.
+    """
+    path = request.url.path
+    for template, item in request.app.openapi().get("paths", {}).items():
+        pattern = re.sub(r"\\\{[^/]+?\\\}", "[^/]+", re.escape(template))
+        if re.fullmatch(pattern, path):
+            return ", ".join(sorted(method.upper() for method in item))
+    return None
+
+
 async def _on_http_exception(request: Request, exc: Exception) -> ProblemResponse:
     assert isinstance(exc, StarletteHTTPException)
+    headers = dict(exc.headers or {})
+    if exc.status_code == 405:
+        allow = _allowed_methods(request)
+        if allow is not None:
+            headers["Allow"] = allow
     code, title = _http_code(exc.status_code)
     detail = exc.detail if isinstance(exc.detail, str) and exc.detail != title else None
     problem = Problem(
@@ -178,7 +199,7 @@ async def _on_http_exception(request: Request, exc: Exception) -> ProblemRespons
         detail=detail,
         instance=request.url.path,
     )
-    return _problem_response(problem, dict(exc.headers or {}))
+    return _problem_response(problem, headers)
 
 
 async def _on_validation_error(request: Request, exc: Exception) -> ProblemResponse:

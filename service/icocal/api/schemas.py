@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
@@ -12,10 +12,20 @@ ALL_SENSORS: tuple[Sensor, ...] = ("accel", "gyro", "mag")
 # No "/": a serial is a path segment of /v1/units/{serial}/..., and one with a slash
 # could be stored but never fetched back.
 SERIAL_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._:-]{0,99}$"
+DEVICE_ID_LENGTH = 100
+MAX_DEVICES = 64  # settings.simulation.devices: the most a bench is built with
+# The segmenter judges stillness over 0.2 s windows (SegmenterConfig.window_s): a
+# shorter hold is no hold at all. Ten minutes per face is already far past any use.
+MIN_HOLD_S, MAX_HOLD_S = 0.2, 600.0
+# Under a second no fixture is even turned once; a day is the daemon's own limit
+# (settings.sessions.timeout_s).
+MIN_TIMEOUT_S, MAX_TIMEOUT_S = 1.0, 86400.0
+DeviceId = Annotated[str, Field(min_length=1, max_length=DEVICE_ID_LENGTH)]
 
 
 class _Body(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    # strict: JSON true is not the number 1, nor "5" the number 5.
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class DeviceCounters(BaseModel):
@@ -45,12 +55,12 @@ class DeviceOut(BaseModel):
 
 
 class DeviceAssignment(_Body):
-    device_id: str = Field(min_length=1, max_length=100)
+    device_id: DeviceId
     serial: str = Field(pattern=SERIAL_PATTERN, description="Unit serial number")
 
 
 class SessionCreate(_Body):
-    devices: list[DeviceAssignment] = Field(min_length=1, max_length=64)
+    devices: list[DeviceAssignment] = Field(min_length=1, max_length=MAX_DEVICES)
     # uniqueItems declares in the OpenAPI document what _unique_sensors enforces.
     sensors: list[Sensor] = Field(
         default_factory=lambda: list(ALL_SENSORS),
@@ -58,10 +68,17 @@ class SessionCreate(_Body):
         json_schema_extra={"uniqueItems": True},
     )
     mode: Literal["auto", "triggered"] = "auto"
-    hold_s: float | None = Field(default=None, gt=0, le=600)
+    hold_s: float | None = Field(
+        default=None, ge=MIN_HOLD_S, le=MAX_HOLD_S, description="Seconds each face is held"
+    )
     faces_required: int | None = Field(default=None, ge=1, le=20)
     mag_coverage_required: float | None = Field(default=None, ge=0, le=1)
-    timeout_s: float | None = Field(default=None, gt=0, le=86400)
+    timeout_s: float | None = Field(
+        default=None,
+        ge=MIN_TIMEOUT_S,
+        le=MAX_TIMEOUT_S,
+        description="Wall-clock limit on collection, seconds",
+    )
 
     @field_validator("sensors")
     @classmethod
@@ -85,8 +102,11 @@ class SessionCreate(_Body):
 
 class CaptureRequest(_Body):
     face: int = Field(ge=1, le=20, description="The face the operator has just placed down")
-    devices: list[str] | None = Field(
-        default=None, min_length=1, description="Devices to capture for; default all"
+    devices: list[DeviceId] | None = Field(
+        default=None,
+        min_length=1,
+        max_length=MAX_DEVICES,
+        description="Devices to capture for; default all",
     )
 
 
