@@ -118,6 +118,8 @@ def test_session_events_results_and_unit_exports(client: Client, device_ids: lis
     events = list(client.events(session.id))
     ids = [e.id for e in events]
     assert ids == list(range(1, len(events) + 1)), "events arrive in order, none missing"
+    # Every event is of a type this client knows and decodes into its typed payload.
+    assert all(e.payload() is not None for e in events)
     states = [e.payload() for e in events if e.type == "state"]
     assert all(isinstance(s, StatePayload) for s in states)
     assert [s.state for s in states if isinstance(s, StatePayload)] == [

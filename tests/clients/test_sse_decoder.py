@@ -1,5 +1,8 @@
 """The client's server-sent-events decoder against the stream format's rules."""
 
+import pytest
+
+from icocal_client import CoveragePayload, ResponseError
 from icocal_client._events import SSEDecoder
 
 
@@ -35,3 +38,18 @@ def test_type_resets_between_events_and_multiline_data_joins() -> None:
         (0, "message", {"value": [1, 2]}),
         (0, "message", {"text": "not json"}),
     ]
+
+
+def test_known_types_decode_into_their_models_and_a_mismatch_is_a_response_error() -> None:
+    stream = (
+        'id: 1\nevent: coverage\ndata: {"device_id":"d","fraction":0.5,"later":1}\n\n'
+        'id: 2\nevent: sparkle\ndata: {"x":1}\n\n'
+        'id: 3\nevent: coverage\ndata: {"device_id":"d"}\n\n'
+    )
+    decoder = SSEDecoder()
+    events = [e for line in stream.split("\n") if (e := decoder.feed(line)) is not None]
+    # A field added within /v1 is ignored; a type this client does not know is None.
+    assert events[0].payload() == CoveragePayload(device_id="d", fraction=0.5)
+    assert events[1].payload() is None
+    with pytest.raises(ResponseError, match="coverage event 3"):
+        events[2].payload()

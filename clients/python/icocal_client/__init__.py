@@ -3,11 +3,14 @@
 from icocal_client._async_client import AsyncClient
 from icocal_client._client import Client
 from icocal_client._events import (
+    ChannelSummary,
     CoveragePayload,
     DeclaredPayload,
     DevicePayload,
     Event,
+    EventPayload,
     FacePayload,
+    FaceStatistics,
     PosePayload,
     RefusedPayload,
     ResultPayload,
@@ -62,6 +65,7 @@ __all__ = [
     "Calibration",
     "CaptureAnswer",
     "CaptureResponse",
+    "ChannelSummary",
     "Client",
     "ConflictError",
     "CoveragePayload",
@@ -71,8 +75,10 @@ __all__ = [
     "DeviceCounters",
     "DevicePayload",
     "Event",
+    "EventPayload",
     "ExportFormat",
     "FacePayload",
+    "FaceStatistics",
     "Fixture",
     "Health",
     "IcocalError",

@@ -13,74 +13,126 @@ import json
 from dataclasses import dataclass, field
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import BaseModel, ConfigDict, ValidationError
+
+from icocal_client._exceptions import ResponseError
 
 
 class _Payload(BaseModel):
-    model_config = ConfigDict(extra="ignore")
+    # Fields the daemon adds within /v1 are ignored. Every field it sends today is
+    # required here, as the daemon's OpenAPI document declares it (every field is
+    # always sent, null where there is no value); tests/clients compares the two.
+    # States and codes are plain strings: a new one within /v1 must not break a reader.
+    model_config = ConfigDict(extra="ignore", frozen=True)
 
 
 class StatePayload(_Payload):
+    """`state`: the session moved on; a stream ends after a terminal state."""
+
     state: str
-    reason: str | None = None
+    reason: str | None
 
 
 class PosePayload(_Payload):
+    """`pose`: where one device's fixture is in its hold cycle."""
+
     device_id: str
     state: str
     face: int | None
     fraction: float
-    next_face: int | None = None
+    next_face: int | None
+
+
+class ChannelSummary(_Payload):
+    mean: list[float]
+    std_error: list[float | None]
+    n: int
+
+
+class FaceStatistics(_Payload):
+    face: int
+    n: int
+    t_start: float
+    t_end: float
+    excluded: int
+    angle_deg: float
+    accel: ChannelSummary
+    gyro: ChannelSummary
+    mag: ChannelSummary
+    temp: ChannelSummary
 
 
 class FacePayload(_Payload):
+    """`face`: a face was captured and stored for one device."""
+
     device_id: str
     face: int
     faces_captured: int
-    next_face: int | None = None
-    statistics: dict[str, Any] = {}
+    next_face: int | None
+    statistics: FaceStatistics
 
 
 class RefusedPayload(_Payload):
+    """`refused`: a declared face (triggered mode) was refused once settled."""
+
     device_id: str
-    face: int | None
+    face: int
     code: str
     reason: str
-    measured_face: int | None = None
+    measured_face: int | None
 
 
 class DeclaredPayload(_Payload):
+    """`declared`: a face was declared (triggered mode)."""
+
     device_id: str
     face: int
     status: str
-    code: str | None = None
-    reason: str = ""
+    code: str | None
+    reason: str
 
 
 class CoveragePayload(_Payload):
+    """`coverage`: one device's magnetometer direction coverage."""
+
     device_id: str
     fraction: float
 
 
 class DevicePayload(_Payload):
+    """`device`: one device collected, or failed."""
+
     device_id: str
     state: str
-    reason: str | None = None
+    reason: str | None
 
 
 class SensorVerdict(_Payload):
     accepted: bool
     reasons: list[str]
-    calibration_id: int | None = None
+    calibration_id: int | None
 
 
 class ResultPayload(_Payload):
+    """`result`: one device's fits are stored."""
+
     device_id: str
     serial: str
     sensors: dict[str, SensorVerdict]
 
 
-PAYLOAD_MODELS: dict[str, type[_Payload]] = {
+EventPayload = (
+    StatePayload
+    | PosePayload
+    | FacePayload
+    | RefusedPayload
+    | DeclaredPayload
+    | CoveragePayload
+    | DevicePayload
+    | ResultPayload
+)
+# The SSE `event:` line names the type; the data carries only the fields.
+PAYLOAD_MODELS: dict[str, type[EventPayload]] = {
     "state": StatePayload,
     "pose": PosePayload,
     "face": FacePayload,
@@ -100,10 +152,19 @@ class Event:
     type: str
     data: dict[str, Any]
 
-    def payload(self) -> _Payload | None:
-        """The typed payload for a known event type; None for an unknown type."""
+    def payload(self) -> EventPayload | None:
+        """The typed payload of a known event type; None for a type this client does not know.
+
+        ResponseError if the data of a known type does not match its model.
+        """
         model = PAYLOAD_MODELS.get(self.type)
-        return model.model_validate(self.data) if model is not None else None
+        if model is None:
+            return None
+        try:
+            return model.model_validate(self.data)
+        except ValidationError as exc:
+            message = f"{self.type} event {self.id} does not match the API: {exc}"
+            raise ResponseError(message) from exc
 
 
 @dataclass

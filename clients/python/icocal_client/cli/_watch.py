@@ -23,8 +23,24 @@ from rich.table import Table
 from rich.text import Text
 
 from icocal_client._client import Client
-from icocal_client._events import Event
-from icocal_client._exceptions import ApiError, AuthError, NotFoundError, TransportError
+from icocal_client._events import (
+    CoveragePayload,
+    DeclaredPayload,
+    DevicePayload,
+    Event,
+    FacePayload,
+    PosePayload,
+    RefusedPayload,
+    ResultPayload,
+    StatePayload,
+)
+from icocal_client._exceptions import (
+    ApiError,
+    AuthError,
+    NotFoundError,
+    ResponseError,
+    TransportError,
+)
 from icocal_client._models import TERMINAL_STATES, Session, SessionDevice
 
 FACES = 20  # faces of the icosahedron fixture
@@ -105,35 +121,40 @@ class SessionView:
 
     def apply(self, event: Event) -> bool:
         """Update from one event; True if it is the first capture of a face (ring)."""
-        data = event.data
-        dev = self.devices.get(str(data.get("device_id", "")))
-        if event.type == "state":
-            self.state = str(data.get("state", self.state))
-            if data.get("reason"):
-                self.last_message = f"session {self.state}: {data['reason']}"
-        elif dev is None:
+        try:
+            payload = event.payload()
+        except ResponseError as exc:  # one garbled event must not end a live display
+            self.last_message = str(exc)
             return False
-        elif event.type == "pose":
-            dev.pose, dev.face = str(data.get("state", dev.pose)), data.get("face")
-            dev.fraction = float(data.get("fraction", 0.0))
-            dev.next_face = data.get("next_face", dev.next_face)
-        elif event.type == "face":
-            dev.faces.add(int(data["face"]))
-            dev.next_face = data.get("next_face", dev.next_face)
+        if isinstance(payload, StatePayload):
+            self.state = payload.state
+            if payload.reason:
+                self.last_message = f"session {self.state}: {payload.reason}"
+            return False
+        if payload is None or isinstance(payload, DeclaredPayload):
+            return False  # a type this client does not know; a declaration's answer is shown
+        dev = self.devices.get(payload.device_id)
+        if dev is None:
+            return False
+        if isinstance(payload, PosePayload):
+            dev.pose, dev.face, dev.fraction = payload.state, payload.face, payload.fraction
+            dev.next_face = payload.next_face
+        elif isinstance(payload, FacePayload):
+            dev.faces.add(payload.face)
+            # A replay sends null: capture order is not stored; keep the last suggestion.
+            dev.next_face = payload.next_face if payload.next_face is not None else dev.next_face
             dev.pose, dev.fraction = "captured", 1.0
-            self.last_message = f"{dev.serial}: captured face {data['face']}"
-            return self._first_capture(int(data["face"]))
-        elif event.type == "coverage":
-            dev.coverage = float(data.get("fraction", dev.coverage))
-        elif event.type == "device":
-            dev.state, dev.reason = str(data.get("state", dev.state)), data.get("reason")
-        elif event.type == "refused":
-            face, why = data.get("face"), data.get("reason")
-            self.last_message = f"{dev.serial}: face {face} refused: {why}"
-        elif event.type == "result":
+            self.last_message = f"{dev.serial}: captured face {payload.face}"
+            return self._first_capture(payload.face)
+        elif isinstance(payload, CoveragePayload):
+            dev.coverage = payload.fraction
+        elif isinstance(payload, DevicePayload):
+            dev.state, dev.reason = payload.state, payload.reason
+        elif isinstance(payload, RefusedPayload):
+            self.last_message = f"{dev.serial}: face {payload.face} refused: {payload.reason}"
+        elif isinstance(payload, ResultPayload):
             dev.state = "done"
-            sensors = data.get("sensors", {})
-            ok = all(v.get("accepted") for v in sensors.values())
+            ok = all(v.accepted for v in payload.sensors.values())
             self.last_message = f"{dev.serial}: fitted, {'accepted' if ok else 'REJECTED'}"
         return False
 
