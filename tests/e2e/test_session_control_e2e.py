@@ -280,3 +280,20 @@ def test_unknown_serial_is_404(client: httpx.Client) -> None:
     for url in ("/v1/units/NO-SUCH-UNIT/calibration", "/v1/units/NO-SUCH-UNIT/calibrations"):
         assert "NO-SUCH-UNIT" in _problem(client.get(url), 404, "unit-not-found")["detail"]
     _problem(client.get("/v1/units/NO-SUCH-UNIT/calibration?format=pdf"), 422, "validation-failed")
+
+
+def test_an_integral_number_is_an_integer_and_a_fraction_is_not(client: httpx.Client) -> None:
+    # JSON Schema counts 3.0 as an integer; strict validation must agree, so this
+    # passes validation and reaches the (unknown) session.
+    missing = "0" * 32
+    _problem(
+        client.post(f"/v1/sessions/{missing}/captures", json={"face": 3.0}),
+        404,
+        "session-not-found",
+    )
+    problem = _problem(
+        client.post(f"/v1/sessions/{missing}/captures", json={"face": 3.5}),
+        422,
+        "validation-failed",
+    )
+    assert "face" in problem["detail"]

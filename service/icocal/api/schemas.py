@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
 
 Sensor = Literal["accel", "gyro", "mag"]
 ALL_SENSORS: tuple[Sensor, ...] = ("accel", "gyro", "mag")
@@ -21,6 +21,19 @@ MIN_HOLD_S, MAX_HOLD_S = 0.2, 600.0
 # (settings.sessions.timeout_s).
 MIN_TIMEOUT_S, MAX_TIMEOUT_S = 1.0, 86400.0
 DeviceId = Annotated[str, Field(min_length=1, max_length=DEVICE_ID_LENGTH)]
+
+
+def _integral(value: object) -> object:
+    # JSON Schema counts 14.0 as an integer ("type": "integer" is any number with a
+    # zero fractional part), so strict validation must not refuse it; 14.5 it does.
+    if isinstance(value, float) and value.is_integer():
+        return int(value)
+    return value
+
+
+# A request body's face number or count (the icosahedron's 20): 14 or 14.0, never
+# true or "14".
+Face = Annotated[int, Field(ge=1, le=20), BeforeValidator(_integral)]
 
 
 class _Body(BaseModel):
@@ -71,7 +84,7 @@ class SessionCreate(_Body):
     hold_s: float | None = Field(
         default=None, ge=MIN_HOLD_S, le=MAX_HOLD_S, description="Seconds each face is held"
     )
-    faces_required: int | None = Field(default=None, ge=1, le=20)
+    faces_required: Face | None = None
     mag_coverage_required: float | None = Field(default=None, ge=0, le=1)
     timeout_s: float | None = Field(
         default=None,
@@ -101,7 +114,7 @@ class SessionCreate(_Body):
 
 
 class CaptureRequest(_Body):
-    face: int = Field(ge=1, le=20, description="The face the operator has just placed down")
+    face: Face = Field(description="The face the operator has just placed down")
     devices: list[DeviceId] | None = Field(
         default=None,
         min_length=1,
