@@ -224,6 +224,21 @@ def test_device_busy_in_another_session_is_409(client: httpx.Client) -> None:
         ),
         ({"devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}], "colour": "red"}, "colour"),
         ({"devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}], "hold_s": -1}, "hold_s"),
+        # The smallest positive double was once accepted as a hold.
+        ({"devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}], "hold_s": 5e-324}, "0.2"),
+        ({"devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}], "timeout_s": 0.5}, "timeout"),
+        # Strict: JSON false is no coverage fraction, "3" no face count.
+        (
+            {"devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}], "faces_required": "3"},
+            "faces_required",
+        ),
+        (
+            {
+                "devices": [{"device_id": "i2c-1/0x68", "serial": "S1"}],
+                "mag_coverage_required": False,
+            },
+            "mag_coverage_required",
+        ),
         ({"devices": [{"device_id": "i2c-1/0x68", "serial": "bad serial!"}]}, "serial"),
         # a serial with a slash could be stored but never fetched under /v1/units/{serial}
         ({"devices": [{"device_id": "i2c-1/0x68", "serial": "A/B"}]}, "serial"),
@@ -233,6 +248,10 @@ def test_device_busy_in_another_session_is_409(client: httpx.Client) -> None:
         "duplicate-serial",
         "unknown-field",
         "negative-hold",
+        "tiny-hold",
+        "short-timeout",
+        "string-count",
+        "bool-fraction",
         "bad-serial",
         "slash-serial",
     ],
@@ -275,3 +294,20 @@ def test_unknown_serial_is_404(client: httpx.Client) -> None:
     for url in ("/v1/units/NO-SUCH-UNIT/calibration", "/v1/units/NO-SUCH-UNIT/calibrations"):
         assert "NO-SUCH-UNIT" in _problem(client.get(url), 404, "unit-not-found")["detail"]
     _problem(client.get("/v1/units/NO-SUCH-UNIT/calibration?format=pdf"), 422, "validation-failed")
+
+
+def test_an_integral_number_is_an_integer_and_a_fraction_is_not(client: httpx.Client) -> None:
+    # JSON Schema counts 3.0 as an integer; strict validation must agree, so this
+    # passes validation and reaches the (unknown) session.
+    missing = "0" * 32
+    _problem(
+        client.post(f"/v1/sessions/{missing}/captures", json={"face": 3.0}),
+        404,
+        "session-not-found",
+    )
+    problem = _problem(
+        client.post(f"/v1/sessions/{missing}/captures", json={"face": 3.5}),
+        422,
+        "validation-failed",
+    )
+    assert "face" in problem["detail"]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from collections.abc import AsyncIterator
 from typing import Annotated
 
@@ -20,11 +19,11 @@ from icocal.api.schemas import (
     SessionOut,
     SessionSummary,
 )
+from icocal.api.sse import SSE_MEDIA_TYPE, event_stream_response, frame, keep_alive, retry_field
 from icocal.api.views import session_out
 from icocal.daemon.sessions.lifecycle import SessionRequest
 
 router = APIRouter(tags=["sessions"])
-SSE_MEDIA_TYPE = "text/event-stream"
 
 
 @router.post(
@@ -88,14 +87,7 @@ async def cancel_session(session_id: str, _: OperatorDep, sessions: SessionsDep)
 @router.get(
     "/sessions/{session_id}/events",
     response_class=StreamingResponse,
-    responses={
-        200: {
-            "description": "Server-sent events: state, pose, face, refused, declared, coverage, "
-            "device and result; clients ignore types they do not know",
-            "content": {SSE_MEDIA_TYPE: {"schema": {"type": "string"}}},
-        },
-        **problem_responses(401, 403, 404, 409, 503),
-    },
+    responses={200: event_stream_response(), **problem_responses(401, 403, 404, 409, 503)},
 )
 async def session_events(
     session_id: str,
@@ -109,13 +101,9 @@ async def session_events(
     events = await sessions.event_log(session_id, after=start)
 
     async def stream() -> AsyncIterator[str]:
-        yield "retry: 2000\n\n"
+        yield retry_field()
         async for event in events.follow(start):
-            if event is None:
-                yield ": keep-alive\n\n"
-                continue
-            data = json.dumps(event.data, separators=(",", ":"))
-            yield f"id: {event.id}\nevent: {event.type}\ndata: {data}\n\n"
+            yield keep_alive() if event is None else frame(event)
 
     return StreamingResponse(
         stream(),

@@ -36,6 +36,7 @@ from icocal.daemon.errors import (
 )
 from icocal.daemon.fitjob import FitJob, SensorOutcome, run_fit_job
 from icocal.daemon.sessions.collection import SessionCollection
+from icocal.daemon.sessions.events import DeclaredEvent, StateEvent
 from icocal.daemon.sessions.fits import References, SessionFits
 from icocal.daemon.sessions.model import (
     REGISTRY_STATE,
@@ -238,7 +239,7 @@ class SessionManager:
             for dev in spec.serials:
                 self._busy[dev] = session_id
             self.sessions[session_id] = session
-        session.events.append("state", {"state": session.state.value})
+        session.events.append(StateEvent(state=session.state))
         session.task = asyncio.create_task(self._run(session), name=f"session-{session_id[:8]}")
         return session
 
@@ -323,7 +324,15 @@ class SessionManager:
                 "code": result.code.value if result.code is not None else None,
                 "reason": result.reason,
             }
-            session.events.append("declared", {"device_id": dev, "face": face, **out[dev]})
+            session.events.append(
+                DeclaredEvent(
+                    device_id=dev,
+                    face=face,
+                    status=result.status,
+                    code=result.code,
+                    reason=result.reason,
+                )
+            )
         return out
 
     # ------------------------------------------------------------------ the run
@@ -357,7 +366,7 @@ class SessionManager:
             REGISTRY_STATE[state],
             reason=reason,
         )
-        session.events.append("state", {"state": state.value, "reason": reason})
+        session.events.append(StateEvent(state=state, reason=reason))
 
     async def _finish(
         self, session: CalibrationSession, state: SessionState, reason: str | None
@@ -380,7 +389,7 @@ class SessionManager:
         for dev in session.devices:
             if self._busy.get(dev) == session.session_id:
                 del self._busy[dev]
-        session.events.append("state", {"state": state.value, "reason": reason})
+        session.events.append(StateEvent(state=state, reason=reason))
         session.events.close()
         try:
             await asyncio.to_thread(

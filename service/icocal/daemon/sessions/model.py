@@ -8,11 +8,14 @@ import time
 from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 from icocal.daemon.acquisition import BlockQueue
 from icocal.quality import Quality
 from icocal.vocabulary import Sensor
+
+if TYPE_CHECKING:  # the events module imports this module's states at run time
+    from icocal.daemon.sessions.events import PoseEvent, SessionEventData
 
 
 class SessionState(enum.StrEnum):
@@ -97,31 +100,19 @@ class DeviceRun:
     reason: str | None = None
     results: list[SensorResult] = field(default_factory=list)
     last_pose_event: float = 0.0
-    pending_pose: dict[str, Any] | None = None  # newest pose not yet sent (rate limit)
+    pending_pose: PoseEvent | None = None  # newest pose not yet sent (rate limit)
     reported_coverage: float = -1.0
-
-    def result_event(self) -> dict[str, Any]:
-        """The `result` event's data: each sensor's verdict and stored calibration id."""
-        return {
-            "device_id": self.device_id,
-            "serial": self.serial,
-            "sensors": {
-                r.sensor: {
-                    "accepted": r.accepted,
-                    "reasons": list(r.reasons),
-                    "calibration_id": r.calibration_id,
-                }
-                for r in self.results
-            },
-        }
 
 
 @dataclass(frozen=True)
 class SessionEvent:
     id: int
-    type: str
-    data: dict[str, Any]
+    data: SessionEventData
     at: float
+
+    @property
+    def type(self) -> str:
+        return self.data.event
 
 
 class EventLog:
@@ -146,13 +137,17 @@ class EventLog:
     def closed(self) -> bool:
         return self._closed
 
-    def append(self, type_: str, data: dict[str, Any]) -> SessionEvent | None:
-        """Add an event; once the log is closed (the session ended) nothing is added."""
+    def append(self, data: SessionEventData) -> SessionEvent | None:
+        """Add an event; once the log is closed (the session ended) nothing is added.
+
+        The one way into a session's stream: every event is a typed model
+        (events.py), so what is sent is what the OpenAPI document declares.
+        """
         if self._closed:
             # The stream's last event is the session's end; a task that outlived a
             # cancel (see SessionManager.cancel) must not write after it.
             return None
-        event = SessionEvent(self._next_id, type_, data, time.time())
+        event = SessionEvent(self._next_id, data, time.time())
         self._next_id += 1
         self._events.append(event)
         if len(self._events) > self._limit:
