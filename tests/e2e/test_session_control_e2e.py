@@ -25,7 +25,7 @@ from tests.e2e.harness import (
     wait_for,
     wait_until,
 )
-from tests.support.processes import process_gone
+from tests.support.processes import process_gone, process_stopped
 
 PROBLEM = "application/problem+json"
 
@@ -110,7 +110,9 @@ def test_a_cancel_answers_promptly_when_the_segmenter_process_hangs(
     # only SIGKILL moves it.
     os.kill(pid, signal.SIGSTOP)
     try:
-        time.sleep(0.5)
+        # The stop is delivered asynchronously; the next poll's call then meets a
+        # process that cannot answer, which is what the cancel has to get past.
+        wait_until(lambda: process_stopped(pid), 5.0, "the segmenter to stop")
         started = time.monotonic()
         cancelled = _cancel(client, session_id)
         took_s = time.monotonic() - started
