@@ -195,6 +195,8 @@ if [ "$system" -eq 1 ]; then
         udevadm control --reload-rules
         udevadm trigger --subsystem-match=i2c-dev --action=change
     fi
+    # Earlier installs kept a compiled fit engine here; nothing reads it any more.
+    rm -rf /var/cache/icocal/numba
     systemctl daemon-reload
     systemctl enable --quiet "$UNIT"
     systemctl try-restart "$UNIT" # an upgrade restarts a running daemon

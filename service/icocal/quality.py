@@ -2,7 +2,8 @@
 
 A fit produces it in a worker, the registry stores it as a JSON object, the API and the
 exports hand that object out. Three shapes, told apart by their keys alone (each model
-forbids extra keys), so rows stored before these types existed read back unchanged:
+forbids extra keys on write), so rows stored before these types existed read back
+unchanged, and rows a newer version wrote read back without its new keys:
 
 - `FieldFitQuality`: an accelerometer or magnetometer fit, the summary of
   `icocal.calibration.QualityReport.to_dict()` key for key;
@@ -17,7 +18,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, TypeAdapter
+from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
 
 from icocal.vocabulary import FieldSensor, Method, ModelKind
 
@@ -72,11 +73,34 @@ class FitFailure(_Record):
 
 Quality = FieldFitQuality | GyroBiasQuality | FitFailure
 _QUALITY: TypeAdapter[Quality] = TypeAdapter(Quality)
+_SHAPES: tuple[type[FieldFitQuality | GyroBiasQuality | FitFailure], ...] = (
+    FieldFitQuality,
+    GyroBiasQuality,
+    FitFailure,
+)
 
 
 def quality_from_json(data: object) -> Quality:
     """The record a stored (or just produced) JSON object describes; ValueError if none does."""
     return _QUALITY.validate_python(data)
+
+
+def stored_quality(data: object) -> Quality:
+    """The record a row of the registry holds, ignoring keys this version does not know.
+
+    Benches of different versions share one registry (PostgreSQL), so a row may carry a
+    key a newer icocal added; an older bench must still serve that unit. Writes stay
+    strict (`quality_from_json`); only this read drops what it does not know. The
+    shapes are tried most specific first, so a fit's report is never read as a failure.
+    """
+    if isinstance(data, dict):
+        for model in _SHAPES:
+            known = {k: v for k, v in data.items() if k in model.model_fields}
+            try:
+                return model.model_validate(known)
+            except ValidationError:
+                continue
+    return quality_from_json(data)  # raises, naming what does not fit
 
 
 def quality_json(quality: Quality) -> dict[str, Any]:

@@ -90,9 +90,12 @@ class HardwareSettings(_Section):
 
 
 class OperatorSettings(_Section):
-    """The virtual operator that turns the simulated fixture."""
+    """The virtual operator that turns the simulated fixture.
 
-    hold_s: float = Field(default=3.0, gt=0.0)
+    It holds each face for the session's own hold time plus a margin
+    (hardware/sim/virtual_operator.py), so it has no hold time of its own.
+    """
+
     transition_s: float = Field(default=1.5, gt=0.0)
     face_order: Literal["sequential", "random"] = "sequential"
     perturbations: bool = True
@@ -105,10 +108,18 @@ class SimulationSettings(_Section):
     operator: OperatorSettings = Field(default_factory=OperatorSettings)
 
 
+# The segmenter judges stillness over 0.2 s windows (SegmenterConfig.window_s): a
+# shorter hold is no hold at all. Ten minutes per face is already far past any use.
+# A session request (api/schemas.py) and the configured default share these bounds.
+MIN_HOLD_S, MAX_HOLD_S = 0.2, 600.0
+# Under a second no fixture is even turned once; a day bounds a bench left alone.
+MIN_TIMEOUT_S, MAX_TIMEOUT_S = 1.0, 86400.0
+
+
 class SessionSettings(_Section):
     # At least 3 s per static pose (calibration-anchors, six-position practice); the
     # paper's experiment held 10 s (Peng et al. 2022, sec. 5).
-    hold_s: float = Field(default=3.0, gt=0.0)
+    hold_s: float = Field(default=3.0, ge=MIN_HOLD_S, le=MAX_HOLD_S)
     faces_required: int = Field(default=FACE_COUNT, ge=1, le=FACE_COUNT)
     # Fraction of the segmenter's 192 equal-area magnetometer direction cells that must
     # hold samples. MotionCal asks for a sphere "well covered" before it trusts a fit;
@@ -116,7 +127,7 @@ class SessionSettings(_Section):
     mag_coverage_required: float = Field(default=0.8, ge=0.0, le=1.0)
     # Wall-clock limit on collection when a request names none: a bench left alone
     # must not hold its devices forever. 20 faces at 10 s with handling fit in minutes.
-    timeout_s: float = Field(default=3600.0, gt=0.0, le=86400.0)
+    timeout_s: float = Field(default=3600.0, ge=MIN_TIMEOUT_S, le=MAX_TIMEOUT_S)
 
 
 class CalibrationSettings(_Section):

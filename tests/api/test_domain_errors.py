@@ -74,6 +74,7 @@ def test_an_unknown_unit_and_session_keep_their_own_problem_types(client: httpx.
     assert "SN-404" in problem(client.get("/v1/test/units/SN-404"), 404, "unit-not-found")["detail"]
     body = problem(client.get("/v1/test/sessions/s-404"), 404, "session-not-found")
     assert "s-404" in body["detail"]
+    assert body["session_id"] == "s-404"  # as the daemon's own session lookup answers
 
 
 def test_what_has_no_problem_type_of_its_own_is_plainly_not_found(client: httpx.Client) -> None:

@@ -4,8 +4,9 @@ The client writes its own models (it must install without the server package), s
 nothing but this test keeps them in step with the daemon. For each client model
 and the schema it mirrors, fetched over HTTP from a running daemon: the same field
 names, compatible types, and required fields that agree. Events are compared
-exactly (both sides are this repository's); the REST models may be more lenient
-where a docstring says why (a field the client accepts as null or absent).
+exactly but for one leniency they share with the REST models: a field the daemon
+may send as null is optional in the client (older daemons left it out), so the
+client never requires what the daemon does not.
 """
 
 from __future__ import annotations
@@ -96,7 +97,8 @@ class Comparison:
                 f"only in the server {sorted(s_fields - c_fields)}"
             )
         c_required, s_required = set(c.get("required", [])), set(s.get("required", []))
-        if self.exact and c_required != s_required:
+        if self.exact and not self.request and c_required | self._nullable(s) != s_required:
+            # Exact but for the nullable fields, which the client may leave optional.
             self.problems.append(f"{where}: required {sorted(c_required)} != {sorted(s_required)}")
         elif self.request and not s_required <= c_required:
             # The client would let a caller leave out what the daemon requires.
@@ -111,6 +113,13 @@ class Comparison:
                 s["properties"][name],
                 server_required=name in s_required,
             )
+
+    def _nullable(self, schema: dict[str, Any]) -> set[str]:
+        return {
+            name
+            for name, field in schema.get("properties", {}).items()
+            if self.server.alternatives(field)[1]
+        }
 
     def value(
         self, where: str, c: dict[str, Any], s: dict[str, Any], *, server_required: bool = True

@@ -2,7 +2,7 @@
 
 import pytest
 
-from icocal_client import CoveragePayload, ResponseError
+from icocal_client import CoveragePayload, DevicePayload, ResponseError, StatePayload
 from icocal_client._events import SSEDecoder
 
 
@@ -53,3 +53,16 @@ def test_known_types_decode_into_their_models_and_a_mismatch_is_a_response_error
     assert events[1].payload() is None
     with pytest.raises(ResponseError, match="coverage event 3"):
         events[2].payload()
+
+
+def test_events_of_a_daemon_that_left_null_fields_out_still_decode() -> None:
+    # Daemons before the typed events sent a first state event without `reason` and a
+    # collected device without it; a newer client reads both as reason None.
+    stream = (
+        'id: 1\nevent: state\ndata: {"state":"pending"}\n\n'
+        'id: 2\nevent: device\ndata: {"device_id":"d","state":"collected"}\n\n'
+    )
+    decoder = SSEDecoder()
+    events = [e for line in stream.split("\n") if (e := decoder.feed(line)) is not None]
+    assert events[0].payload() == StatePayload(state="pending", reason=None)
+    assert events[1].payload() == DevicePayload(device_id="d", state="collected", reason=None)

@@ -52,7 +52,7 @@ mux_addresses = [0x70, 0x71]
 devices = 4
 [simulation.operator]
 face_order = "random"
-hold_s = 0.5
+transition_s = 0.5
 """,
     )
     settings = load_settings(config)
@@ -61,7 +61,7 @@ hold_s = 0.5
     assert settings.store.url == "postgresql://registry/icocal"
     assert settings.hardware.mux_addresses == [0x70, 0x71]
     assert settings.simulation.operator.face_order == "random"
-    assert settings.simulation.operator.hold_s == 0.5
+    assert settings.simulation.operator.transition_s == 0.5
     assert settings.simulation.operator.perturbations is True  # default kept inside the table
 
     monkeypatch.setenv("ICOCAL_SERVER__PORT", "9001")
@@ -107,6 +107,16 @@ def test_bad_values_give_one_line_naming_the_key(tmp_path: Path) -> None:
     assert "\n" not in message
     assert "server.port" in message and "65535" in message
     assert "hardware.mux_addresses" in message and "0x05" in message
+
+
+def test_session_defaults_take_the_bounds_a_session_request_takes(tmp_path: Path) -> None:
+    # A configured default the API would refuse in a request is refused here too.
+    config = write(tmp_path / "c.toml", "[sessions]\nhold_s = 5e-324\ntimeout_s = 0.5\n")
+    with pytest.raises(SettingsError) as info:
+        load_settings(config)
+    message = str(info.value)
+    assert "sessions.hold_s" in message and "0.2" in message
+    assert "sessions.timeout_s" in message
 
 
 def test_missing_or_broken_file_is_named(tmp_path: Path) -> None:

@@ -6,11 +6,25 @@ import dataclasses
 
 import numpy as np
 import pytest
+import sqlalchemy as sa
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from icocal.quality import FieldFitQuality, FitFailure, GyroBiasQuality
-from icocal.store import Registry, UnknownSessionError, UnknownUnitError, as_matrix3, as_vector3
+from icocal.quality import (
+    FieldFitQuality,
+    FitFailure,
+    GyroBiasQuality,
+    quality_from_json,
+    quality_json,
+)
+from icocal.store import (
+    Registry,
+    UnknownSessionError,
+    UnknownUnitError,
+    as_matrix3,
+    as_vector3,
+    schema,
+)
 from tests.store.factories import BENCH, calibration, seed
 
 
@@ -119,3 +133,23 @@ def test_parameters_come_back_bit_for_bit(
     )
     stored = registry.get_calibration(registry.store_calibration(record))
     assert stored.record.K == record.K and stored.record.b == record.b
+
+
+def test_a_row_with_quality_keys_from_a_newer_version_still_reads(registry: Registry) -> None:
+    # Benches of several versions share one PostgreSQL registry: a key a newer icocal
+    # adds to a stored quality report must not break an older bench's unit history.
+    seed(registry)
+    stored_id = registry.store_calibration(calibration("newer", sensor="accel", hours=1))
+    row_quality = registry.get_calibration(stored_id).record.quality
+    extended = {**quality_json(row_quality), "added_by_a_later_version": 1.5}
+    with registry._write() as connection:
+        connection.execute(
+            sa.update(schema.calibrations)
+            .where(schema.calibrations.c.calibration_id == stored_id)
+            .values(quality=extended)
+        )
+    [read] = registry.history("SN-1")
+    assert read.record.quality == row_quality
+    # Writes stay strict: the same unknown key is refused when a record is built.
+    with pytest.raises(ValueError, match="added_by_a_later_version"):
+        quality_from_json(extended)

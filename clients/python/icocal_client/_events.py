@@ -19,10 +19,12 @@ from icocal_client._exceptions import ResponseError
 
 
 class _Payload(BaseModel):
-    # Fields the daemon adds within /v1 are ignored. Every field it sends today is
-    # required here, as the daemon's OpenAPI document declares it (every field is
-    # always sent, null where there is no value); tests/clients compares the two.
-    # States and codes are plain strings: a new one within /v1 must not break a reader.
+    # Fields the daemon adds within /v1 are ignored. A field that may be null defaults
+    # to None: daemons before the typed events left such fields out (a first `state`
+    # event was {"state": "pending"}), and this client must still read them. Every
+    # other field is required, as the daemon's OpenAPI document declares it;
+    # tests/clients compares the two. States and codes are plain strings: a new one
+    # within /v1 must not break a reader.
     model_config = ConfigDict(extra="ignore", frozen=True)
 
 
@@ -30,7 +32,7 @@ class StatePayload(_Payload):
     """`state`: the session moved on; a stream ends after a terminal state."""
 
     state: str
-    reason: str | None
+    reason: str | None = None
 
 
 class PosePayload(_Payload):
@@ -38,9 +40,9 @@ class PosePayload(_Payload):
 
     device_id: str
     state: str
-    face: int | None
+    face: int | None = None
     fraction: float
-    next_face: int | None
+    next_face: int | None = None
 
 
 class ChannelSummary(_Payload):
@@ -68,7 +70,7 @@ class FacePayload(_Payload):
     device_id: str
     face: int
     faces_captured: int
-    next_face: int | None
+    next_face: int | None = None
     statistics: FaceStatistics
 
 
@@ -79,7 +81,7 @@ class RefusedPayload(_Payload):
     face: int
     code: str
     reason: str
-    measured_face: int | None
+    measured_face: int | None = None
 
 
 class DeclaredPayload(_Payload):
@@ -88,7 +90,7 @@ class DeclaredPayload(_Payload):
     device_id: str
     face: int
     status: str
-    code: str | None
+    code: str | None = None
     reason: str
 
 
@@ -104,13 +106,13 @@ class DevicePayload(_Payload):
 
     device_id: str
     state: str
-    reason: str | None
+    reason: str | None = None
 
 
 class SensorVerdict(_Payload):
     accepted: bool
     reasons: list[str]
-    calibration_id: int | None
+    calibration_id: int | None = None
 
 
 class ResultPayload(_Payload):

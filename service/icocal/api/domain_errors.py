@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import FastAPI, Request
 
 from icocal.api.problems import ConflictError, InvalidError, NotFoundError, ProblemError
@@ -47,12 +49,15 @@ _MAPPING: dict[type[daemon.DaemonError], type[ProblemError]] = {
 }
 
 
-def as_problem(exc: daemon.DaemonError) -> ProblemError:
-    problem = _MAPPING.get(type(exc), ConflictError)
-    extensions = {
+def _extensions(exc: Exception) -> dict[str, Any]:
+    """The ids an error names, as the problem's extension members."""
+    return {
         k: v for k, v in vars(exc).items() if k in ("device_id", "session_id") and v is not None
     }
-    return problem(str(exc), **extensions)
+
+
+def as_problem(exc: daemon.DaemonError) -> ProblemError:
+    return _MAPPING.get(type(exc), ConflictError)(str(exc), **_extensions(exc))
 
 
 async def _on_daemon_error(request: Request, exc: Exception) -> object:
@@ -71,7 +76,9 @@ _STORE_MAPPING: dict[type[store.NotFoundError], type[ProblemError]] = {
 
 
 def store_problem(exc: store.NotFoundError) -> ProblemError:
-    return _STORE_MAPPING.get(type(exc), NotFoundError)(str(exc))
+    # The same extensions as the daemon's errors: a session the daemon no longer holds
+    # answers with its session_id whichever of the two looked it up.
+    return _STORE_MAPPING.get(type(exc), NotFoundError)(str(exc), **_extensions(exc))
 
 
 async def _on_store_not_found(request: Request, exc: Exception) -> object:

@@ -7,6 +7,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, field_validator, model_validator
 
+from icocal.settings import MAX_HOLD_S, MAX_TIMEOUT_S, MIN_HOLD_S, MIN_TIMEOUT_S
 from icocal.vocabulary import FACE_COUNT, SENSORS, Sensor
 
 # No "/": a serial is a path segment of /v1/units/{serial}/..., and one with a slash
@@ -14,12 +15,6 @@ from icocal.vocabulary import FACE_COUNT, SENSORS, Sensor
 SERIAL_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._:-]{0,99}$"
 DEVICE_ID_LENGTH = 100
 MAX_DEVICES = 64  # settings.simulation.devices: the most a bench is built with
-# The segmenter judges stillness over 0.2 s windows (SegmenterConfig.window_s): a
-# shorter hold is no hold at all. Ten minutes per face is already far past any use.
-MIN_HOLD_S, MAX_HOLD_S = 0.2, 600.0
-# Under a second no fixture is even turned once; a day is the daemon's own limit
-# (settings.sessions.timeout_s).
-MIN_TIMEOUT_S, MAX_TIMEOUT_S = 1.0, 86400.0
 DeviceId = Annotated[str, Field(min_length=1, max_length=DEVICE_ID_LENGTH)]
 
 

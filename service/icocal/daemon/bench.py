@@ -13,17 +13,17 @@ import logging
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Protocol, cast
+from typing import TYPE_CHECKING, Protocol, cast
 
 import numpy as np
 
 from icocal.daemon.pacing import PacedClock
 from icocal.hardware import DeviceInfo, DriverConfig, HardwareError, I2CBus, Mpu9255, scan
 from icocal.hardware.bus import SystemTimebase, Timebase, open_bus
-from icocal.hardware.sim import SimBench
-from icocal.hardware.sim.clock import SimClock
-from icocal.hardware.sim.virtual_operator import VirtualOperator
 from icocal.settings import Settings
+
+if TYPE_CHECKING:  # imported by open_simulated only: a real bench never loads the simulator
+    from icocal.hardware.sim import SimBench
 
 log = logging.getLogger(__name__)
 _BUS_PATH = re.compile(r"^(?:/dev/)?i2c-(\d+)$")
@@ -117,6 +117,10 @@ def _initialise(drivers: Iterator[Mpu9255]) -> dict[str, Mpu9255]:
 
 
 def open_simulated(settings: Settings) -> HardwareBench:
+    from icocal.hardware.sim import SimBench  # noqa: PLC0415  # see the imports above
+    from icocal.hardware.sim.clock import SimClock  # noqa: PLC0415
+    from icocal.hardware.sim.virtual_operator import VirtualOperator  # noqa: PLC0415
+
     sim_settings = settings.simulation
     clock = PacedClock(sim_settings.speed)
     # PacedClock satisfies the simulator's clock protocol (now/sleep); the union type

@@ -57,7 +57,8 @@ class Resource:
     open: Callable[[Runtime], AbstractAsyncContextManager[Any]]
 
 
-# Builds the resource list for a runtime: store, workers, buses, probing, acquisition.
+# Builds the resource list for a runtime: registry, unit cache, workers, hardware,
+# acquisition, sessions (daemon_runtime), in the order they open.
 RuntimeFactory = Callable[[Settings], Sequence[Resource]]
 
 

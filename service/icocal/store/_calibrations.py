@@ -9,7 +9,7 @@ from typing import Any
 
 import sqlalchemy as sa
 
-from icocal.quality import quality_from_json, quality_json
+from icocal.quality import quality_json, stored_quality
 from icocal.store._entities import get_bench, get_device, get_session, get_unit
 from icocal.store._sql import insert_or_ignore
 from icocal.store.errors import (
@@ -110,7 +110,7 @@ def to_stored(row: sa.Row[Any]) -> StoredCalibration:
         gyro_bias=row.gyro_bias,
         accepted=bool(row.accepted),
         reasons=tuple(row.reasons),
-        quality=quality_from_json(row.quality),
+        quality=stored_quality(row.quality),
         provenance=Provenance(
             software_version=row.software_version,
             bench_id=row.bench_id,

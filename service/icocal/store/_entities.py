@@ -124,7 +124,7 @@ def get_session(c: sa.Connection, session_id: str) -> Session:
     require_text("session_id", session_id)
     row = c.execute(sa.select(sessions).where(sessions.c.session_id == session_id)).one_or_none()
     if row is None:
-        raise UnknownSessionError(f"no session {session_id!r} in the registry")
+        raise UnknownSessionError(f"no session {session_id!r} in the registry", session_id)
     return _session(row)
 
 

@@ -90,7 +90,11 @@ class UnknownUnitError(NotFoundError):
 
 
 class UnknownSessionError(NotFoundError):
-    pass
+    """`session_id` is the id asked for, so the API's problem can carry it."""
+
+    def __init__(self, message: str, session_id: str | None = None) -> None:
+        super().__init__(message)
+        self.session_id = session_id
 
 
 class UnknownCalibrationError(NotFoundError):

@@ -43,7 +43,9 @@ from icocal_client._exceptions import (
 )
 from icocal_client._models import TERMINAL_STATES, Session, SessionDevice
 
-FACES = 20  # faces of the icosahedron fixture
+# The fixture's faces: icocal.vocabulary.FACE_COUNT, which the client cannot import
+# (it installs without the service).
+FACES = 20
 GRID_COLUMNS = 5
 POLL_INTERVAL_S = 0.5
 REFRESH_PER_S = 8

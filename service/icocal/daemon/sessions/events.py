@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter
+from pydantic import BaseModel, ConfigDict, Field
 
 from icocal.daemon.sessions.model import DeviceRun, DeviceState, SessionState
 from icocal.segmentation.events import DeclareStatus, PoseState, RefusalCode
@@ -87,7 +87,7 @@ class FaceEvent(_Message):
     event: Literal["face"] = Field(default="face", exclude=True)
     device_id: str
     face: Face
-    faces_captured: int = Field(ge=1, le=20)
+    faces_captured: int = Field(ge=1, le=FACE_COUNT)
     next_face: Face | None = Field(description="null in a replay: capture order is not stored")
     statistics: FaceStatistics
 
@@ -167,8 +167,6 @@ SESSION_EVENT_MODELS: tuple[type[_Message], ...] = (
     DeviceEvent,
     ResultEvent,
 )
-# Reads an event back from its type and data (tests, tools); the daemon only writes them.
-session_event_adapter: TypeAdapter[SessionEventData] = TypeAdapter(SessionEventData)
 
 
 def event_type(model: type[_Message]) -> str:
