@@ -38,9 +38,9 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
+from statistics import NormalDist
 
 import numpy as np
-from scipy.special import ndtri, stdtrit
 
 from icocal.calibration import small_linalg
 from icocal.calibration.models import FloatArray
@@ -60,6 +60,7 @@ SEQUENTIAL_STEPS = 4
 # standard deviation 1.166 / sqrt(N) for Gaussian data, Hampel et al. 1986).
 MAD_SCATTER = 1.166
 MAD_SCATTER_MARGIN = 2.0
+_NORMAL = NormalDist()
 
 
 def sequential_t_excess(
@@ -134,6 +135,11 @@ def t_bound(n: int, n_params: int, alpha: float = ALPHA) -> float:
     dof = n - n_params - 1
     if dof < 1:
         return math.inf
+    # Imported here, not at module level: scipy.special was about 60 % of the import
+    # time of `icocal fit`, and only fits of at most SMALL_SAMPLE_LIMIT samples need
+    # a t quantile (they pay the import once per process, on their first call).
+    from scipy.special import stdtrit  # noqa: PLC0415
+
     return float(stdtrit(dof, 1.0 - alpha / (2.0 * n)))
 
 
@@ -161,4 +167,6 @@ def max_robust_z(eps: FloatArray, weights: FloatArray | None, *, overwrite: bool
 @lru_cache(maxsize=256)
 def z_bound(n: int, alpha: float = ALPHA) -> float:
     widen = 1.0 + MAD_SCATTER_MARGIN * MAD_SCATTER / math.sqrt(n)
-    return float(ndtri(1.0 - alpha / (2.0 * n))) * widen
+    # (The standard library's normal quantile: it agrees with scipy.special.ndtri to
+    # about 1e-15 relative and needs no scipy.special import.)
+    return _NORMAL.inv_cdf(1.0 - alpha / (2.0 * n)) * widen
