@@ -93,40 +93,47 @@ def sequential_t_excess(
     except np.linalg.LinAlgError:
         return 0.0, []
     r = r - Jw @ (inverse @ (Jw.T @ r))  # (zero change at LM's solution: J^T W eps = 0)
-    h = np.einsum("ij,jk,ik->i", Jw, inverse, Jw)
-    active = np.ones(count, dtype=bool)
+    # 1 - h_kk per sample; a dropped sample's entry becomes infinite, which gives
+    # it a statistic of 0 and no share in the scale (one array, no masks per round).
+    one_minus_h = 1.0 - np.einsum("ij,jk,ik->i", Jw, inverse, Jw)
+    rss = float(r @ r)
     worst = 0.0
     dropped: list[int] = []
     flagged: list[int] = []
-    # (Each round drops exactly one active sample, so n is counted, not summed;
-    # dropped samples get their fill values by index rather than np.where.)
+    # (Each round drops exactly one active sample, so n is counted, not summed.)
     n = count
     for _ in range(steps):
         bound = t_bound(n, n_params)
         if not math.isfinite(bound):
             break
-        one_minus_h = np.maximum(1.0 - h, 1e-12)
-        one_minus_h[dropped] = 1.0
-        r_active = r[active]
-        rss = float(r_active @ r_active)
-        scale2 = np.maximum((rss - r * r / one_minus_h) / (n - n_params - 1), 1e-300 + 1e-30 * rss)
-        t = np.abs(r) / np.sqrt(scale2 * one_minus_h)
-        t[dropped] = -1.0
-        k = int(np.argmax(t))
-        excess = float(t[k]) / bound
+        dof = n - n_params - 1
+        floor = 1e-300 + 1e-30 * rss
+        # t_k^2 = q_k / s_(k)^2 with q_k = r_k^2 / (1 - h_kk) and the leave-one-out
+        # scale s_(k)^2 = (rss - q_k) / dof; compared squared (no square roots per sample).
+        q = r * r
+        q /= np.maximum(one_minus_h, 1e-12)
+        t2 = q / np.maximum(rss - q, dof * floor)
+        k = int(np.argmax(t2))
+        if k in dropped:  # every active statistic 0 (all residuals zero): take an active one
+            k = next(i for i in range(count) if i not in dropped)
+        excess = math.sqrt(float(t2[k]) * dof) / bound
         worst = max(worst, excess)
-        active[k] = False
         dropped.append(k)
         n -= 1
         if excess > 1.0:
             flagged = list(dropped)
         # Drop sample k (Sherman-Morrison): its influence leaves fit, residuals and leverages.
+        c = 1.0 / max(float(one_minus_h[k]), 1e-12)
+        rk = float(r[k])
+        rss -= rk * rk * c  # the residual sum of squares without sample k, refit
         v = inverse @ Jw[k]
         Jv = Jw @ v
-        c = 1.0 / one_minus_h[k]
-        r = r + Jv * (r[k] * c)
-        h = h + Jv * Jv * c
-        inverse = inverse + (v[:, None] * v) * c  # (np.outer's products, without its overhead)
+        r += Jv * (rk * c)
+        Jv *= Jv
+        Jv *= c
+        one_minus_h -= Jv
+        one_minus_h[k] = math.inf
+        inverse += (v[:, None] * v) * c  # (np.outer's products, without its overhead)
     return worst, flagged
 
 

@@ -30,6 +30,7 @@ QUADRIC_TERMS: dict[ModelKind, tuple[int, ...]] = {
 }
 
 
+_EYE3 = np.eye(3)
 # (np.ix_ once, not per fit: it cost more than the solve it feeds.)
 _TERM_INDEX = {
     kind: (np.ix_(terms, terms), np.array(terms)) for kind, terms in QUADRIC_TERMS.items()
@@ -38,14 +39,14 @@ _TERM_INDEX = {
 
 def quadric_to_theta(p: FloatArray, kind: ModelKind) -> FloatArray | None:
     """theta of the ellipsoid x^T A x + g^T x = 1 with coefficients p, or None if not one."""
-    if not np.all(np.isfinite(p)):
+    if not np.isfinite(p).all():
         return None
-    A = np.diag(p[:3])
+    A = _EYE3 * p[:3]  # diag(p[:3]) (np.diag's wrapper cost more than the product)
     if kind == "full":
         A[0, 1] = A[1, 0] = p[3] / 2.0
         A[0, 2] = A[2, 0] = p[4] / 2.0
         A[1, 2] = A[2, 1] = p[5] / 2.0
-    values, vectors = np.linalg.eigh(A)
+    values, vectors = small_linalg.eigh(A)
     if values[0] <= 0.0:
         return None
     g = p[-3:]

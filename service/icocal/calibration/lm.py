@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from functools import lru_cache
 
 import numpy as np
 
@@ -28,6 +29,14 @@ PREDICTED_GAIN_FLOOR = 1e-15
 # Stop on a step below XTOL relative to theta or a relative cost gain below FTOL.
 XTOL = 1e-10
 FTOL = 1e-14
+
+
+@lru_cache(maxsize=4)
+def _identity(n: int) -> FloatArray:
+    """A read-only n x n identity (np.diagflat's wrapper cost 4x a 6 x 6 product)."""
+    eye = np.eye(n)
+    eye.setflags(write=False)
+    return eye
 
 
 class LmOutcome:
@@ -79,13 +88,13 @@ def levenberg_marquardt(
     theta = np.array(theta0, dtype=np.float64)
     normal = evaluate(theta) if initial is None else initial
     lam = LAMBDA_START
-    n = theta.shape[0]
     for iteration in range(1, max_iterations + 1):
         gamma, phi, current = normal.gamma, normal.phi, normal.cost
-        diag = np.maximum(gamma.diagonal(), 1e-300)
+        # diag(Gamma) as a matrix once per iteration: each damping trial is then one
+        # sum (the zeros off the diagonal add nothing, so the entries round as before).
+        diag = _identity(gamma.shape[0]) * np.maximum(gamma.diagonal(), 1e-300)
         while True:
-            damped = gamma.copy()
-            damped.reshape(-1)[:: n + 1] += lam * diag  # (a strided view of the diagonal)
+            damped = gamma + lam * diag
             try:
                 step = small_linalg.solve(damped, phi)
             except np.linalg.LinAlgError:

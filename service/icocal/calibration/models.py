@@ -14,6 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from icocal.calibration import small_linalg
 from icocal.vocabulary import MODEL_KINDS, ModelKind
 
 FloatArray = NDArray[np.float64]
@@ -64,11 +65,11 @@ def positive_root(K: FloatArray) -> FloatArray:
     The cost only sees K^T K, so any K with the same square fits equally well;
     the positive root is the physically meaningful one (no axis flips).
     """
-    if not np.any(K[_OFF_DIAGONAL]):  # diagonal K: the root is |K| (no eigh needed)
+    if not K[_OFF_DIAGONAL].any():  # diagonal K: the root is |K| (no eigh needed)
         diagonal: FloatArray = np.abs(K)
         return diagonal
-    values, vectors = np.linalg.eigh(K @ K.T)
-    root: FloatArray = (vectors * np.sqrt(np.clip(values, 0.0, None))) @ vectors.T
+    values, vectors = small_linalg.eigh(K @ K.T)
+    root: FloatArray = (vectors * np.sqrt(np.maximum(values, 0.0))) @ vectors.T
     return root
 
 

@@ -74,12 +74,28 @@ def _unit_perturbations(kind: ModelKind) -> FloatArray:
     return E
 
 
-# Constant tables (not state): unit perturbations of K and the monomial positions.
-_UNIT: dict[str, FloatArray] = {kind: _unit_perturbations(kind) for kind in ("diagonal", "full")}
+def _perturbation_map(kind: ModelKind) -> FloatArray:
+    """T with (T @ K.ravel()).reshape(P_k, 3, 3) = E_p K + K E_p for every unit perturbation E_p.
+
+    d(K K) per entry of K is linear in K; with this table it is one small matmul
+    instead of a batched product, a transpose and a sum (the same products: each
+    entry of T is 0, 1 or 2, so the sums round exactly as E K + (E K)^T did)."""
+    E = _unit_perturbations(kind)
+    eye = np.eye(3)
+    # d(K K)[p, i, j] = sum_l E[p, i, l] K[l, j] + K[i, l] E[p, l, j]
+    T: FloatArray = np.einsum("pil,jm->pijlm", E, eye) + np.einsum("im,plj->pijml", eye, E)
+    return T.reshape(len(K_ENTRIES[kind]) * 9, 9)
+
+
+# Constant tables (not state): the perturbation map of K K and the monomial positions.
+_PERTURBATION: dict[str, FloatArray] = {
+    kind: _perturbation_map(kind) for kind in ("diagonal", "full")
+}
 _DIAG_I = np.array([0, 1, 2])
 _CROSS_I = np.array([0, 0, 1])
 _CROSS_J = np.array([1, 2, 2])
 _CROSS_FLAT = _CROSS_I * 3 + _CROSS_J  # (0, 1), (0, 2), (1, 2) of a 3x3 in row-major order
+_DIAG_FLAT = _DIAG_I * 4  # (0, 0), (1, 1), (2, 2)
 
 
 # Flat positions in the (10, 6) derivative of the diagonal model (row-major):
@@ -150,14 +166,15 @@ def _derivative(theta: FloatArray, kind: ModelKind, parts: _Parts) -> FloatArray
     K, A, Ab = parts
     n_k = len(K_ENTRIES[kind])
     b = theta[n_k:]
-    EK = _UNIT[kind] @ K
-    dA = EK + EK.transpose(0, 2, 1)  # d(K K) per unit perturbation E: E K + K E = E K + (E K)^T
+    dA = (_PERTURBATION[kind] @ K.reshape(-1)).reshape(n_k, 3, 3)  # d(K K) per entry of K
     dAb = dA @ b
-    D = np.zeros((MONOMIAL_COUNT, n_k + 3))
+    dA_rows = dA.reshape(n_k, 9)
+    D = np.empty((MONOMIAL_COUNT, n_k + 3))
     D[0, :n_k] = dAb @ b
     D[1:4, :n_k] = 2.0 * dAb.T
-    D[4:7, :n_k] = dA[:, _DIAG_I, _DIAG_I].T
-    D[7:10, :n_k] = 2.0 * dA[:, _CROSS_I, _CROSS_J].T
+    D[4:7, :n_k] = dA_rows[:, _DIAG_FLAT].T
+    D[7:10, :n_k] = 2.0 * dA_rows[:, _CROSS_FLAT].T
+    D[4:10, n_k:] = 0.0
     D[0, n_k:] = 2.0 * Ab
     D[1:4, n_k:] = 2.0 * A
     return D

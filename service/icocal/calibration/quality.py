@@ -73,8 +73,10 @@ class QualityReport:
 
 def equilibrated_condition(gamma: FloatArray) -> float:
     """Condition number of Gamma scaled to unit diagonal (unit-free, unlike the raw one)."""
-    d = np.sqrt(np.clip(np.diag(gamma), 0.0, None))
-    if np.any(d == 0.0):
+    # (methods and ufuncs rather than np.diag / np.clip / np.any: their Python
+    # wrappers cost more than the 6 x 6 arithmetic; NaN propagates the same way)
+    d = np.sqrt(np.maximum(gamma.diagonal(), 0.0))
+    if (d == 0.0).any():
         return math.inf
     scaled = gamma / (d[:, None] * d)  # (np.outer's products, without its call overhead)
     values = small_linalg.eigvalsh(scaled)
@@ -92,19 +94,18 @@ def condition_and_standard_errors(
     diagonal sum_j V_ij^2 / l_j / d_i^2: no separate inverse."""
     gamma = normal.gamma
     p = gamma.shape[0]
-    d = np.sqrt(np.clip(np.diag(gamma), 0.0, None))
-    nan = np.full(p, math.nan)
-    if np.any(d == 0.0):
-        return math.inf, nan
-    values, vectors = np.linalg.eigh(gamma / (d[:, None] * d))
+    d = np.sqrt(np.maximum(gamma.diagonal(), 0.0))
+    if (d == 0.0).any():
+        return math.inf, np.full(p, math.nan)
+    values, vectors = small_linalg.eigh(gamma / (d[:, None] * d))
     if values[0] <= 0.0:
-        return math.inf, nan
+        return math.inf, np.full(p, math.nan)
     condition = float(values[-1] / values[0])
     dof = total_weight - p
     if dof <= 0.0:
-        return condition, nan
+        return condition, np.full(p, math.nan)
     inverse_diagonal = ((vectors * vectors) @ (1.0 / values)) / (d * d)
-    se: FloatArray = np.sqrt(np.clip(inverse_diagonal * (normal.cost / dof), 0.0, None))
+    se: FloatArray = np.sqrt(np.maximum(inverse_diagonal * (normal.cost / dof), 0.0))
     return condition, se
 
 
@@ -119,7 +120,7 @@ def magnitude_errors_from_residuals(
     """
     # One (N,) buffer for every step: the memory target (peak under 3x the input).
     rel = np.subtract(1.0, eps)
-    np.clip(rel, 0.0, None, out=rel)
+    np.maximum(rel, 0.0, out=rel)  # (np.clip's wrapper cost 3x the ufunc at N = 20)
     np.sqrt(rel, out=rel)
     rel += 1.0
     np.divide(eps, rel, out=rel)  # sign dropped: only squares and |.| are used

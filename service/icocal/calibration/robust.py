@@ -95,7 +95,7 @@ def _studentized(
     if inverse is None:
         return _on_all(problem, np.sqrt(prior) * problem.on_used(eps))
     q = np.einsum("ij,jk,ik->i", J, inverse, J)
-    factor = np.clip(1.0 + prior * q * (1.0 - 2.0 * w_used), 0.05, None)
+    factor = np.maximum(1.0 + prior * q * (1.0 - 2.0 * w_used), 0.05)  # (np.clip: 3x slower)
     return _on_all(problem, np.sqrt(prior / factor) * problem.on_used(eps))
 
 

@@ -29,6 +29,7 @@ from functools import lru_cache
 import numpy as np
 from numpy.typing import NDArray
 
+from icocal.calibration import small_linalg
 from icocal.calibration.initial import QUADRIC_TERMS
 from icocal.calibration.models import FloatArray, k_from_theta, parameter_count
 from icocal.calibration.normal_equations import monomials
@@ -64,17 +65,7 @@ def order_statistic(values: FloatArray, rank: int) -> FloatArray:
 
 def _solve_all(lhs: FloatArray) -> FloatArray:
     """p with lhs[s] p[s] = 1 for every subset; exactly singular subsets get NaN."""
-    ones = np.ones((*lhs.shape[:2], 1))
-    try:
-        return np.asarray(np.linalg.solve(lhs, ones)[..., 0], dtype=np.float64)
-    except np.linalg.LinAlgError:  # one singular subset fails the whole batch: go one by one
-        out = np.full(lhs.shape[:2], np.nan)
-        for s in range(lhs.shape[0]):
-            try:
-                out[s] = np.asarray(np.linalg.solve(lhs[s], ones[s, :, 0]), dtype=np.float64)
-            except np.linalg.LinAlgError:
-                continue
-        return out
+    return small_linalg.solve_stacked(lhs, np.ones((*lhs.shape[:2], 1)))[..., 0]
 
 
 def _is_ellipsoid(p: FloatArray, kind: ModelKind) -> BoolArray:
@@ -90,24 +81,22 @@ def _is_ellipsoid(p: FloatArray, kind: ModelKind) -> BoolArray:
     return full
 
 
-def _term_gradients(x: FloatArray, kind: ModelKind) -> FloatArray:
-    """d t(x) / d x_i for the quadric terms t, shape (3, n, P): grad q = p . that."""
-    n = x.shape[0]
-    one, zero = np.ones(n), np.zeros(n)
-    X, Y, Z = x[:, 0], x[:, 1], x[:, 2]
+def _gradient_tables(kind: ModelKind) -> tuple[NDArray[np.intp], FloatArray]:
+    """Where each entry of [2 A | g] (3 x 4) sits in the quadric's p, and its factor.
+
+    grad q(x) = 2 A x + g for q = x^T A x + g^T x, so with those tables every
+    subset's gradient matrix is one gather of p (padded by a zero, index P) and
+    every sample's gradient one batched matmul with (x, 1): no per-term arrays."""
     if kind == "diagonal":  # terms x^2, y^2, z^2, x, y, z
-        rows = [
-            [2 * X, zero, zero, one, zero, zero],
-            [zero, 2 * Y, zero, zero, one, zero],
-            [zero, zero, 2 * Z, zero, zero, one],
-        ]
+        index = [[0, 6, 6, 3], [6, 1, 6, 4], [6, 6, 2, 5]]
+        factor = [[2.0, 0.0, 0.0, 1.0], [0.0, 2.0, 0.0, 1.0], [0.0, 0.0, 2.0, 1.0]]
     else:  # terms x^2, y^2, z^2, xy, xz, yz, x, y, z
-        rows = [
-            [2 * X, zero, zero, Y, Z, zero, one, zero, zero],
-            [zero, 2 * Y, zero, X, zero, Z, zero, one, zero],
-            [zero, zero, 2 * Z, zero, X, Y, zero, zero, one],
-        ]
-    return np.array(rows).transpose(0, 2, 1)
+        index = [[0, 3, 4, 6], [3, 1, 5, 7], [4, 5, 2, 8]]
+        factor = [[2.0, 1.0, 1.0, 1.0], [1.0, 2.0, 1.0, 1.0], [1.0, 1.0, 2.0, 1.0]]
+    return np.array(index), np.array(factor)
+
+
+_GRADIENT_TABLES = {kind: _gradient_tables(kind) for kind in SUBSET_COUNT}
 
 
 def distances(x: FloatArray, theta: FloatArray, kind: ModelKind) -> FloatArray:
@@ -118,7 +107,8 @@ def distances(x: FloatArray, theta: FloatArray, kind: ModelKind) -> FloatArray:
     c = u @ K
     grad = 2.0 * (c @ K)
     eps = 1.0 - np.einsum("ij,ij->i", c, c)
-    result: FloatArray = np.abs(eps) / np.maximum(np.linalg.norm(grad, axis=1), 1e-300)
+    norm = np.sqrt(np.einsum("ij,ij->i", grad, grad))  # (np.linalg.norm's wrapper cost more)
+    result: FloatArray = np.abs(eps) / np.maximum(norm, 1e-300)
     return result
 
 
@@ -139,8 +129,14 @@ def least_median_fit(
     terms = (monomials(x) if m is None else m)[:, list(QUADRIC_TERMS[kind])]  # (n, P)
     table = subset_table(n, n_params, SUBSET_COUNT[kind])
     p = _solve_all(terms[table])
-    gradients = _term_gradients(x, kind)
-    grad2 = sum((p @ gradients[i].T) ** 2 for i in range(3))  # |grad q|^2, (subsets, n)
+    index, factor = _GRADIENT_TABLES[kind]
+    padded = np.zeros((p.shape[0], n_params + 1))
+    padded[:, :n_params] = p
+    affine = np.ones((4, n))  # (x, 1) per sample, one column each
+    affine[:3] = x.T
+    grad = (padded[:, index] * factor) @ affine  # grad q per subset and sample, (subsets, 3, n)
+    grad *= grad
+    grad2 = grad.sum(axis=1)  # |grad q|^2, (subsets, n)
     dist = np.abs(1.0 - p @ terms.T) / np.sqrt(np.maximum(grad2, 1e-300))
     scores = order_statistic(dist, coverage_rank(n, n_params))
     scores[~(_is_ellipsoid(p, kind) & np.isfinite(scores))] = np.inf
