@@ -215,7 +215,7 @@ def _numpy_core(req: _Request) -> _Core:
         return SensorModel(K, reference * theta[n_k:] - centre, model)
 
     problem = Problem(x, prior, used, model, req.accumulation, req.chunk_rows, max_iterations)
-    start_sums = MomentSums(x, prior, req.chunk_rows)
+    start_sums = MomentSums(x, prior, req.chunk_rows, problem.rows)
     _check_not_planar(start_sums.G)
     start = algebraic_start(start_sums.G, model)
     if start is None:

@@ -16,6 +16,8 @@ subset quadrics that way without converting each to (K, b).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from icocal.calibration import small_linalg
@@ -41,6 +43,8 @@ def quadric_to_theta(p: FloatArray, kind: ModelKind) -> FloatArray | None:
     """theta of the ellipsoid x^T A x + g^T x = 1 with coefficients p, or None if not one."""
     if not np.isfinite(p).all():
         return None
+    if kind == "diagonal":
+        return _diagonal_quadric_to_theta(p)
     A = _EYE3 * p[:3]  # diag(p[:3]) (np.diag's wrapper cost more than the product)
     if kind == "full":
         A[0, 1] = A[1, 0] = p[3] / 2.0
@@ -57,6 +61,28 @@ def quadric_to_theta(p: FloatArray, kind: ModelKind) -> FloatArray | None:
         return None
     K = (vectors * np.sqrt(values / s)) @ vectors.T  # symmetric positive root of A / s
     return theta_from(K, -u0, kind)
+
+
+def _diagonal_quadric_to_theta(p: FloatArray) -> FloatArray | None:
+    """quadric_to_theta for a diagonal A = diag(p[:3]): its eigen-decomposition in closed form.
+
+    The eigenvalues are the p_i and the eigenvectors unit axes, so every product
+    with them above is exact; only s sums three terms, taken in ascending order
+    of p_i as the decomposition orders them. The result is the general path's
+    bit for bit (checked on the benchmark's fits) without an eigh call."""
+    values = p[:3].tolist()
+    g = p[3:6].tolist()
+    if min(values) <= 0.0:
+        return None
+    order = sorted(range(3), key=values.__getitem__)
+    s = 0.0
+    for i in order:
+        s += g[i] * (g[i] / values[i])
+    s = 1.0 + s / 4.0  # 1 + u0^T A u0
+    if not s > 0.0:
+        return None
+    scales = [math.sqrt(v / s) for v in values]
+    return np.array([*scales, *(gi / vi / 2.0 for gi, vi in zip(g, values, strict=True))])
 
 
 def algebraic_start(G: FloatArray, kind: ModelKind) -> FloatArray | None:

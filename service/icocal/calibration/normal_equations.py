@@ -20,8 +20,8 @@ Two exact ways to get them, both with working memory independent of N:
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-from typing import NamedTuple
+from collections.abc import Iterable
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,9 +33,10 @@ CHUNK_ROWS = 8192
 MONOMIAL_COUNT = 10
 
 
-def chunks(n: int, size: int = CHUNK_ROWS) -> Iterator[slice]:
-    for start in range(0, n, size):
-        yield slice(start, min(start + size, n))
+def chunks(n: int, size: int = CHUNK_ROWS) -> Iterable[slice]:
+    if n <= size:  # one chunk (small N): no generator
+        return (slice(0, n),)
+    return (slice(start, min(start + size, n)) for start in range(0, n, size))
 
 
 def monomials(x: FloatArray) -> FloatArray:
@@ -50,7 +51,7 @@ def monomials(x: FloatArray) -> FloatArray:
     return m
 
 
-def _monomial_rows(x: FloatArray) -> FloatArray:
+def monomial_rows(x: FloatArray) -> FloatArray:
     """monomials(x).T built directly, shape (10, n): one contiguous row per monomial.
 
     G = M M^T on this layout was measured 2.5x faster than m.T @ m on the
@@ -98,13 +99,6 @@ _CROSS_FLAT = _CROSS_I * 3 + _CROSS_J  # (0, 1), (0, 2), (1, 2) of a 3x3 in row-
 _DIAG_FLAT = _DIAG_I * 4  # (0, 0), (1, 1), (2, 2)
 
 
-# Flat positions in the (10, 6) derivative of the diagonal model (row-major):
-# rows 1-3 (x, y, z) against s and b, rows 4-6 (squares) against s.
-_DIAG_D_LINEAR_S = (_DIAG_I + 1) * 6 + _DIAG_I
-_DIAG_D_LINEAR_B = (_DIAG_I + 1) * 6 + _DIAG_I + 3
-_DIAG_D_SQUARE_S = (_DIAG_I + 4) * 6 + _DIAG_I
-
-
 def _quadric_coefficients(A: FloatArray, b: FloatArray, Ab: FloatArray) -> FloatArray:
     """Coefficients a of (x + b)^T A (x + b) on the monomial basis."""
     a = np.empty(MONOMIAL_COUNT)
@@ -115,21 +109,30 @@ def _quadric_coefficients(A: FloatArray, b: FloatArray, Ab: FloatArray) -> Float
     return a
 
 
-def _diagonal_coefficients(theta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """(a, s^2, s^2 b) for the diagonal model K = diag(s): A = diag(s^2), no cross terms."""
-    s = theta[:3]
-    s2 = s * s
-    s2b = s2 * theta[3:6]
-    a = np.zeros(MONOMIAL_COUNT)
-    a[0] = s2b @ theta[3:6]
-    a[1:4] = 2.0 * s2b
-    a[4:7] = s2
-    return a, s2, s2b
+def _diagonal_coefficients(
+    theta: FloatArray,
+) -> tuple[FloatArray, list[float], list[float], list[float]]:
+    """(a, s^2, s^2 b, theta) for the diagonal model K = diag(s): A = diag(s^2), no cross terms.
+
+    In Python floats, one array at the end: at this size each numpy operation
+    cost more than its arithmetic (LM evaluates this about a dozen times per
+    20-face fit). Every product is the one the array form computed, and the
+    3-term sum runs in order, as numpy's dot did (checked bit for bit)."""
+    t = theta.tolist()
+    s0, s1, s2_, b0, b1, b2 = t[0], t[1], t[2], t[3], t[4], t[5]
+    s2 = [s0 * s0, s1 * s1, s2_ * s2_]
+    s2b = [s2[0] * b0, s2[1] * b1, s2[2] * b2]
+    a0 = s2b[0] * b0 + s2b[1] * b1 + s2b[2] * b2
+    a = np.array(
+        [a0, 2.0 * s2b[0], 2.0 * s2b[1], 2.0 * s2b[2], *s2, 0.0, 0.0, 0.0], dtype=np.float64
+    )
+    return a, s2, s2b, t
 
 
 # What the derivative needs besides theta: (s^2, s^2 b) for the diagonal model,
 # (K, A = K K, A b) for the full one.
-_Parts = tuple[FloatArray, ...]
+# (Python float lists for the diagonal model, arrays for the full one.)
+_Parts = tuple[Any, ...]
 # (a, parts, G a, cost) at one theta (MomentSums._at).
 _Evaluated = tuple[FloatArray, _Parts, FloatArray, float]
 
@@ -137,8 +140,8 @@ _Evaluated = tuple[FloatArray, _Parts, FloatArray, float]
 def _coefficients(theta: FloatArray, kind: ModelKind) -> tuple[FloatArray, _Parts]:
     """a(theta) and the intermediate products _derivative reuses."""
     if kind == "diagonal":
-        a, s2, s2b = _diagonal_coefficients(theta)
-        return a, (s2, s2b)
+        a, s2, s2b, t = _diagonal_coefficients(theta)
+        return a, (s2, s2b, t)
     n_k = len(K_ENTRIES[kind])
     K = k_from_theta(theta, kind)
     b = theta[n_k:]
@@ -150,19 +153,19 @@ def _coefficients(theta: FloatArray, kind: ModelKind) -> tuple[FloatArray, _Part
 def _derivative(theta: FloatArray, kind: ModelKind, parts: _Parts) -> FloatArray:
     """D = da/dtheta (10, P) from theta and _coefficients' intermediate products."""
     if kind == "diagonal":
-        # Closed form of the general expressions below for K = diag(s) (about
-        # 3x fewer numpy calls; LM evaluates this once per accepted step).
-        s2, s2b = parts
-        s, b = theta[:3], theta[3:6]
-        two_s = 2.0 * s
-        D = np.zeros((MONOMIAL_COUNT, 6))
-        D[0, :3] = two_s * b * b
-        D[0, 3:] = 2.0 * s2b
-        flat = D.reshape(-1)  # (a view: one 1-D index per block instead of two 2-D ones)
-        flat[_DIAG_D_LINEAR_S] = 2.0 * two_s * b
-        flat[_DIAG_D_LINEAR_B] = 2.0 * s2
-        flat[_DIAG_D_SQUARE_S] = two_s
-        return D
+        # Closed form of the general expressions below for K = diag(s), in Python
+        # floats (same products, same order) and one array at the end.
+        s2, s2b, t = parts
+        rows = [0.0] * 60  # (10, 6) row-major
+        for i in range(3):
+            two_s = 2.0 * t[i]
+            b = t[3 + i]
+            rows[i] = two_s * b * b  # d(b^T A b)/ds_i
+            rows[3 + i] = 2.0 * s2b[i]  # d(b^T A b)/db_i
+            rows[(i + 1) * 6 + i] = 2.0 * two_s * b  # d(2 A b)_i/ds_i
+            rows[(i + 1) * 6 + i + 3] = 2.0 * s2[i]  # d(2 A b)_i/db_i
+            rows[(i + 4) * 6 + i] = two_s  # d(A_ii)/ds_i
+        return np.array(rows, dtype=np.float64).reshape(MONOMIAL_COUNT, 6)
     K, A, Ab = parts
     n_k = len(K_ENTRIES[kind])
     b = theta[n_k:]
@@ -202,13 +205,23 @@ class NormalEquations(NamedTuple):  # (a named tuple: LM builds one per step, ch
 class MomentSums:
     """G = sum w m m^T over the data for one weight set (built chunk by chunk)."""
 
-    def __init__(self, x: FloatArray, weights: FloatArray, chunk_rows: int = CHUNK_ROWS) -> None:
+    def __init__(
+        self,
+        x: FloatArray,
+        weights: FloatArray,
+        chunk_rows: int = CHUNK_ROWS,
+        rows: FloatArray | None = None,
+    ) -> None:
+        """rows: monomial_rows(x) if the caller keeps them (small N: Problem.rows)."""
         G = np.zeros((MONOMIAL_COUNT, MONOMIAL_COUNT))
         # A stride-0 view repeats one number; if it is 1 the product m * w is m itself.
         unit = x.shape[0] > 0 and weights.strides[0] == 0 and float(weights[0]) == 1.0
-        for sl in chunks(x.shape[0], chunk_rows):
-            m = _monomial_rows(x[sl])
-            G += (m if unit else m * weights[sl]) @ m.T
+        if rows is not None and x.shape[0] <= chunk_rows:  # one chunk, its rows at hand
+            G += (rows if unit else rows * weights) @ rows.T
+        else:
+            for sl in chunks(x.shape[0], chunk_rows):
+                m = monomial_rows(x[sl])
+                G += (m if unit else m * weights[sl]) @ m.T
         self.G = G
         self._last: tuple[FloatArray, ModelKind, float, _Evaluated] | None = None
 
@@ -218,18 +231,20 @@ class MomentSums:
         weight_change: FloatArray,
         rows: NDArray[np.intp],
         chunk_rows: int = CHUNK_ROWS,
+        all_rows: FloatArray | None = None,
     ) -> MomentSums:
         """The sums after adding weight_change[k] to the weight of sample x[k], k in rows.
 
         The outer loop changes only the weights of tail samples (the flat-topped
         kernel keeps the bulk at exactly 1), so updating G from those rows costs
         O(changed) instead of a pass over all N samples. The rows are gathered
-        a chunk at a time (no copy of all changed samples at once).
+        a chunk at a time (no copy of all changed samples at once); all_rows:
+        monomial_rows(x) if the caller keeps them (then picked, not rebuilt).
         """
         change = np.zeros((MONOMIAL_COUNT, MONOMIAL_COUNT))
         for sl in chunks(rows.shape[0], chunk_rows):
             picked = rows[sl]
-            m = _monomial_rows(x[picked])
+            m = monomial_rows(x[picked]) if all_rows is None else all_rows[:, picked]
             change += (m * weight_change[picked]) @ m.T
         updated = MomentSums(x[:0], weight_change[:0])
         updated.G = self.G + change
@@ -313,6 +328,10 @@ def direct_normal_equations(
     return NormalEquations(gamma, phi, cost)
 
 
+# (_calibrate scales a diagonal model's rows by theta[:3]: no K matrix needed.)
+_DIAGONAL_UNUSED = np.zeros((3, 3))
+
+
 def _calibrate(u: FloatArray, theta: FloatArray, kind: ModelKind, K: FloatArray) -> FloatArray:
     """u K for rows u (K symmetric: the rows of (K u^T)^T), in place when K is diagonal.
 
@@ -337,7 +356,7 @@ def squared_norm_residuals(
 ) -> FloatArray:
     """eps_k = y - |K (x_k + b)|^2 (eq. 22) for every sample (into ``out`` if given)."""
     n_k = len(K_ENTRIES[kind])
-    K = k_from_theta(theta[:n_k], kind)
+    K = _DIAGONAL_UNUSED if kind == "diagonal" else k_from_theta(theta[:n_k], kind)
     b = theta[n_k:]
     eps = np.empty(x.shape[0]) if out is None else out
     for sl in chunks(x.shape[0], chunk_rows):

@@ -28,6 +28,7 @@ from icocal.calibration.normal_equations import (
     MomentSums,
     NormalEquations,
     direct_normal_equations,
+    monomial_rows,
     squared_norm_residuals,
 )
 from icocal.calibration.weighting import paper_weights
@@ -87,8 +88,9 @@ class WeightedCost:
             change = weights - self.weights
         moved = np.flatnonzero(change)
         if moved.size > REBUILD_SHARE * weights.shape[0]:
-            return WeightedCost(p, weights, MomentSums(p.x, weights, p.chunk_rows))
-        return WeightedCost(p, weights, self.sums.reweighted(p.x, change, moved, p.chunk_rows))
+            return WeightedCost(p, weights, MomentSums(p.x, weights, p.chunk_rows, p.rows))
+        sums = self.sums.reweighted(p.x, change, moved, p.chunk_rows, p.rows)
+        return WeightedCost(p, weights, sums)
 
 
 @dataclass(frozen=True)
@@ -102,9 +104,14 @@ class Problem:
     max_iterations: int
     # Every prior weight 1 (the common case): masking and scaling copies are skipped.
     plain: bool = field(init=False)
+    # monomial_rows(x), kept for small N (up to VIEW_ROWS samples): every weight set's
+    # moment sums are then one product, not a rebuild of the same rows (None above).
+    rows: FloatArray | None = field(init=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "plain", bool(np.all(self.prior == 1.0)))
+        object.__setattr__(self, "plain", bool((self.prior == 1.0).all()))
+        small = self.x.shape[0] <= min(VIEW_ROWS, self.chunk_rows)
+        object.__setattr__(self, "rows", monomial_rows(self.x) if small else None)
 
     def ones(self) -> FloatArray:
         """Outer weight 1 for every used sample, 0 for the rest.
@@ -123,7 +130,7 @@ class Problem:
 
     def cost_for(self, weights: FloatArray, sums: MomentSums | None = None) -> WeightedCost:
         if self.accumulation == "moments" and sums is None:
-            sums = MomentSums(self.x, weights, self.chunk_rows)
+            sums = MomentSums(self.x, weights, self.chunk_rows, self.rows)
         return WeightedCost(self, weights, sums if self.accumulation == "moments" else None)
 
     def lm(

@@ -171,7 +171,15 @@ def robust_loop(
     lm_iterations = first.iterations
     small = int(used.sum()) <= SMALL_SAMPLE_LIMIT
     # Monomials of the used samples, built once for the outlier tests and the weights (small N).
-    m = monomials(problem.on_used(problem.x)) if small else problem.x[:0]
+    # (The problem's monomial rows if it keeps them, transposed into a contiguous copy:
+    # the same numbers as monomials() gives.)
+    m = problem.x[:0]
+    if small:
+        rows = problem.rows
+        if rows is None:
+            m = monomials(problem.on_used(problem.x))
+        else:
+            m = np.ascontiguousarray(problem.on_used(rows.T))
     strength, lms, drop = 0.0, None, None
     if small or first.converged or _remaining_gain(first) <= SETTLED_GAIN:
         strength, lms, drop = _evidence(problem, first, eps, True, m)
