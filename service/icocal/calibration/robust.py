@@ -109,7 +109,7 @@ def _on_all(problem: Problem, values: FloatArray) -> FloatArray:
 
 
 def _evidence(
-    problem: Problem, first: LmOutcome, eps: FloatArray, search: bool, m: FloatArray
+    problem: Problem, first: LmOutcome, eps: FloatArray | None, search: bool, m: FloatArray
 ) -> tuple[float, FloatArray | None, BoolArray | None]:
     """(strength, least-median start, samples to start without) for the plain fit ``first``.
 
@@ -140,6 +140,7 @@ def _evidence(
                 return math.inf, lms, None
     if not first.converged:
         return 0.0, None, None
+    assert eps is not None  # (robust_loop has the residuals of every converged first fit)
     # J = m D: f is linear in the monomials.
     J = m @ coefficients_and_derivative(first.theta, kind)[1]
     steps = min(evidence.SEQUENTIAL_STEPS, max(n - n_params - 2, 0))
@@ -167,9 +168,14 @@ def robust_loop(
 ) -> LoopResult:
     used = problem.used
     ones = problem.ones()
-    eps = problem.residuals(first.theta)
     lm_iterations = first.iterations
     small = int(used.sum()) <= SMALL_SAMPLE_LIMIT
+    # Residuals of the first fit. Small N starts from the unfinished algebraic fit,
+    # whose residuals neither test reads (the search compares distances, the t-test
+    # waits for the finished fit): they are only needed for the history then.
+    eps = (
+        problem.residuals(first.theta) if first.converged or not small or settings.record else None
+    )
     # Monomials of the used samples, built once for the outlier tests and the weights (small N).
     # (The problem's monomial rows if it keeps them, transposed into a contiguous copy:
     # the same numbers as monomials() gives.)
@@ -191,7 +197,7 @@ def robust_loop(
         strength, lms, drop = _evidence(problem, first, eps, False, m)
     found = strength > 1.0
     result = LoopResult(first, ones, 1, lm_iterations, not found, residuals=eps)
-    if settings.record:
+    if settings.record and eps is not None:  # (always computed when recording)
         result.history.append((first.theta, eps, ones))
     if not found or settings.max_outer < 2:
         if found and not first.converged:  # capped, outliers found, no outer iteration left
