@@ -113,7 +113,7 @@ def sequential_t_excess(
         q = r * r
         q /= np.maximum(one_minus_h, 1e-12)
         t2 = q / np.maximum(rss - q, dof * floor)
-        k = int(np.argmax(t2))
+        k = int(t2.argmax())  # (the method: np.argmax's wrapper cost 5x more here)
         if k in dropped:  # every active statistic 0 (all residuals zero): take an active one
             k = next(i for i in range(count) if i not in dropped)
         excess = math.sqrt(float(t2[k]) * dof) / bound
@@ -122,6 +122,8 @@ def sequential_t_excess(
         n -= 1
         if excess > 1.0:
             flagged = list(dropped)
+        if len(dropped) == steps:
+            break  # (the last round's downdate would never be read)
         # Drop sample k (Sherman-Morrison): its influence leaves fit, residuals and leverages.
         c = 1.0 / max(float(one_minus_h[k]), 1e-12)
         rk = float(r[k])

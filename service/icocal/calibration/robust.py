@@ -148,9 +148,11 @@ def _evidence(
     strength, flagged = evidence.sequential_t_excess(
         J, problem.on_used(eps), weights, n_params, steps
     )
+    if not flagged:
+        return strength, None, None
     drop = np.zeros(used.shape[0], dtype=bool)
     drop[np.flatnonzero(used)[flagged]] = True
-    return strength, None, drop if flagged else None
+    return strength, None, drop
 
 
 def _remaining_gain(outcome: LmOutcome) -> float:

@@ -24,6 +24,7 @@ The subsets come from a fixed seed: same data, same result.
 
 from __future__ import annotations
 
+import math
 from functools import lru_cache
 
 import numpy as np
@@ -71,7 +72,7 @@ def _solve_all(lhs: FloatArray) -> FloatArray:
 def _is_ellipsoid(p: FloatArray, kind: ModelKind) -> BoolArray:
     """Whether each quadric's A is positive definite (Sylvester's criterion)."""
     if kind == "diagonal":
-        ok: BoolArray = np.all(p[:, :3] > 0.0, axis=1)
+        ok: BoolArray = np.logical_and.reduce(p[:, :3] > 0.0, axis=1)  # (np.all: a wrapper)
         return ok
     a, b, c = p[:, 0], p[:, 1], p[:, 2]
     d, e, f = p[:, 3] / 2.0, p[:, 4] / 2.0, p[:, 5] / 2.0
@@ -140,7 +141,7 @@ def least_median_fit(
     dist = np.abs(1.0 - p @ terms.T) / np.sqrt(np.maximum(grad2, 1e-300))
     scores = order_statistic(dist, coverage_rank(n, n_params))
     scores[~(_is_ellipsoid(p, kind) & np.isfinite(scores))] = np.inf
-    best = int(np.argmin(scores))
-    if not np.isfinite(scores[best]):
+    best = int(scores.argmin())
+    if not math.isfinite(float(scores[best])):
         return None, float("inf")
     return p[best], float(scores[best])
