@@ -246,8 +246,9 @@ class MomentSums:
             picked = rows[sl]
             m = monomial_rows(x[picked]) if all_rows is None else all_rows[:, picked]
             change += (m * weight_change[picked]) @ m.T
-        updated = MomentSums(x[:0], weight_change[:0])
+        updated = MomentSums.__new__(MomentSums)  # (no empty pass over zero rows)
         updated.G = self.G + change
+        updated._last = None
         return updated
 
     def _at(self, theta: FloatArray, kind: ModelKind, y: float) -> _Evaluated:
@@ -276,7 +277,7 @@ class MomentSums:
         D = _derivative(theta, kind, parts)
         GD = self.G @ D
         gamma = D.T @ GD
-        phi = y * GD[0] - D.T @ Ga
+        phi = (GD[0] if y == 1.0 else y * GD[0]) - D.T @ Ga  # (the fit's y is 1)
         return NormalEquations(0.5 * (gamma + gamma.T), phi, max(cost, 0.0))
 
 

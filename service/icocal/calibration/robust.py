@@ -87,7 +87,8 @@ def _studentized(
     # Every prior weight 1: the scalar 1.0 gives the same products without the masked copies.
     prior: FloatArray | float = 1.0 if problem.plain else problem.prior[problem.used]
     w_used = problem.on_used(w)
-    omega = prior * w_used
+    # (With every prior weight 1 the products by it are skipped: x 1.0 changes no bit.)
+    omega = w_used if problem.plain else prior * w_used
     try:
         inverse = small_linalg.inv((J * omega[:, None]).T @ J)
     except np.linalg.LinAlgError:
@@ -95,7 +96,9 @@ def _studentized(
     if inverse is None:
         return _on_all(problem, np.sqrt(prior) * problem.on_used(eps))
     q = np.einsum("ij,jk,ik->i", J, inverse, J)
-    factor = np.maximum(1.0 + prior * q * (1.0 - 2.0 * w_used), 0.05)  # (np.clip: 3x slower)
+    spread = q if problem.plain else prior * q
+    spread *= 1.0 - 2.0 * w_used
+    factor = np.maximum(1.0 + spread, 0.05)  # (np.clip: 3x slower)
     return _on_all(problem, np.sqrt(prior / factor) * problem.on_used(eps))
 
 
