@@ -87,7 +87,8 @@ def _studentized(
     # Every prior weight 1: the scalar 1.0 gives the same products without the masked copies.
     prior: FloatArray | float = 1.0 if problem.plain else problem.prior[problem.used]
     w_used = problem.on_used(w)
-    omega = prior * w_used
+    # (With every prior weight 1 the products by it are skipped: x 1.0 changes no bit.)
+    omega = w_used if problem.plain else prior * w_used
     try:
         inverse = small_linalg.inv((J * omega[:, None]).T @ J)
     except np.linalg.LinAlgError:
@@ -95,7 +96,9 @@ def _studentized(
     if inverse is None:
         return _on_all(problem, np.sqrt(prior) * problem.on_used(eps))
     q = np.einsum("ij,jk,ik->i", J, inverse, J)
-    factor = np.clip(1.0 + prior * q * (1.0 - 2.0 * w_used), 0.05, None)
+    spread = q if problem.plain else prior * q
+    spread *= 1.0 - 2.0 * w_used
+    factor = np.maximum(1.0 + spread, 0.05)  # (np.clip: 3x slower)
     return _on_all(problem, np.sqrt(prior / factor) * problem.on_used(eps))
 
 
@@ -109,7 +112,7 @@ def _on_all(problem: Problem, values: FloatArray) -> FloatArray:
 
 
 def _evidence(
-    problem: Problem, first: LmOutcome, eps: FloatArray, search: bool, m: FloatArray
+    problem: Problem, first: LmOutcome, eps: FloatArray | None, search: bool, m: FloatArray
 ) -> tuple[float, FloatArray | None, BoolArray | None]:
     """(strength, least-median start, samples to start without) for the plain fit ``first``.
 
@@ -140,6 +143,7 @@ def _evidence(
                 return math.inf, lms, None
     if not first.converged:
         return 0.0, None, None
+    assert eps is not None  # (robust_loop has the residuals of every converged first fit)
     # J = m D: f is linear in the monomials.
     J = m @ coefficients_and_derivative(first.theta, kind)[1]
     steps = min(evidence.SEQUENTIAL_STEPS, max(n - n_params - 2, 0))
@@ -147,9 +151,11 @@ def _evidence(
     strength, flagged = evidence.sequential_t_excess(
         J, problem.on_used(eps), weights, n_params, steps
     )
+    if not flagged:
+        return strength, None, None
     drop = np.zeros(used.shape[0], dtype=bool)
     drop[np.flatnonzero(used)[flagged]] = True
-    return strength, None, drop if flagged else None
+    return strength, None, drop
 
 
 def _remaining_gain(outcome: LmOutcome) -> float:
@@ -167,11 +173,24 @@ def robust_loop(
 ) -> LoopResult:
     used = problem.used
     ones = problem.ones()
-    eps = problem.residuals(first.theta)
     lm_iterations = first.iterations
     small = int(used.sum()) <= SMALL_SAMPLE_LIMIT
+    # Residuals of the first fit. Small N starts from the unfinished algebraic fit,
+    # whose residuals neither test reads (the search compares distances, the t-test
+    # waits for the finished fit): they are only needed for the history then.
+    eps = (
+        problem.residuals(first.theta) if first.converged or not small or settings.record else None
+    )
     # Monomials of the used samples, built once for the outlier tests and the weights (small N).
-    m = monomials(problem.on_used(problem.x)) if small else problem.x[:0]
+    # (The problem's monomial rows if it keeps them, transposed into a contiguous copy:
+    # the same numbers as monomials() gives.)
+    m = problem.x[:0]
+    if small:
+        rows = problem.rows
+        if rows is None:
+            m = monomials(problem.on_used(problem.x))
+        else:
+            m = np.ascontiguousarray(problem.on_used(rows.T))
     strength, lms, drop = 0.0, None, None
     if small or first.converged or _remaining_gain(first) <= SETTLED_GAIN:
         strength, lms, drop = _evidence(problem, first, eps, True, m)
@@ -183,7 +202,7 @@ def robust_loop(
         strength, lms, drop = _evidence(problem, first, eps, False, m)
     found = strength > 1.0
     result = LoopResult(first, ones, 1, lm_iterations, not found, residuals=eps)
-    if settings.record:
+    if settings.record and eps is not None:  # (always computed when recording)
         result.history.append((first.theta, eps, ones))
     if not found or settings.max_outer < 2:
         if found and not first.converged:  # capped, outliers found, no outer iteration left
