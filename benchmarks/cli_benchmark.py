@@ -21,7 +21,6 @@ import argparse
 import datetime as dt
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
@@ -31,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks.machine import describe
 from icocal.calibration import synthetic as syn
 from icocal.geometry import Icosahedron
 from icocal.units import STANDARD_GRAVITY
@@ -78,21 +78,6 @@ def summary(times: list[float]) -> str:
     return f"{statistics.median(times):.3f} ({min(times):.3f}-{max(times):.3f})"
 
 
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return (
-        f"{cpu}, {os.cpu_count()} CPUs, Python {platform.python_version()}, numpy {np.__version__}"
-    )
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=9, help="rounds per case (default 9)")
@@ -127,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     ratio_a = statistics.median(t_fit20) / statistics.median(t_import)
     ratio_b = statistics.median(t_base) / statistics.median(t_big)
     when = dt.datetime.now(dt.UTC).isoformat(timespec="minutes")
-    print(f"# icocal fit, whole command, {when}, {machine()}")
+    print(f"# icocal fit, whole command, {when}, {describe()}")
     print(
         f"wall seconds, median (min-max) of {args.runs} interleaved runs; load average "
         f"{load_before[0]:.1f} before, {load_after[0]:.1f} after\n"

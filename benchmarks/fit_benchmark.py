@@ -31,7 +31,6 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import argparse  # noqa: E402
 import datetime as dt  # noqa: E402
-import platform  # noqa: E402
 import statistics  # noqa: E402
 import time  # noqa: E402
 import tracemalloc  # noqa: E402
@@ -40,6 +39,7 @@ from collections.abc import Callable  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
+from benchmarks.machine import describe  # noqa: E402
 from icocal.calibration import CalibrationError, SensorModel, fit  # noqa: E402
 from icocal.calibration import synthetic as syn  # noqa: E402
 from icocal.calibration.initial import algebraic_start, sphere_start  # noqa: E402
@@ -174,28 +174,13 @@ def peak_memory_mb(n: int, kind: str, fraction: float) -> tuple[float, float]:
     return peak / 1e6, data.raw.nbytes / 1e6
 
 
-def machine() -> str:
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as fh:
-            for line in fh:
-                if line.startswith("model name"):
-                    cpu = line.split(":", 1)[1].strip()
-                    break
-    except OSError:
-        pass
-    return (
-        f"{cpu}, {os.cpu_count()} CPUs, Python {platform.python_version()}, numpy {np.__version__}"
-    )
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="N up to 20 000, 2 trials")
     args = parser.parse_args(argv)
     sizes = (20, 2000, 20000) if args.quick else (20, 2000, 20000, 200000)
     trials = {20: 60, 2000: 10, 20000: 3, 200000: 3}  # N = 20 and 2 000: sub-ms times, noisier
-    print(f"# fit benchmark, {dt.datetime.now().isoformat(timespec='minutes')}, {machine()}")
+    print(f"# fit benchmark, {dt.datetime.now().isoformat(timespec='minutes')}, {describe()}")
     print("errors: mean over trials; time: median CPU time; mag err: RMS over trials of the RMS")
     print("calibrated-magnitude error against the truth on uniform directions\n")
     print(

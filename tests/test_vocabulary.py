@@ -25,7 +25,7 @@ def test_each_tuple_lists_its_literal_in_order() -> None:
 
 
 def test_the_old_names_still_say_the_same() -> None:
-    assert calibration.SENSORS == vocabulary.FIELD_SENSORS  # what fit() accepts
+    assert calibration.FIELD_SENSORS == vocabulary.FIELD_SENSORS  # what fit() accepts
     assert calibration.METHODS == vocabulary.METHODS
     assert calibration.MODEL_KINDS == vocabulary.MODEL_KINDS
 

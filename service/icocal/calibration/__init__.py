@@ -15,14 +15,17 @@ from icocal.calibration.errors import (
 from icocal.calibration.fit import FitResult, OuterIteration, fit
 from icocal.calibration.models import PARAMETER_NAMES, SensorModel
 from icocal.calibration.quality import QualityReport
-from icocal.vocabulary import FIELD_SENSORS as SENSORS  # the sensors fit() accepts
-from icocal.vocabulary import METHODS, MODEL_KINDS
+from icocal.vocabulary import (
+    FIELD_SENSORS,  # the sensors fit() accepts
+    METHODS,
+    MODEL_KINDS,
+)
 
 __all__ = [
+    "FIELD_SENSORS",
     "METHODS",
     "MODEL_KINDS",
     "PARAMETER_NAMES",
-    "SENSORS",
     "CalibrationError",
     "FitResult",
     "InsufficientPoseDiversityError",

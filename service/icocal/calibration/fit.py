@@ -49,9 +49,14 @@ from icocal.calibration.quality import (
 )
 from icocal.calibration.robust import first_fit_iterations, robust_loop
 from icocal.calibration.weighting import column_medians
-from icocal.vocabulary import FIELD_SENSORS as SENSORS
-from icocal.vocabulary import METHODS, MODEL_KINDS, Method, ModelKind
-from icocal.vocabulary import FieldSensor as Sensor  # fit() fits only these two
+from icocal.vocabulary import (
+    FIELD_SENSORS,
+    METHODS,
+    MODEL_KINDS,
+    FieldSensor,  # fit() fits only these two
+    Method,
+    ModelKind,
+)
 
 # Samples further than this many reference magnitudes from the origin are not readings
 # of that reference (wrong units or reference); their squares would overflow first.
@@ -281,7 +286,7 @@ def _numpy_core(req: _Request) -> _Core:
 def fit(
     raw: ArrayLike,
     *,
-    sensor: Sensor,
+    sensor: FieldSensor,
     reference: float,
     model: ModelKind = "diagonal",
     method: Method = "robust",
@@ -306,8 +311,8 @@ def fit(
     into the outer weights. ``accumulation="direct"`` uses the paper's per-row
     Gamma/Phi recursion instead of the (equivalent, faster) moment sums.
     """
-    if sensor not in SENSORS:
-        raise InvalidArgumentError(f"sensor must be one of {SENSORS}, got {sensor!r}")
+    if sensor not in FIELD_SENSORS:
+        raise InvalidArgumentError(f"sensor must be one of {FIELD_SENSORS}, got {sensor!r}")
     if model not in MODEL_KINDS:
         raise InvalidArgumentError(f"model must be one of {MODEL_KINDS}, got {model!r}")
     if method not in METHODS:

@@ -183,11 +183,6 @@ def _derivative(theta: FloatArray, kind: ModelKind, parts: _Parts) -> FloatArray
     return D
 
 
-def quadric_coefficients(theta: FloatArray, kind: ModelKind) -> FloatArray:
-    """a(theta) alone (what a cost evaluation needs)."""
-    return _coefficients(theta, kind)[0]
-
-
 def coefficients_and_derivative(
     theta: FloatArray, kind: ModelKind
 ) -> tuple[FloatArray, FloatArray]:

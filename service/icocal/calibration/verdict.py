@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from icocal.calibration.fit import FitResult
-from icocal.vocabulary import FieldSensor as Sensor  # verdicts judge the fitted sensors
+from icocal.vocabulary import FieldSensor  # verdicts judge the fitted sensors
 
 
 @dataclass(frozen=True)
@@ -45,7 +45,7 @@ class Thresholds:
     # Fraction of the fixture's poses that must have been visited (12 of 20 faces).
     min_coverage: float = 0.6
 
-    def for_sensor(self, sensor: Sensor) -> Bounds:
+    def for_sensor(self, sensor: FieldSensor) -> Bounds:
         return self.accel if sensor == "accel" else self.mag
 
 
@@ -58,7 +58,7 @@ class Verdict:
 def judge(
     result: FitResult,
     *,
-    sensor: Sensor,
+    sensor: FieldSensor,
     thresholds: Thresholds = Thresholds(),
     coverage: float | None = None,
 ) -> Verdict:
