@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import math
+import sys
+import threading
 
 import numpy as np
 import pytest
 
 from icocal.geometry import ADJACENT_FACE_ANGLE_DEG, Icosahedron
 from icocal.hardware.sim import Perturbations, SimBench
+from icocal.hardware.sim.motion import Motion, Turn, rotations_about
 
 
 def test_roll_to_each_neighbour_lands_on_that_face() -> None:
@@ -69,3 +72,49 @@ def test_bad_face_numbers_are_refused() -> None:
         bench.operator.run([21])
     with pytest.raises(ValueError, match="random"):
         bench.operator.run("sideways")
+
+
+def test_a_motion_read_while_another_thread_appends_never_sees_a_later_segment() -> None:
+    # A triggered session's operator appends segments from the event loop while the
+    # bus threads evaluate the motion. Segment j turns by STEP about z over [j, j + 0.5]
+    # and the fixture then rests until j + 1, so at j + 0.75 it must show exactly j + 1
+    # steps whatever is appended meanwhile. A reader that saw the new segments with the
+    # old start times would take the new last segment's end pose for that rest.
+    step, count = 0.1, 3000
+    z, centre = np.array([0.0, 0.0, 1.0]), np.zeros(3)
+    motion = Motion(np.eye(3), centre, None)
+    done = threading.Event()
+    wrong: list[tuple[int, int]] = []
+
+    def append() -> None:
+        rotation = np.eye(3)
+        for j in range(count):
+            motion.append(Turn(j, j + 0.5, rotation, centre, z, step, centre, None, None))
+            rotation = rotations_about(z, np.array([step]))[0] @ rotation
+        done.set()
+
+    def read() -> None:
+        while not done.is_set():
+            end = motion.end_time
+            if end == -math.inf:
+                continue
+            j = round(end - 0.5)  # the segment that ends at `end`
+            t = np.array([end + 0.25])
+            seen = motion.evaluate(t).rotation[0]
+            turned = round(math.atan2(seen[1, 0], seen[0, 0]) / step)
+            expected = round(math.atan2(math.sin((j + 1) * step), math.cos((j + 1) * step)) / step)
+            if turned != expected:
+                wrong.append((j, turned))
+
+    interval = sys.getswitchinterval()
+    sys.setswitchinterval(1e-6)  # switch threads as often as possible
+    try:
+        threads = [threading.Thread(target=append), threading.Thread(target=read)]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(60)
+    finally:
+        sys.setswitchinterval(interval)
+    assert done.is_set() and len(motion.segments) == count
+    assert wrong == []

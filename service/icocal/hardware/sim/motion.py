@@ -204,86 +204,106 @@ Segment = Hold | Turn | Dance
 
 
 class Motion:
-    """The fixture's whole trajectory: segments in time order, holding still around them."""
+    """The fixture's whole trajectory: segments in time order, holding still around them.
+
+    Bus threads evaluate the motion while the event loop appends to it (a triggered
+    session's operator places each face mid-session), so the segments and their start
+    times are published together as one immutable snapshot, replaced whole on append
+    and read once per evaluation: no reader sees a new segment with old start times.
+    """
 
     def __init__(self, rotation: FloatArray, centre: FloatArray, face: int | None) -> None:
         self._initial = Hold(-math.inf, math.inf, rotation, centre, face)
-        self.segments: list[Segment] = []
-        self._starts = np.zeros(0)
+        self._timeline = _Timeline((), _frozen(np.zeros(0)))
+
+    @property
+    def segments(self) -> tuple[Segment, ...]:
+        return self._timeline.segments
 
     @property
     def end_time(self) -> float:
-        return self.segments[-1].t1 if self.segments else -math.inf
+        segments = self._timeline.segments
+        return segments[-1].t1 if segments else -math.inf
 
     def final_pose(self) -> tuple[FloatArray, FloatArray, int | None]:
-        if not self.segments:
+        return self._final_pose(self._timeline)
+
+    def _final_pose(self, timeline: _Timeline) -> tuple[FloatArray, FloatArray, int | None]:
+        if not timeline.segments:
             return self._initial.rotation, self._initial.centre, self._initial.face
-        last = self.segments[-1]
+        last = timeline.segments[-1]
         rot, centre = last.end()
         face = (
             last.face
             if isinstance(last, Hold)
             else last.face_to
             if isinstance(last, Turn)
-            else self.face_at(last.t0)
+            else self._face_at(timeline, last.t0)
         )
         return rot, centre, face
 
     def append(self, segment: Segment) -> None:
-        if self.segments and segment.t0 < self.segments[-1].t1 - 1e-9:
+        timeline = self._timeline
+        if timeline.segments and segment.t0 < timeline.segments[-1].t1 - 1e-9:
             raise ValueError("motion segments must not overlap")
-        self.segments.append(segment)
-        self._starts = np.array([s.t0 for s in self.segments])
+        segments = (*timeline.segments, segment)
+        # One assignment publishes both: a reader has either the old snapshot or this one.
+        self._timeline = _Timeline(segments, _frozen(np.append(timeline.starts, segment.t0)))
 
-    def _tail(self) -> Hold:
-        rot, centre, face = self.final_pose()
-        return Hold(self.end_time, math.inf, rot, centre, face)
+    def _tail(self, timeline: _Timeline) -> Hold:
+        rot, centre, face = self._final_pose(timeline)
+        end = timeline.segments[-1].t1 if timeline.segments else -math.inf
+        return Hold(end, math.inf, rot, centre, face)
 
     def segment_at(self, t: float) -> Segment:
-        i = int(np.searchsorted(self._starts, t, side="right")) - 1
+        return self._segment_at(self._timeline, t)
+
+    def _segment_at(self, timeline: _Timeline, t: float) -> Segment:
+        i = int(np.searchsorted(timeline.starts, t, side="right")) - 1
         if i < 0:
             return self._initial
-        seg = self.segments[i]
-        return seg if t < seg.t1 else self._tail()
+        seg = timeline.segments[i]
+        return seg if t < seg.t1 else self._tail(timeline)
 
     def face_at(self, t: float) -> int | None:
         """The face the fixture rests on at t, None while it moves."""
-        seg = self.segment_at(t)
+        return self._face_at(self._timeline, t)
+
+    def _face_at(self, timeline: _Timeline, t: float) -> int | None:
+        seg = self._segment_at(timeline, t)
         return seg.face if isinstance(seg, Hold) else None
 
     def evaluate(self, t: FloatArray) -> MotionState:
+        timeline = self._timeline  # read once: every sample comes from the same snapshot
         n = t.shape[0]
-        if n == 0 or not self.segments:
-            return (self._initial if not self.segments else self._tail()).evaluate(t)
-        idx = np.searchsorted(self._starts, t, side="right") - 1
+        if n == 0 or not timeline.segments:
+            return (self._initial if not timeline.segments else self._tail(timeline)).evaluate(t)
+        idx = np.searchsorted(timeline.starts, t, side="right") - 1
         first, last = int(idx[0]), int(idx[-1])
         if first == last:  # the common case: one segment covers the whole span
-            return self._piece(first, t)
+            return self._piece(timeline, first, t)
         rot = np.empty((n, 3, 3))
         parts = [np.empty((n, 3)) for _ in range(4)]
         for i in np.unique(idx):
             mask = idx == i
-            st = self._piece(int(i), t[mask])
+            st = self._piece(timeline, int(i), t[mask])
             rot[mask] = st.rotation
             for arr, val in zip(parts, (st.omega, st.alpha, st.pivot, st.centre), strict=True):
                 arr[mask] = val
         return MotionState(rot, parts[0], parts[1], parts[2], parts[3])
 
-    def _piece(self, i: int, t: FloatArray) -> MotionState:
+    def _piece(self, timeline: _Timeline, i: int, t: FloatArray) -> MotionState:
         if i < 0:
             return self._initial.evaluate(t)
-        seg = self.segments[i]
+        seg = timeline.segments[i]
         if t[-1] < seg.t1:
             return seg.evaluate(t)
+        is_last = i == len(timeline.segments) - 1
         inside = t < seg.t1
         if not inside.any():
-            return self._tail().evaluate(t) if i == len(self.segments) - 1 else seg.evaluate(t)
+            return self._tail(timeline).evaluate(t) if is_last else seg.evaluate(t)
         a = seg.evaluate(t[inside])
-        b = (
-            self._tail().evaluate(t[~inside])
-            if i == len(self.segments) - 1
-            else seg.evaluate(t[~inside])
-        )
+        b = self._tail(timeline).evaluate(t[~inside]) if is_last else seg.evaluate(t[~inside])
         return MotionState(
             np.concatenate([a.rotation, b.rotation]),
             np.concatenate([a.omega, b.omega]),
@@ -291,3 +311,16 @@ class Motion:
             np.concatenate([a.pivot, b.pivot]),
             np.concatenate([a.centre, b.centre]),
         )
+
+
+@dataclass(frozen=True, slots=True)
+class _Timeline:
+    """One published state of a Motion: its segments and their start times, never changed."""
+
+    segments: tuple[Segment, ...]
+    starts: FloatArray  # segments[i].t0, read-only
+
+
+def _frozen(a: FloatArray) -> FloatArray:
+    a.flags.writeable = False
+    return a
