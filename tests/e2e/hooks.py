@@ -1,33 +1,47 @@
 """Picklable stand-ins the worker-failure tests put in place of the daemon's fit job.
 
-`SlowFit` runs the real fit, but first records which worker process took the job
-and waits, so a test has time to SIGKILL exactly that process mid-fit. It is a
-class (not a closure) so the pool can pickle it to a forkserver child.
+`GatedFit` runs the real fit, but first records which worker process took the job
+and waits until the test opens a gate, so a test can SIGKILL exactly that process
+mid-fit however loaded the machine is. It is a class (not a closure) so the pool
+can pickle it to a forkserver child.
 """
 
 from __future__ import annotations
 
 import os
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from icocal.daemon.fitjob import FitJob, SensorOutcome, run_fit_job
+from tests.daemon.workloads import wait_for_gate
 
 
 def marker(directory: Path, device_id: str) -> Path:
     return directory / device_id.replace("/", "_")
 
 
+def gate(directory: Path) -> Path:
+    """The file whose existence lets the gated fits go on (no device id has a dot)."""
+    return directory / "gate.open"
+
+
+def open_gate(directory: Path) -> None:
+    gate(directory).touch()
+
+
+def close_gate(directory: Path) -> None:
+    gate(directory).unlink(missing_ok=True)
+
+
 @dataclass(frozen=True)
-class SlowFit:
+class GatedFit:
     directory: str
-    delay_s: float
 
     def __call__(self, job: FitJob) -> list[SensorOutcome]:
-        with marker(Path(self.directory), job.device_id).open("a") as f:
+        directory = Path(self.directory)
+        with marker(directory, job.device_id).open("a") as f:
             f.write(f"{os.getpid()}\n")
-        time.sleep(self.delay_s)
+        wait_for_gate(str(gate(directory)))
         return run_fit_job(job)
 
 

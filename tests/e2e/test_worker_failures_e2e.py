@@ -20,33 +20,39 @@ from tests.e2e.harness import (
     wait_for,
     wait_until,
 )
-from tests.e2e.hooks import RaisingFit, SlowFit, worker_pids
+from tests.e2e.hooks import GatedFit, RaisingFit, close_gate, open_gate, worker_pids
 
-FIT_DELAY_S = 3.0  # long enough to find and kill the worker, short enough for the suite
 SENSORS = ["accel", "gyro"]  # the fit pool's behaviour does not depend on the sensor
 
 
 @pytest.fixture(scope="module")
 def fit_markers() -> Iterator[Path]:
-    """Where the slow fit records which worker took each device's job."""
+    """Where the gated fit records which worker took each device's job, and its gate:
+    open unless a test holds the fits (the actor test's fits just run)."""
     with tempfile.TemporaryDirectory(prefix="icocal-fits-") as tmp:
+        open_gate(Path(tmp))
         yield Path(tmp)
 
 
 @pytest.fixture(scope="module")
 def daemon(fit_markers: Path) -> Iterator[LiveDaemon]:
-    # Every fit of this daemon goes through the slow fit: it says which worker runs
-    # it and waits, so a test can kill exactly that worker mid-fit.
-    with live_daemon(2, fit=SlowFit(str(fit_markers), FIT_DELAY_S)) as d:
+    # Every fit of this daemon goes through the gated fit: it says which worker runs
+    # it and waits for the gate, so a test can kill exactly that worker mid-fit.
+    with live_daemon(2, fit=GatedFit(str(fit_markers))) as d:
         yield d
 
 
 @pytest.fixture
-def slow_fits(fit_markers: Path) -> Path:
-    """The slow fits' markers, empty: each test sees only its own session's fits."""
+def held_fits(fit_markers: Path) -> Iterator[Path]:
+    """The gated fits' markers, empty (each test sees only its own session's fits), and
+    the gate closed: fits wait until the test opens it, and at the latest its end."""
     for marker in fit_markers.iterdir():
         marker.unlink()
-    return fit_markers
+    close_gate(fit_markers)
+    try:
+        yield fit_markers
+    finally:
+        open_gate(fit_markers)
 
 
 def _restarts(daemon: LiveDaemon) -> float:
@@ -65,7 +71,7 @@ def _pid_alive(pid: int) -> bool:
 
 
 def test_a_fit_worker_killed_once_is_replaced_and_the_job_retried(
-    daemon: LiveDaemon, slow_fits: Path
+    daemon: LiveDaemon, held_fits: Path
 ) -> None:
     before = _restarts(daemon)
     with daemon.client() as client:
@@ -73,38 +79,44 @@ def test_a_fit_worker_killed_once_is_replaced_and_the_job_retried(
         response = client.post("/v1/sessions", json=session_body(devices, "KILL1", sensors=SENSORS))
         session_id = response.json()["id"]
         victim = devices[0]
-        (pid,) = wait_until(lambda: worker_pids(slow_fits, victim), 60, "the fit to start")
-        assert client.get(f"/v1/sessions/{session_id}").json()["state"] == "fitting"
-        os.kill(pid, signal.SIGKILL)
+        (pid,) = wait_until(lambda: worker_pids(held_fits, victim), 60, "the fit to start")
+        try:
+            assert client.get(f"/v1/sessions/{session_id}").json()["state"] == "fitting"
+            os.kill(pid, signal.SIGKILL)
+        finally:
+            open_gate(held_fits)  # the retry, and the other device's fit, go on
         session = wait_for(client, session_id, TERMINAL)
     assert session["state"] == "completed", session["reason"]
     for device in session["devices"]:
         assert device["state"] == "done", device["reason"]
         assert all(r["accepted"] for r in device["results"])
-    retried = worker_pids(slow_fits, victim)
+    retried = worker_pids(held_fits, victim)
     assert len(retried) == 2 and retried[1] != pid  # ran again, on a fresh worker
-    assert len(worker_pids(slow_fits, devices[1])) == 1
+    assert len(worker_pids(held_fits, devices[1])) == 1
     assert _restarts(daemon) == before + 1
     assert not _pid_alive(pid)
 
 
 def test_a_fit_worker_killed_twice_fails_only_that_device_naming_the_signal(
-    daemon: LiveDaemon, slow_fits: Path
+    daemon: LiveDaemon, held_fits: Path
 ) -> None:
     with daemon.client() as client:
         devices = device_ids(client)
         response = client.post("/v1/sessions", json=session_body(devices, "KILL2", sensors=SENSORS))
         session_id = response.json()["id"]
         victim, survivor = devices
-        for attempt in (1, 2):
-            pids = wait_until(
-                lambda n=attempt: (
-                    len(worker_pids(slow_fits, victim)) >= n and worker_pids(slow_fits, victim)
-                ),
-                60,
-                f"fit attempt {attempt}",
-            )
-            os.kill(pids[attempt - 1], signal.SIGKILL)
+        try:
+            for attempt in (1, 2):
+                pids = wait_until(
+                    lambda n=attempt: (
+                        len(worker_pids(held_fits, victim)) >= n and worker_pids(held_fits, victim)
+                    ),
+                    60,
+                    f"fit attempt {attempt}",
+                )
+                os.kill(pids[attempt - 1], signal.SIGKILL)
+        finally:
+            open_gate(held_fits)  # the survivor's fit goes on
         session = wait_for(client, session_id, TERMINAL)
         stored = client.get("/v1/units/KILL2-0/calibrations").json()
     # One unit failing does not fail the session, nor the other unit.
@@ -146,14 +158,17 @@ def test_the_segmenter_actor_killed_mid_collection_restarts_from_its_snapshot(
 
 
 def test_a_session_cannot_be_cancelled_while_it_stores_its_fits(
-    daemon: LiveDaemon, slow_fits: Path
+    daemon: LiveDaemon, held_fits: Path
 ) -> None:
     with daemon.client() as client:
         devices = device_ids(client)
         response = client.post("/v1/sessions", json=session_body(devices, "LATE", sensors=SENSORS))
         session_id = response.json()["id"]
-        wait_until(lambda: worker_pids(slow_fits, devices[0]), 60, "the fit to start")
-        refused = client.post(f"/v1/sessions/{session_id}/cancel")
+        wait_until(lambda: worker_pids(held_fits, devices[0]), 60, "the fit to start")
+        try:
+            refused = client.post(f"/v1/sessions/{session_id}/cancel")
+        finally:
+            open_gate(held_fits)
         session = wait_for(client, session_id, TERMINAL)
     assert refused.status_code == 409
     assert refused.json()["code"] == "session-state" and "fitting" in refused.json()["detail"]
