@@ -21,8 +21,9 @@ from tests.e2e.harness import (
     wait_until,
 )
 
-# The virtual operator leaves a face only once every device has captured it, so no
-# declaration has to land within a time window. Slower than the other modules all the
+# The virtual operator leaves a face only once every device has captured it (or after
+# waiting several more holds, over 4 s of wall time here), so no declaration has to land
+# within a tight window. Slower than the other modules all the
 # same: the daemon's samples lag the simulated fixture by up to one poll (0.1 s of wall
 # time, 0.8 s simulated at 8x), and that lag must stay under a turn (1.5 s) so that a
 # face declared on seeing the fixture rest never reaches the segmenters before the
@@ -114,3 +115,49 @@ def _declare_again(client: httpx.Client, session_id: str, face: int, captured: o
     again = client.post(url, json={"face": face}).json()
     for answer in again["devices"].values():
         assert (answer["status"], answer["code"]) == ("refused", "already_captured")
+
+
+def test_a_client_that_declares_for_one_device_and_stops_ends_incomplete(
+    daemon: LiveDaemon,
+) -> None:
+    # The operator waits for every device to capture the face it placed, but not for
+    # ever: it gives up, and the session ends incomplete instead of waiting for its
+    # timeout (an hour).
+    with daemon.client() as client:
+        devices = device_ids(client)
+        declared_for, other = devices
+        body = session_body(devices, "HALF", mode="triggered", sensors=["accel", "gyro"])
+        response = client.post("/v1/sessions", json=body)
+        assert response.status_code == 201, response.text
+        session_id = response.json()["id"]
+        events: list[Sse] = []
+
+        def follow() -> None:
+            with daemon.client() as sse:
+                read_events(sse, session_id, sink=events)
+
+        reader = threading.Thread(target=follow, daemon=True)
+        reader.start()
+        wait_for(client, session_id, ("collecting",))
+        wait_until(
+            lambda: client.get("/v1/simulation/fixture").json()["face"] == 1, 30, "face 1 placed"
+        )
+        answer = client.post(
+            f"/v1/sessions/{session_id}/captures", json={"face": 1, "devices": [declared_for]}
+        )
+        assert answer.status_code == 200, answer.text
+        assert list(answer.json()["devices"]) == [declared_for]
+        # The stream ends after the session's terminal state event: that is the signal.
+        # The operator's hold, its patience and the grace take about 5 s here; the
+        # session's timeout is an hour.
+        reader.join(60)
+        assert not reader.is_alive(), "the session did not end within a minute"
+        session = client.get(f"/v1/sessions/{session_id}").json()
+    assert events[-1].type == "state" and events[-1].data["state"] == "failed"
+    assert session["state"] == "failed", session["reason"]
+    by_id = {d["device_id"]: d for d in session["devices"]}
+    assert by_id[declared_for]["faces_captured"] == [1]
+    assert by_id[other]["faces_captured"] == []
+    for device in session["devices"]:
+        assert device["state"] == "failed"
+        assert device["reason"].startswith("incomplete: "), device["reason"]

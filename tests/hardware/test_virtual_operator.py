@@ -5,6 +5,7 @@ from __future__ import annotations
 from icocal.hardware.sim import SimBench
 from icocal.hardware.sim.virtual_operator import (
     DANCE_S,
+    FACE_PATIENCE_HOLDS,
     GRACE_S,
     START_DELAY_S,
     TRIGGERED_EXTRA_HOLD_S,
@@ -43,10 +44,12 @@ def test_in_triggered_mode_the_operator_leaves_a_face_only_once_it_is_captured()
     bench = SimBench.stepped(1)
     session = operator(bench).session_started(hold_s=HOLD_S, triggered=True, magnetometer=False)
     hold_end = START_DELAY_S + HOLD_S + TRIGGERED_EXTRA_HOLD_S
-    bench.clock.advance(hold_end + 30.0)  # long after the hold: nobody has captured it
+    patience = FACE_PATIENCE_HOLDS * (HOLD_S + TRIGGERED_EXTRA_HOLD_S)
+    bench.clock.advance(hold_end + patience / 2)  # long after the hold: nobody captured it
     assert bench.operator.face() == 1
     session.faces_captured(frozenset())
-    bench.clock.advance(10.0)
+    bench.clock.advance(patience / 2 - 0.1)
+    session.faces_captured(frozenset())
     assert bench.operator.face() == 1 and not session.finished
     session.faces_captured(frozenset({1}))
     bench.clock.advance(TRANSITION_S + 0.1)
@@ -56,3 +59,28 @@ def test_in_triggered_mode_the_operator_leaves_a_face_only_once_it_is_captured()
         session.faces_captured(frozenset(range(1, face + 1)))
         bench.clock.advance(HOLD_S + TRIGGERED_EXTRA_HOLD_S + TRANSITION_S + 0.1)
     assert session.finished  # no magnetometer: no rotation after the last face
+
+
+def test_in_triggered_mode_the_operator_gives_up_on_a_face_nobody_captures() -> None:
+    # A client that stops declaring, or declares for only some devices: the session
+    # must end incomplete rather than wait for its timeout.
+    bench = SimBench.stepped(1)
+    session = operator(bench).session_started(hold_s=HOLD_S, triggered=True, magnetometer=True)
+    hold = HOLD_S + TRIGGERED_EXTRA_HOLD_S
+    bench.clock.advance(START_DELAY_S + hold)
+    session.faces_captured(frozenset({1}))  # face 1 captured: the operator turns to face 2
+    face_2 = bench.operator.scripts[-1]
+    assert face_2.faces == [2]
+    bench.clock.advance(face_2.t_end + FACE_PATIENCE_HOLDS * hold - 0.1 - bench.clock.now())
+    session.faces_captured(frozenset({1}))
+    assert not session.finished
+    bench.clock.advance(0.2)
+    session.faces_captured(frozenset({1}))  # still not face 2: the operator gives up
+    given_up = bench.clock.now()
+    assert bench.operator.scripts[-1] is face_2  # no next face, no hand-held rotation
+    bench.clock.advance(GRACE_S - 0.1)
+    assert not session.finished
+    bench.clock.advance(0.2)
+    assert session.finished and bench.operator.face() == 2
+    session.faces_captured(frozenset({1, 2}))  # a capture after giving up changes nothing
+    assert bench.operator.scripts[-1] is face_2 and given_up + GRACE_S < bench.clock.now()

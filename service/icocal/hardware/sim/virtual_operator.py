@@ -6,7 +6,8 @@ so no session code imports the simulator. In auto mode the operator runs one scr
 every face (ending with the hand-held rotation when the magnetometer is calibrated). In
 triggered mode it places one face at a time and turns to the next only once every device
 has captured it, as a person who declares each face and waits for the capture would: a
-client's declaration never races a script.
+client's declaration never races a script. Like that person it does not wait forever:
+a face nobody captures within `FACE_PATIENCE_HOLDS` more holds ends its script.
 """
 
 from __future__ import annotations
@@ -28,6 +29,14 @@ DANCE_S = 20.0
 AUTO_EXTRA_HOLD_S = 1.5
 TRIGGERED_EXTRA_HOLD_S = 3.5
 START_DELAY_S = 0.5  # from the session's start to the operator's first move
+# Triggered mode: how many more holds of simulated time the operator keeps a face down
+# after its own hold without every device capturing it, before it gives up and its
+# script ends. Without a limit a client that stops declaring, or declares for only some
+# of the devices, kept the session collecting until its timeout (an hour by default)
+# instead of ending it incomplete. Six holds (35 s simulated after the turn with the
+# e2e tests' 1.5 s hold, over 4 s of wall time at their 8x) leave a slow client ample
+# time to see the face, declare it and have it captured.
+FACE_PATIENCE_HOLDS = 6.0
 # What a real hand adds to each hold: an occasional bump, a little vibration, now
 # and then a magnetic disturbance (a phone, a screwdriver).
 PERTURBATIONS = Perturbations(
@@ -58,6 +67,7 @@ class SessionScript:
         self._dance_s = dance_s
         self._end: float | None = None  # when the last motion ends, once it is scheduled
         self._current: int | None = None  # triggered mode: the face waiting for captures
+        self._give_up_at = 0.0  # triggered mode: when the operator abandons `_current`
         self._waiting = faces if triggered else []
         if triggered:
             self._place_next(START_DELAY_S)
@@ -70,14 +80,23 @@ class SessionScript:
         return self._end is not None and self._clock.now() > self._end + GRACE_S
 
     def faces_captured(self, faces: frozenset[int]) -> None:
-        """The faces every device still collecting has captured so far."""
-        if self._current is not None and self._current in faces:
+        """The faces every device still collecting has captured so far (after every poll)."""
+        if self._current is None:
+            return
+        if self._current in faces:
             self._place_next(0.0)
+        elif self._clock.now() > self._give_up_at:
+            # Nobody is capturing this face: the operator stops here, the fixture stays
+            # on it, and once the grace is over the session ends incomplete.
+            self._current = None
+            self._waiting = []
+            self._end = self._clock.now()
 
     def _place_next(self, delay_s: float) -> None:
         if self._waiting:
             self._current = self._waiting.pop(0)
-            self._run([self._current], 0.0, delay_s)
+            hold_end = self._run([self._current], 0.0, delay_s)
+            self._give_up_at = hold_end + FACE_PATIENCE_HOLDS * self._hold_s
         else:
             self._current = None
             self._end = self._run([], self._dance_s, delay_s)
