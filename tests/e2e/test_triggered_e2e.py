@@ -38,22 +38,30 @@ def daemon() -> Iterator[LiveDaemon]:
         yield d
 
 
+def _start_followed(
+    daemon: LiveDaemon, client: httpx.Client, devices: list[str], serial_prefix: str
+) -> tuple[str, list[Sse], threading.Thread]:
+    """A triggered session, collecting, with a thread reading its events into a list."""
+    body = session_body(devices, serial_prefix, mode="triggered", sensors=["accel", "gyro"])
+    response = client.post("/v1/sessions", json=body)
+    assert response.status_code == 201, response.text
+    session_id: str = response.json()["id"]
+    events: list[Sse] = []
+
+    def follow() -> None:
+        with daemon.client() as sse:
+            read_events(sse, session_id, sink=events)
+
+    reader = threading.Thread(target=follow, daemon=True)
+    reader.start()
+    wait_for(client, session_id, ("collecting",))
+    return session_id, events, reader
+
+
 def test_declared_faces_are_captured_and_a_wrong_face_is_refused(daemon: LiveDaemon) -> None:
     with daemon.client() as client:
         devices = device_ids(client)
-        body = session_body(devices, "TRIG", mode="triggered", sensors=["accel", "gyro"])
-        response = client.post("/v1/sessions", json=body)
-        assert response.status_code == 201, response.text
-        session_id = response.json()["id"]
-        events: list[Sse] = []
-
-        def follow() -> None:
-            with daemon.client() as sse:
-                read_events(sse, session_id, sink=events)
-
-        reader = threading.Thread(target=follow, daemon=True)
-        reader.start()
-        wait_for(client, session_id, ("collecting",))
+        session_id, events, reader = _start_followed(daemon, client, devices, "TRIG")
 
         def captured(face: int) -> bool:
             session = client.get(f"/v1/sessions/{session_id}").json()
@@ -126,19 +134,7 @@ def test_a_client_that_declares_for_one_device_and_stops_ends_incomplete(
     with daemon.client() as client:
         devices = device_ids(client)
         declared_for, other = devices
-        body = session_body(devices, "HALF", mode="triggered", sensors=["accel", "gyro"])
-        response = client.post("/v1/sessions", json=body)
-        assert response.status_code == 201, response.text
-        session_id = response.json()["id"]
-        events: list[Sse] = []
-
-        def follow() -> None:
-            with daemon.client() as sse:
-                read_events(sse, session_id, sink=events)
-
-        reader = threading.Thread(target=follow, daemon=True)
-        reader.start()
-        wait_for(client, session_id, ("collecting",))
+        session_id, events, reader = _start_followed(daemon, client, devices, "HALF")
         wait_until(
             lambda: client.get("/v1/simulation/fixture").json()["face"] == 1, 30, "face 1 placed"
         )
