@@ -32,8 +32,8 @@ from numpy.typing import NDArray
 
 from icocal.calibration import small_linalg
 from icocal.calibration.initial import QUADRIC_TERMS
-from icocal.calibration.models import FloatArray, k_from_theta, parameter_count
-from icocal.calibration.normal_equations import monomials
+from icocal.calibration.models import FloatArray, parameter_count
+from icocal.calibration.normal_equations import geometric_residuals, monomials
 from icocal.vocabulary import ModelKind
 
 # Use the subset search up to this many samples (above, the residual tests in
@@ -102,15 +102,8 @@ _GRADIENT_TABLES = {kind: _gradient_tables(kind) for kind in SUBSET_COUNT}
 
 def distances(x: FloatArray, theta: FloatArray, kind: ModelKind) -> FloatArray:
     """|eps| / |grad f| per sample: first-order distance from the fitted ellipsoid."""
-    n_k = 3 if kind == "diagonal" else 6
-    K = k_from_theta(theta, kind)
-    u = x + theta[n_k:]
-    c = u @ K
-    grad = 2.0 * (c @ K)
-    eps = 1.0 - np.einsum("ij,ij->i", c, c)
-    norm = np.sqrt(np.einsum("ij,ij->i", grad, grad))  # (np.linalg.norm's wrapper cost more)
-    result: FloatArray = np.abs(eps) / np.maximum(norm, 1e-300)
-    return result
+    distance = geometric_residuals(x, theta, kind)
+    return np.abs(distance, out=distance)
 
 
 def least_median_fit(
