@@ -30,10 +30,23 @@ class _Record(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid", allow_inf_nan=False)
 
 
+class FaceGravityError(_Record):
+    """One face of the paper's Tables IV-VII: measured |g| before and after calibration."""
+
+    face: int
+    before: float  # |raw face mean| at the nominal scale, m/s^2
+    before_error_pct: float  # abs(before / reference - 1), %
+    after: float  # |calibrated face mean|, m/s^2
+    after_error_pct: float
+
+
 class FieldFitQuality(_Record):
     """How well the fitted model explains the samples; units are the sensor's (m/s^2, uT).
 
     A number the fit could not compute (an infinite condition number, ...) is None.
+    The fields up to `weights_settled` are the fit's own report; the validation
+    figures and the per-face table are added by the fit job (None in rows stored
+    before they existed, and when the held-out refits all failed).
     """
 
     sensor: FieldSensor
@@ -52,6 +65,12 @@ class FieldFitQuality(_Record):
     outer_iterations: int
     lm_iterations: int
     weights_settled: bool
+    # Held-out error (icocal.calibration.validation): what the calibration does at
+    # orientations its fit did not see, in % of the reference.
+    validation_error_rms_pct: float | None = None
+    validation_error_max_pct: float | None = None
+    validation_scheme: str | None = None  # "leave-one-out" or "5-fold"
+    faces: tuple[FaceGravityError, ...] | None = None  # accelerometer only
 
 
 class GyroBiasQuality(_Record):

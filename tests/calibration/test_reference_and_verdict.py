@@ -1,3 +1,4 @@
+import dataclasses
 import datetime as dt
 
 import numpy as np
@@ -60,5 +61,5 @@ def test_verdict_accepts_a_typical_board_and_names_each_problem() -> None:
     assert judge(bias, sensor="accel").reasons == ("bias_out_of_bounds",)
     many = _accel_fit(np.diag([1.02, 0.98, 1.01]), np.array([0.2, -0.1, 0.3]), outliers=0.45)
     assert "too_many_outliers" in judge(many, sensor="accel").reasons
-    strict = Thresholds(accel=Thresholds().accel.__class__(0.9, 1.1, 0.05, 1.5, 0.01, 500.0))
+    strict = Thresholds(accel=dataclasses.replace(Thresholds().accel, residual_rms_max_pct=0.01))
     assert judge(good, sensor="accel", thresholds=strict).reasons == ("residual_too_high",)

@@ -52,9 +52,16 @@ def test_start_watch_results_fetch_history(
     results = ctl(daemon.url, "results", session_id, "--json")
     assert results.returncode == 0
     assert all(r["accepted"] for d in json.loads(results.stdout)["devices"] for r in d["results"])
+    # Each accelerometer result carries the held-out error and the paper's per-face table.
+    for dev in json.loads(results.stdout)["devices"]:
+        (accel_q,) = [r["quality"] for r in dev["results"] if r["sensor"] == "accel"]
+        assert accel_q["validation_scheme"] == "leave-one-out"
+        assert 0.0 < accel_q["validation_error_rms_pct"] < 0.5
+        assert len({row["face"] for row in accel_q["faces"]}) == 12
     human = ctl(daemon.url, "results", session_id)
     assert human.returncode == 0 and "All units passed." in human.stdout
     assert human.stdout.count("accepted") == 4
+    assert human.stdout.count("|g| per face") == 2 and "err % after" in human.stdout
 
     # Replaying a finished session through the live display ends with its results.
     live = ctl(daemon.url, "watch", session_id, "--no-bell")

@@ -10,6 +10,7 @@ from icocal.calibration import SensorModel
 from icocal.calibration.synthetic import face_means_set, random_model, sphere_set
 from icocal.daemon.fitjob import GYRO_BIAS_MAX_RAD_S, FitJob, run_fit_job
 from icocal.geometry import Icosahedron
+from icocal.quality import FieldFitQuality
 from icocal.units import STANDARD_GRAVITY
 
 FIELD_UT = 47.4
@@ -94,3 +95,25 @@ def test_the_input_digest_changes_with_the_data() -> None:
     same = FitJob(**fit_job.__dict__)
     moved = FitJob(**{**fit_job.__dict__, "face_accel": fit_job.face_accel + 1e-9})
     assert fit_job.digest() == same.digest() != moved.digest()
+
+
+def test_results_carry_held_out_error_and_the_per_face_table() -> None:
+    numbers = np.array([float(n) for n in (7, 3, 12, 1, 20, 5, 9, 14, 2, 18,
+                                           4, 11, 16, 6, 19, 8, 13, 10, 17, 15)])  # fmt: skip
+    fit_job, truth = job(np.random.default_rng(5), face_numbers=numbers)
+    outcomes = {o.sensor: o for o in run_fit_job(fit_job)}
+    accel, mag = outcomes["accel"].quality, outcomes["mag"].quality
+    assert isinstance(accel, FieldFitQuality) and isinstance(mag, FieldFitQuality)
+    assert accel.validation_scheme == "leave-one-out" and mag.validation_scheme == "5-fold"
+    assert accel.validation_error_rms_pct is not None and mag.validation_error_rms_pct is not None
+    # Held out, the faces show more error than the fit's own residuals, and stay small.
+    assert accel.magnitude_error_rms_pct is not None
+    assert accel.magnitude_error_rms_pct < accel.validation_error_rms_pct < 0.05
+    assert mag.faces is None and accel.faces is not None
+    assert [row.face for row in accel.faces] == [int(n) for n in numbers]
+    # Before: the raw means as decoded; after: the calibration applied to them.
+    raw_norms = np.linalg.norm(fit_job.face_accel, axis=1)
+    assert np.allclose([row.before for row in accel.faces], raw_norms)
+    true_norms = np.linalg.norm(truth["accel"].apply(fit_job.face_accel), axis=1)  # type: ignore[attr-defined]
+    assert np.allclose([row.after for row in accel.faces], true_norms, rtol=2e-4)
+    assert max(row.after_error_pct for row in accel.faces) < 0.05

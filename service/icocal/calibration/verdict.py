@@ -10,6 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from icocal.calibration.fit import FitResult
+from icocal.calibration.validation import HeldOutError
 from icocal.vocabulary import FieldSensor  # verdicts judge the fitted sensors
 
 
@@ -21,6 +22,7 @@ class Bounds:
     bias_max: float  # largest allowed |b_i|, sensor units
     residual_rms_max_pct: float  # RMS |calibrated| error, % of the reference
     max_condition: float  # equilibrated condition number of J^T W J
+    validation_rms_max_pct: float  # held-out RMS |calibrated| error, % of the reference
 
 
 @dataclass(frozen=True)
@@ -33,12 +35,17 @@ class Thresholds:
     # plus soldering shift; ArduPilot's accel bound is 1 g, far looser.
     # RMS <= 0.5 %: about 5 mg on face means of a still fixture. Condition <= 500:
     # the worst 12-of-20 face subset measures 450 (full model), see fit.py.
-    accel: Bounds = Bounds(0.9, 1.1, 0.05, 1.5, 0.5, 500.0)
+    # Held-out RMS <= 1 %: twice the in-sample bound. Leaving a face out raises a
+    # well-determined fit's error by about sqrt((n + p) / (n - p)) = 1.6 for 20
+    # faces and 9 parameters; more says the fit does not carry to new orientations.
+    accel: Bounds = Bounds(0.9, 1.1, 0.05, 1.5, 0.5, 500.0, 1.0)
     # Magnetometer: scale 0.5-2 (ArduPilot accepts diagonals in (0.2, 5); soft
     # iron on a bare board is milder). |b| <= 180 uT: ArduPilot COMPASS_OFFS_MAX
     # default 1800 mG. RMS <= 5 %: MotionCal's "fit error < 5 %" gate.
     # Condition <= 300: a dense hemisphere of samples measures 300-380.
-    mag: Bounds = Bounds(0.5, 2.0, 0.3, 180.0, 5.0, 300.0)
+    # Held-out RMS <= 7.5 %: 1.5x the in-sample gate (with thousands of samples the
+    # two differ little; the margin is for the folds' smaller sets).
+    mag: Bounds = Bounds(0.5, 2.0, 0.3, 180.0, 5.0, 300.0, 7.5)
     # Share of samples (or faces) the outer loop may reject: 8 of 20 faces,
     # keeping the 12 that imu_tk's minimum asks for (anchor study, section 10).
     max_outlier_fraction: float = 0.4
@@ -61,8 +68,10 @@ def judge(
     sensor: FieldSensor,
     thresholds: Thresholds = Thresholds(),
     coverage: float | None = None,
+    validation: HeldOutError | None = None,
 ) -> Verdict:
-    """Check scales, off-diagonals, biases, residual, conditioning, outliers and coverage."""
+    """Check scales, off-diagonals, biases, residual, conditioning, outliers, coverage
+    and, when given, the held-out error (icocal.calibration.validation)."""
     bounds = thresholds.for_sensor(sensor)
     K = result.model.K
     diag = np.diag(K)
@@ -83,4 +92,6 @@ def judge(
         reasons.append("too_many_outliers")
     if coverage is not None and coverage < thresholds.min_coverage:
         reasons.append("coverage_too_low")
+    if validation is not None and not validation.rms_pct <= bounds.validation_rms_max_pct:
+        reasons.append("validation_error_high")
     return Verdict(not reasons, tuple(reasons))

@@ -15,9 +15,17 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from icocal.calibration import CalibrationError, fit
+from icocal.calibration import CalibrationError, FitResult, fit
+from icocal.calibration.face_table import face_gravity_table
+from icocal.calibration.validation import HeldOutError, held_out_error
 from icocal.calibration.verdict import Thresholds, judge
-from icocal.quality import FieldFitQuality, FitFailure, GyroBiasQuality, Quality
+from icocal.quality import (
+    FaceGravityError,
+    FieldFitQuality,
+    FitFailure,
+    GyroBiasQuality,
+    Quality,
+)
 from icocal.vocabulary import FACE_COUNT, FieldSensor, Method, ModelKind, Sensor
 
 FloatArray = NDArray[np.float64]
@@ -99,6 +107,34 @@ class _VectorFit:
     weights: FloatArray | None
     coverage: float
     coverage_required: float
+    faces: FloatArray | None = None  # face number of each sample (face means only)
+
+
+def _quality(
+    spec: _VectorFit, result: FitResult, validation: HeldOutError | None
+) -> FieldFitQuality:
+    """The fit's report, its held-out error and (face means) the per-face table."""
+    faces = None
+    if spec.faces is not None:
+        faces = tuple(
+            FaceGravityError(
+                face=row.face,
+                before=row.before,
+                before_error_pct=row.before_error_pct,
+                after=row.after,
+                after_error_pct=row.after_error_pct,
+            )
+            for row in face_gravity_table(spec.faces, spec.samples, result.model, spec.reference)
+        )
+    return FieldFitQuality.model_validate(
+        {
+            **result.quality.to_dict(),
+            "validation_error_rms_pct": None if validation is None else validation.rms_pct,
+            "validation_error_max_pct": None if validation is None else validation.max_pct,
+            "validation_scheme": None if validation is None else validation.scheme,
+            "faces": faces,
+        }
+    )
 
 
 def _fit_vector(job: FitJob, spec: _VectorFit, thresholds: Thresholds) -> SensorOutcome:
@@ -115,9 +151,25 @@ def _fit_vector(job: FitJob, spec: _VectorFit, thresholds: Thresholds) -> Sensor
         )
     except CalibrationError as exc:
         return _failed(spec.sensor, spec.model, exc.code, str(exc), t0)
+    validation = held_out_error(
+        spec.samples,
+        result,
+        sensor=spec.sensor,
+        reference=spec.reference,
+        model=spec.model,
+        method=job.method,
+        kappa=job.kappa,
+        sample_weights=spec.weights,
+    )
     # The session decides how much coverage is enough; the verdict holds it to that.
     limits = dataclasses.replace(thresholds, min_coverage=spec.coverage_required)
-    verdict = judge(result, sensor=spec.sensor, thresholds=limits, coverage=spec.coverage)
+    verdict = judge(
+        result,
+        sensor=spec.sensor,
+        thresholds=limits,
+        coverage=spec.coverage,
+        validation=validation,
+    )
     return SensorOutcome(
         spec.sensor,
         spec.model,
@@ -125,7 +177,7 @@ def _fit_vector(job: FitJob, spec: _VectorFit, thresholds: Thresholds) -> Sensor
         np.array(result.model.b),
         verdict.accepted,
         verdict.reasons,
-        FieldFitQuality.model_validate(result.quality.to_dict()),
+        _quality(spec, result, validation),
         None,
         time.perf_counter() - t0,
     )
@@ -146,6 +198,7 @@ def _fit_accel(job: FitJob, thresholds: Thresholds) -> SensorOutcome:
         weights,
         coverage=faces / FACE_COUNT,
         coverage_required=job.faces_required / FACE_COUNT,
+        faces=job.face_numbers,
     )
     return _fit_vector(job, spec, thresholds)
 

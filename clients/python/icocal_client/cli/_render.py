@@ -49,12 +49,46 @@ def devices_table(devices: Sequence[Device]) -> Table:
     return table
 
 
-def _quality(result: SensorResult) -> str:
+def _quality(result: SensorResult, key: str = "magnitude_error_rms_pct") -> str:
     q = result.quality
     if result.sensor == "gyro":
         return "-"
-    value = q.get("magnitude_error_rms_pct")
+    value = q.get(key)
     return f"{value:.3f}" if isinstance(value, int | float) else "-"
+
+
+def _number(row: dict[str, Any], key: str, spec: str) -> str:
+    value = row.get(key)
+    return format(value, spec) if isinstance(value, int | float) else "-"
+
+
+def face_tables(session: Session) -> list[Table]:
+    """Per device, |g| per face before and after calibration (the paper's Tables IV-VII).
+
+    Daemons older than the table send no ``faces``: then there is nothing to show."""
+    tables = []
+    for dev in session.devices:
+        for r in dev.results:
+            faces = r.quality.get("faces") if r.sensor == "accel" else None
+            if not isinstance(faces, list) or not faces:
+                continue
+            table = Table(
+                title=f"{dev.serial} ({dev.device_id}): |g| per face, m/s^2",
+                title_justify="left",
+            )
+            for name in ("face", "before", "err % before", "after", "err % after"):
+                table.add_column(name, justify="right")
+            for row in faces:
+                if isinstance(row, dict):
+                    table.add_row(
+                        str(row.get("face", "-")),
+                        _number(row, "before", ".4f"),
+                        _number(row, "before_error_pct", ".3f"),
+                        _number(row, "after", ".4f"),
+                        _number(row, "after_error_pct", ".3f"),
+                    )
+            tables.append(table)
+    return tables
 
 
 def results_view(session: Session) -> RenderableType:
@@ -64,20 +98,21 @@ def results_view(session: Session) -> RenderableType:
         + (f" ({session.reason})" if session.reason else ""),
         title_justify="left",
     )
-    for name in ("serial", "device", "sensor", "model", "verdict", "|m| err rms %", "reasons"):
+    columns = ("serial", "device", "sensor", "model", "verdict", "|m| err rms %", "held-out %")
+    for name in (*columns, "reasons"):
         table.add_column(name, no_wrap=name != "reasons")
     for dev in session.devices:
         if not dev.results:
             style = "bold red" if dev.state == "failed" else "yellow"
             table.add_row(
-                dev.serial, dev.device_id, "-", "-", Text(dev.state, style=style), "-",
+                dev.serial, dev.device_id, "-", "-", Text(dev.state, style=style), "-", "-",
                 dev.reason or "",
             )  # fmt: skip
         for r in dev.results:
             reasons = ", ".join(r.reasons) + (f" ({r.error})" if r.error else "")
             table.add_row(
                 dev.serial, dev.device_id, r.sensor, r.model, verdict(r.accepted), _quality(r),
-                reasons,
+                _quality(r, "validation_error_rms_pct"), reasons,
             )  # fmt: skip
     summary = (
         Text("All units passed.", style="bold green")
@@ -86,7 +121,7 @@ def results_view(session: Session) -> RenderableType:
         if session.terminal
         else Text(f"Session still {session.state}.", style="yellow")
     )
-    return Group(table, summary)
+    return Group(table, *face_tables(session), summary)
 
 
 def parameters_view(session: Session) -> RenderableType:
