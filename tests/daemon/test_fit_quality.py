@@ -34,7 +34,11 @@ def test_a_field_fit_reports_what_the_calibration_core_reports_key_for_key() -> 
         kappa=fit_job.kappa,
         sample_weights=weights,
     )
-    assert quality_json(outcome.quality) == direct.quality.to_dict()
+    data = quality_json(outcome.quality)
+    # The job's additions (held-out error, per-face table) come on top of the core's keys.
+    added = {"validation_error_rms_pct", "validation_error_max_pct", "validation_scheme", "faces"}
+    assert set(data) - set(direct.quality.to_dict()) == added
+    assert {k: v for k, v in data.items() if k not in added} == direct.quality.to_dict()
 
 
 def test_the_gyro_bias_and_a_failure_keep_their_json_shapes() -> None:
