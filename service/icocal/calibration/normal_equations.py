@@ -410,24 +410,80 @@ def geometric_residuals(
     return out
 
 
-def gradient_weights(
+def gradient_coefficients(theta: FloatArray, kind: ModelKind) -> tuple[FloatArray, FloatArray]:
+    """q(theta) (10,) and Q = dq/dtheta (10, P) with |K K (x + b)|^2 = q . m(x).
+
+    |grad f / 2|^2 = (x + b)^T K^4 (x + b) is the squared-norm polynomial of the
+    model K' = K K, so q = a(theta') with theta' = (entries of K K, b), and by the
+    chain rule Q = D(theta') dtheta'/dtheta: d(K K) per entry of K is the
+    perturbation map, the bias passes through."""
+    n_k = len(K_ENTRIES[kind])
+    K = k_from_theta(theta, kind)
+    A = K @ K
+    theta_a = np.array([*(A[i, j] for i, j in K_ENTRIES[kind]), *theta[n_k:]])
+    q, parts = _coefficients(theta_a, kind)
+    D = _derivative(theta_a, kind, parts)
+    dA = (_PERTURBATION[kind] @ K.reshape(-1)).reshape(n_k, 3, 3)  # d(K K) / dtheta_p
+    chain = np.eye(n_k + 3)
+    for row, (i, j) in enumerate(K_ENTRIES[kind]):
+        chain[row, :n_k] = dA[:, i, j]
+    Q: FloatArray = D @ chain
+    return q, Q
+
+
+def sampson_sums(
     x: FloatArray,
     theta: FloatArray,
     kind: ModelKind,
-    used: NDArray[np.bool_] | None,
+    weights: FloatArray,
     chunk_rows: int = CHUNK_ROWS,
-) -> FloatArray:
-    """1 / |grad f_k|^2 scaled to mean 1 over the used samples (robust.geometric_refinement).
+    *,
+    weights_out: FloatArray | None = None,
+) -> tuple[MomentSums, FloatArray]:
+    """One pass for a step on Sampson's cost sum_k w_k eps_k^2 / g_k, g_k = |K K u_k|^2.
 
-    used None: every sample (no masked copy). grad f = 2 K K (x + b); the
-    factor 4 cancels in the scaling."""
+    Returns the moment sums with weights W_k = w_k / g_k (scaled to mean 1 over the
+    weighted samples: the cost's scale does not move its minimum) and
+    h = sum_k W_k eps_k^2 / g_k m_k, the sums the weights' own gradient needs
+    (robust.geometric_refinement). weights_out: receives the W_k themselves (for the
+    paper's direct accumulation, which needs them per sample)."""
     n_k = len(K_ENTRIES[kind])
     b = theta[n_k:]
-    grad_factor = _norm_factor(theta, kind, 2)  # |grad f|^2 = 4 |K K u|^2
-    out = np.empty(x.shape[0])
+    f_factor = _norm_factor(theta, kind, 1)
+    g_factor = _norm_factor(theta, kind, 2)
+    G = np.zeros((MONOMIAL_COUNT, MONOMIAL_COUNT))
+    h = np.zeros(MONOMIAL_COUNT)
+    total = 0.0
+    count = 0
+    unit = weights.strides[0] == 0
     for sl in chunks(x.shape[0], chunk_rows):
-        g = _squared_norms_into(x[sl] + b, kind, grad_factor, out[sl])
+        u = x[sl] + b
+        g = np.empty(u.shape[0])
+        eps = np.empty(u.shape[0])
+        if kind == "diagonal":
+            np.square(u, out=u)
+            np.dot(u, g_factor, out=g)
+            np.dot(u, f_factor, out=eps)
+        else:
+            _squared_norms_into(u, kind, g_factor, g)
+            _squared_norms_into(u, kind, f_factor, eps)
+        np.subtract(1.0, eps, out=eps)
         np.maximum(g, 1e-300, out=g)
-        np.divide(1.0, g, out=g)
-    out /= float(np.mean(out if used is None else out[used]))
-    return out
+        w = np.divide(1.0, g) if unit else weights[sl] / g
+        if weights_out is not None:
+            weights_out[sl] = w
+        m = monomial_rows(x[sl])
+        G += (m * w) @ m.T
+        eps *= eps
+        eps *= w
+        eps /= g
+        h += m @ eps
+        total += float(w.sum())
+        count += int(u.shape[0]) if unit else int(np.count_nonzero(weights[sl]))
+    scale = count / total if total > 0.0 else 1.0
+    if weights_out is not None:
+        weights_out *= scale
+    sums = MomentSums.__new__(MomentSums)
+    sums.G = G * scale
+    sums._last = None
+    return sums, h * scale

@@ -28,13 +28,15 @@ import numpy as np
 
 from icocal.calibration import evidence, small_linalg
 from icocal.calibration.initial import quadric_to_theta
-from icocal.calibration.lm import LmOutcome
+from icocal.calibration.lm import LmOutcome, levenberg_marquardt
 from icocal.calibration.models import FloatArray, parameter_count
 from icocal.calibration.normal_equations import (
+    NormalEquations,
     coefficients_and_derivative,
     geometric_residuals,
-    gradient_weights,
+    gradient_coefficients,
     monomials,
+    sampson_sums,
 )
 from icocal.calibration.outer import (
     INNER_ITERATIONS,
@@ -249,35 +251,76 @@ def robust_loop(
     return geometric_refinement(problem, result, settings)
 
 
+class _SampsonCost:
+    """sum W eps^2 - l . (theta - theta0): the cost with weights frozen at theta0, plus
+    the linear term that gives it Sampson's gradient there (l = Q^T h, see below)."""
+
+    def __init__(self, base: WeightedCost, linear: FloatArray, theta0: FloatArray) -> None:
+        self.base, self.linear, self.theta0 = base, linear, theta0
+
+    def evaluate(self, theta: FloatArray) -> NormalEquations:
+        normal = self.base.evaluate(theta)
+        shift = float(self.linear @ (theta - self.theta0))
+        return NormalEquations(normal.gamma, normal.phi + 0.5 * self.linear, normal.cost - shift)
+
+    def cost(self, theta: FloatArray) -> float:
+        return self.base.cost(theta) - float(self.linear @ (theta - self.theta0))
+
+
 def geometric_refinement(
     problem: Problem, result: LoopResult, settings: LoopSettings
 ) -> LoopResult:
-    """One more LM fit with each sample's weight divided by |grad f_k|^2 (item 5 above;
-    step 4 of the method in docs/calibration.md).
+    """Move the fit to the minimum of Sampson's cost (item 5 above; step 4 of the method
+    in docs/calibration.md): S = sum_k w_k eps_k^2 / g_k, g_k = |grad f_k|^2 / 4.
 
     The squared-norm residual eps_k = 1 - f_k has a spread proportional to
     |grad f_k| = 2 |K K (x_k + b)|, which differs by direction when K is not a
-    multiple of the identity (by (1.25 / 0.8)^2 = 2.4 in variance for scales
-    0.8-1.25). Dividing by it makes the cost the first-order geometric
-    distance (Sampson's), the maximum-likelihood fit for isotropic noise on the
-    raw readings, in one pass (measured: a second pass changes nothing in the
-    third digit). Measured on synthetic sphere sets against the truth: 0.94-0.97x
-    the error at N = 200, 0.70-0.75x at N = 2000, 0.42-0.53x at N = 20 000,
-    clean or with 15 % outliers. Below SMALL_SAMPLE_LIMIT (face means: low
-    noise, 1 % gain measured) it is skipped, as for a fit that did not converge;
-    a refit that does not converge within max_iterations is dropped (the fit
-    before it stands).
+    multiple of the identity; eps_k / |grad f_k| is the first-order geometric
+    distance, whose sum of squares is the maximum-likelihood cost for isotropic
+    noise on the raw readings. Its weights 1 / g_k depend on theta, so freezing
+    them (a weighted fit of eps, as the refinement did before issue 16) stops short
+    of S's minimum by a bias of the order of the noise: the gradient of S is
+    -2 sum W eps grad f - sum (W eps^2 / g) grad g with W = w / g, and the second
+    term is what a frozen-weight fit leaves out (measured: up to 2x the error of
+    S's minimum at N = 20 000). g_k = q(theta) . m_k is a quadratic polynomial of
+    the sample, so that term is Q^T h with Q = dq/dtheta (10 x P) and
+    h = sum (W eps^2 / g) m, 10 numbers from the same pass as the weighted moment
+    sums. The step takes W and h at the outer loop's fit and runs LM on the
+    frozen-weight cost plus that linear term (a step of Kanatani's FNS scheme in
+    this notation). One step, one pass over the samples: it reaches S's minimum
+    (an LM fit of the distances themselves) to four significant digits of the
+    calibrated-magnitude error, measured at N = 2 000 and 20 000 on both models;
+    a second step changed nothing there. Below SMALL_SAMPLE_LIMIT (face means: low
+    noise, 1 % gain measured) it is skipped, as for a fit that did not converge; a
+    step that does not converge within max_iterations is dropped (the fit before
+    it stands).
     """
     outcome = result.outcome
     n_used = int(problem.used.sum())
     if n_used <= SMALL_SAMPLE_LIMIT or not outcome.converged:
         return result
-    spread = gradient_weights(
-        problem.x, outcome.theta, problem.model, None if problem.plain else problem.used
+    weights = problem.prior_times(result.weights)
+    theta = outcome.theta
+    direct = problem.accumulation == "direct"
+    sampson_weights = np.empty(problem.x.shape[0]) if direct else None
+    sums, h = sampson_sums(
+        problem.x,
+        theta,
+        problem.model,
+        weights,
+        problem.chunk_rows,
+        weights_out=sampson_weights,
     )
-    spread *= problem.prior_times(result.weights)  # (in place: no second (N,) array)
-    cost = problem.cost_for(spread)
-    refined = problem.lm(outcome.theta, cost, problem.max_iterations)
+    _, Q = gradient_coefficients(theta, problem.model)
+    frozen = (
+        WeightedCost(problem, sampson_weights, None)
+        if sampson_weights is not None
+        else WeightedCost(problem, weights, sums)
+    )
+    cost = _SampsonCost(frozen, Q.T @ h, theta)
+    refined = levenberg_marquardt(
+        theta, cost.evaluate, cost.cost, max_iterations=problem.max_iterations
+    )
     result.lm_iterations += refined.iterations
     if not refined.converged:
         return result
