@@ -13,7 +13,9 @@ face means, and a peak memory under 3x the input at 200 000 samples.
 scipy: trf with loss cauchy / soft_l1 on the same normalised residuals
 1 - |K (x + b)|^2, the same algebraic starting point, the analytic Jacobian,
 x_scale="jac" and f_scale = 2 x 1.4826 MAD of the residuals at the start.
-Oracle: plain LM on the inliers alone (the attainable limit).
+Oracle: LM on Sampson's distance over the undisturbed samples alone, the likelihood
+limit (benchmarks.fit_oracle; issue 16). A last table measures robust against it
+per outlier scenario.
 
 Times are CPU time of the calling process (time.process_time), with BLAS
 limited to one thread for every method: on a shared 2-core machine wall time
@@ -39,6 +41,12 @@ from collections.abc import Callable  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.optimize import least_squares  # noqa: E402
 
+from benchmarks.fit_oracle import (  # noqa: E402
+    RATIO_MAX_TARGET,
+    RATIO_MEDIAN_TARGET,
+    likelihood_rows,
+    sampson_oracle,
+)
 from benchmarks.machine import describe  # noqa: E402
 from icocal.calibration import CalibrationError, SensorModel, fit  # noqa: E402
 from icocal.calibration import synthetic as syn  # noqa: E402
@@ -115,12 +123,14 @@ def run_method(method: str, data: syn.SyntheticSet, kind: str) -> tuple[SensorMo
 
         def call() -> tuple[SensorModel, bool]:
             return scipy_fit(data.raw, ref, kind, loss), False
-    else:
-        raw = data.raw[data.inlier] if method == "oracle" else data.raw
-        name = "lm" if method == "oracle" else method
+    elif method == "oracle":
 
         def call() -> tuple[SensorModel, bool]:
-            r = fit(raw, sensor=sensor, reference=ref, model=kind, method=name)  # type: ignore[arg-type]
+            return sampson_oracle(data.raw[data.inlier], ref, kind), False  # type: ignore[arg-type]
+    else:
+
+        def call() -> tuple[SensorModel, bool]:
+            r = fit(data.raw, sensor=sensor, reference=ref, model=kind, method=method)  # type: ignore[arg-type]
             return r.model, r.quality.outer_iterations == 1
 
     t0 = time.process_time()
@@ -247,6 +257,19 @@ def main(argv: list[str] | None = None) -> int:
     print("| case | ours | scipy-cauchy | ratio | target | met? |")
     print("|---|---:|---:|---:|---|---|")
     print("\n".join(targets))
+    print("\nThe likelihood limit: robust against the oracle per scenario (magnetometer,")
+    print("full K, 0.6 uT noise on 32 uT; RMS over trials of the calibrated-magnitude error):\n")
+    print("| scenario | N | trials | robust err % | oracle err % | ratio |")
+    print("|---|---:|---:|---:|---:|---:|")
+    rows, ratios = likelihood_rows({2000: 2, 20000: 1} if args.quick else {2000: 8, 20000: 3})
+    print("\n".join(rows))
+    median, largest = statistics.median(ratios), max(ratios)
+    median_met = "met" if median <= RATIO_MEDIAN_TARGET else "NOT met"
+    largest_met = "met" if largest <= RATIO_MAX_TARGET else "NOT met"
+    print(
+        f"\nmedian ratio {median:.2f} (target <= {RATIO_MEDIAN_TARGET:g}: {median_met}); "
+        f"largest {largest:.2f} (target <= {RATIO_MAX_TARGET:g}: {largest_met})"
+    )
     if args.quick:
         print("\n(--quick: no N = 200 000 rows; run without it for the magnetometer targets.)")
     return 0

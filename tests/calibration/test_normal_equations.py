@@ -65,7 +65,7 @@ def test_reweighted_moment_sums_equal_a_fresh_pass() -> None:
     moved = rng.choice(500, size=40, replace=False)
     w1[moved] = rng.uniform(0, 1, 40)
     # (chunk_rows 16: the changed rows are gathered a chunk at a time)
-    updated = MomentSums(x, w0).reweighted(x, w1 - w0, moved, chunk_rows=16)
+    updated = MomentSums(x, w0).reweighted(x, (w1 - w0)[moved], moved, chunk_rows=16)
     assert np.allclose(updated.G, MomentSums(x, w1).G, rtol=1e-12, atol=1e-10)
 
 

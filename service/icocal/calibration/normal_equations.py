@@ -228,7 +228,7 @@ class MomentSums:
         chunk_rows: int = CHUNK_ROWS,
         all_rows: FloatArray | None = None,
     ) -> MomentSums:
-        """The sums after adding weight_change[k] to the weight of sample x[k], k in rows.
+        """The sums after adding weight_change[i] to the weight of sample x[rows[i]].
 
         The outer loop changes only the weights of tail samples (the flat-topped
         kernel keeps the bulk at exactly 1), so updating G from those rows costs
@@ -240,7 +240,7 @@ class MomentSums:
         for sl in chunks(rows.shape[0], chunk_rows):
             picked = rows[sl]
             m = monomial_rows(x[picked]) if all_rows is None else all_rows[:, picked]
-            change += (m * weight_change[picked]) @ m.T
+            change += (m * weight_change[sl]) @ m.T
         updated = MomentSums.__new__(MomentSums)  # (no empty pass over zero rows)
         updated.G = self.G + change
         updated._last = None

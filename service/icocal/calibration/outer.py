@@ -77,16 +77,14 @@ class WeightedCost:
             return self.sums.cost(theta, self.problem.model, 1.0)
         return self.evaluate(theta).cost
 
-    def reweighted(self, weights: FloatArray, change: FloatArray | None = None) -> WeightedCost:
-        """The cost for new weights; moment sums are updated from the changed rows only.
-
-        change: weights - self.weights if the caller has it already."""
+    def reweighted(
+        self, weights: FloatArray, moved: NDArray[np.intp], change: FloatArray
+    ) -> WeightedCost:
+        """The cost for new weights, which differ from these at the samples ``moved`` by
+        ``change`` (aligned with moved); moment sums are updated from those rows only."""
         p = self.problem
         if self.sums is None:
             return WeightedCost(p, weights, None)
-        if change is None:
-            change = weights - self.weights
-        moved = np.flatnonzero(change)
         if moved.size > REBUILD_SHARE * weights.shape[0]:
             return WeightedCost(p, weights, MomentSums(p.x, weights, p.chunk_rows, p.rows))
         sums = self.sums.reweighted(p.x, change, moved, p.chunk_rows, p.rows)
@@ -215,13 +213,18 @@ def iterate(
         else:
             new_w = np.zeros_like(w)
             new_w[used] = rule(outcome.theta, eps, w)
-        delta = new_w - w
-        change = max(float(delta.max()), -float(delta.min()))  # max |delta|, no temporary
+        # Only the moved weights as arrays: the flat-topped kernels keep the bulk at
+        # exactly its last weight, so no (N,) difference is built (the memory target).
+        moved = np.flatnonzero(new_w != w)
+        delta = new_w[moved] - w[moved]
+        change = float(np.abs(delta).max()) if moved.size else 0.0
         if change <= settings.weight_tol:
             result.settled = True
             break
-        cost = cost.reweighted(problem.prior_times(new_w), delta if problem.plain else None)
-        del delta
+        if not problem.plain:
+            delta *= problem.prior[moved]  # the cost's weights are prior x outer
+        cost = cost.reweighted(problem.prior_times(new_w), moved, delta)
+        del delta, moved
         w = new_w
         moving = change > 10.0 * settings.weight_tol
         limit = INNER_ITERATIONS if capped and moving else problem.max_iterations

@@ -132,7 +132,8 @@ def _evidence(
         distance = geometric_residuals(problem.x, first.theta, kind, problem.chunk_rows)
         weights = None if problem.plain else prior
         z = evidence.max_robust_z(distance, weights, overwrite=True)
-        return z / evidence.z_bound(n), None, None
+        strength = z / evidence.z_bound(n)
+        return strength, _subsample_start(problem, first.theta) if strength > 1.0 else None, None
     xu = problem.on_used(problem.x)
     if search:
         quadric, score = least_median_fit(xu, kind, m)
@@ -158,6 +159,40 @@ def _evidence(
     drop = np.zeros(used.shape[0], dtype=bool)
     drop[np.flatnonzero(used)[flagged]] = True
     return strength, None, drop
+
+
+# Samples on which a large set's least-median start is compared with the plain fit
+# (design choice: the comparison's order statistic is then within about 1 % of the
+# whole set's, at a fixed cost).
+SCREEN_ROWS = 4096
+SUBSAMPLE_SEED = 0
+
+
+def _subsample_start(problem: Problem, theta: FloatArray) -> FloatArray | None:
+    """A large set's robust start, or None when the plain fit ``theta`` explains it better.
+
+    A few large outliers (1 % of samples at 1-3x the field, say) pull a plain
+    squared-norm fit far enough that re-weighting from it cannot recover: their
+    residuals grow with the square of their size. The least-median search
+    (icocal.calibration.subsets) on SMALL_SAMPLE_LIMIT samples drawn with a fixed
+    seed cannot be moved by fewer than half of them; its fit is taken when its
+    h-th smallest distance over SCREEN_ROWS samples beats the plain fit's."""
+    used = np.flatnonzero(problem.used)
+    rng = np.random.default_rng(SUBSAMPLE_SEED)
+    pick = np.sort(rng.choice(used.size, size=SMALL_SAMPLE_LIMIT, replace=False))
+    quadric, _ = least_median_fit(problem.x[used[pick]], problem.model)
+    if quadric is None:
+        return None
+    lms = quadric_to_theta(quadric, problem.model)
+    if lms is None:
+        return None
+    screen = problem.x[
+        used[np.sort(rng.choice(used.size, size=min(SCREEN_ROWS, used.size), replace=False))]
+    ]
+    rank = coverage_rank(screen.shape[0], parameter_count(problem.model))
+    ours = order_statistic(distances(screen, lms, problem.model), rank)
+    plain = order_statistic(distances(screen, theta, problem.model), rank)
+    return lms if float(ours) < float(plain) else None
 
 
 def _remaining_gain(outcome: LmOutcome) -> float:
@@ -218,10 +253,16 @@ def robust_loop(
     if lms is not None or drop is not None:
         if lms is not None:
             # Concentration step: LM on the h samples the least-median fit explains best.
-            lms_distance = np.zeros(used.shape[0])
-            lms_distance[used] = distances(problem.x[used], lms, problem.model)
+            # (The first fit's residuals are dropped first, and the distances cover every
+            # sample in place of a masked copy: at large N each (N,) array counts
+            # against the memory target.)
+            result.residuals = eps = None
+            lms_distance = distances(problem.x, lms, problem.model)
+            if not problem.plain:
+                lms_distance[~used] = np.inf
             rank = coverage_rank(int(used.sum()), parameter_count(problem.model))
-            keep = used & (lms_distance <= order_statistic(lms_distance[used], rank))
+            keep = lms_distance <= order_statistic(lms_distance, rank)
+            del lms_distance
             theta0 = lms
         else:
             keep = used & ~drop  # type: ignore[operator]  # LM without the flagged samples

@@ -14,6 +14,14 @@ Outlier models (the paper does not specify one; these are ours):
   a region of poses, the paper's pink region) plus 3 uT isotropic scatter.
   Chosen so that plain LM lands close to the paper's LM row (s_x near 1.0,
   b_x near -6 uT).
+- ``spikes``: a small share of single samples, each off by 1-3 x the reference in
+  a random direction (a corrupted transfer, a bit flip in a register pair).
+- ``disturbed_cap``: every sample whose true direction lies within a cap around a
+  random axis gets a fresh isotropic disturbance of 3-8 x the noise (a fluctuating
+  field over a region of poses: a motor running while the fixture points there).
+- ``drift``: from some point of the recording on (in sample order), an offset that
+  grows linearly to a given size along a random direction (a vehicle parking
+  beside the bench, a magnetised tool left on it).
 """
 
 from __future__ import annotations
@@ -159,3 +167,60 @@ def magnitude_error_vs_truth(
     raw = truth.invert(reference * u)
     rel = np.linalg.norm(estimate.apply(raw), axis=1) / reference - 1.0
     return float(np.sqrt(np.mean(rel * rel)))
+
+
+def add_spikes(
+    raw: FloatArray,
+    fraction: float,
+    reference: float,
+    rng: np.random.Generator,
+) -> tuple[FloatArray, FloatArray]:
+    """Isolated spikes (module doc); returns (raw, inlier mask)."""
+    return add_scattered_outliers(raw, fraction, reference, rng, magnitude=(1.0, 3.0))
+
+
+def add_disturbed_cap(
+    raw: FloatArray,
+    directions: FloatArray,
+    noise_std: float,
+    rng: np.random.Generator,
+    *,
+    half_angle_deg: float = 30.0,
+    scatter: tuple[float, float] = (3.0, 8.0),
+) -> tuple[FloatArray, FloatArray]:
+    """A cap of directions disturbed by a fluctuating field (module doc); (raw, inlier)."""
+    axis = random_directions(1, rng)[0]
+    inside = directions @ axis > np.cos(np.radians(half_angle_deg))
+    count = int(inside.sum())
+    sizes = rng.uniform(*scatter, size=count) * noise_std
+    out = raw.copy()
+    out[inside] += rng.normal(size=(count, 3)) * sizes[:, None]
+    return out, ~inside
+
+
+def add_drift(
+    raw: FloatArray, size: float, rng: np.random.Generator, *, start: float = 0.7
+) -> tuple[FloatArray, FloatArray]:
+    """An offset drifting away over the last part of the recording (module doc).
+
+    From the sample at ``start`` (a share of the sample order) to the last, an
+    offset grows linearly to ``size`` along a random direction; returns (raw, inlier
+    mask), the inliers being the samples before the drift began."""
+    n = raw.shape[0]
+    first = round(start * n)
+    ramp = np.zeros(n)
+    ramp[first:] = np.linspace(0.0, 1.0, n - first)
+    drifted: FloatArray = raw + ramp[:, None] * (size * random_directions(1, rng)[0])
+    inlier = np.zeros(n, dtype=bool)
+    inlier[:first] = True
+    return drifted, inlier
+
+
+def soft_iron_model(rng: np.random.Generator, reference: float, cross: float = 0.15) -> SensorModel:
+    """A full K with off-diagonals up to ``cross`` (strong soft iron), scales 0.8-1.25."""
+    K = np.diag(rng.uniform(0.8, 1.25, 3))
+    off = rng.uniform(-cross, cross, 3)
+    K[0, 1] = K[1, 0] = off[0]
+    K[0, 2] = K[2, 0] = off[1]
+    K[1, 2] = K[2, 1] = off[2]
+    return SensorModel(K, rng.uniform(-0.5, 0.5, 3) * reference, "full")
