@@ -2,11 +2,14 @@
 
 import numpy as np
 import pytest
+from scipy.optimize import least_squares  # (the Sampson reference fit below)
 
-from icocal.calibration import fit
+from icocal.calibration import CalibrationError, fit
+from icocal.calibration.models import k_from_theta, theta_from
 from icocal.calibration.synthetic import (
     PAPER_B,
     PAPER_K,
+    add_spikes,
     magnitude_error_vs_truth,
     paper_section4,
     random_model,
@@ -89,3 +92,54 @@ def test_robust_within_five_percent_of_lm_on_low_noise_face_means() -> None:
             r = fit(raw, sensor="accel", reference=9.80665, method=method)  # type: ignore[arg-type]
             sq[method] += magnitude_error_vs_truth(r.model, truth, 9.80665, n=200) ** 2
     assert np.sqrt(sq["robust"]) <= 1.05 * np.sqrt(sq["lm"])
+
+
+def _sampson_fit(raw: np.ndarray, kind: str, start: np.ndarray) -> np.ndarray:
+    """K, b of an LM fit of Sampson's distance (scipy's MINPACK), the likelihood limit."""
+    n_k = 3 if kind == "diagonal" else 6
+
+    def distance(t: np.ndarray) -> np.ndarray:
+        K = k_from_theta(t[:n_k], kind)  # type: ignore[arg-type]
+        c = (raw + t[n_k:]) @ K
+        grad = 2.0 * (c @ K)
+        out: np.ndarray = (np.einsum("ij,ij->i", c, c) - 32.0**2) / np.linalg.norm(grad, axis=1)
+        return out
+
+    return least_squares(distance, start, method="lm", xtol=1e-12, ftol=1e-12).x  # type: ignore[no-any-return]
+
+
+@pytest.mark.parametrize("kind", ["diagonal", "full"])
+def test_robust_reaches_the_sampson_fit_on_clean_sets(kind: str) -> None:
+    """The refinement's step lands on the minimum of the first-order geometric cost."""
+    rng = np.random.default_rng(300)
+    truth = random_model(rng, kind, 32.0)
+    data = sphere_set(truth, 32.0, 5000, 0.6, rng)
+    robust = fit(data.raw, sensor="mag", reference=32.0, model=kind).model  # type: ignore[arg-type]
+    start = fit(data.raw, sensor="mag", reference=32.0, model=kind, method="lm").model  # type: ignore[arg-type]
+    best = _sampson_fit(data.raw, kind, theta_from(start.K, start.b, kind))  # type: ignore[arg-type]
+    assert np.allclose(theta_from(robust.K, robust.b, kind), best, rtol=0, atol=2e-5)  # type: ignore[arg-type]
+    # ... and that matters: the frozen-weight refit (plain LM here) is measurably worse.
+    e_robust = magnitude_error_vs_truth(robust, truth, 32.0)
+    assert e_robust < 0.8 * magnitude_error_vs_truth(start, truth, 32.0)
+
+
+def test_a_few_large_spikes_do_not_break_a_large_fit() -> None:
+    """1 % of samples at 1-3x the field: the squared-norm fit fails, robust does not."""
+    rng = np.random.default_rng(3)
+    failures_lm, errors = 0, []
+    for _ in range(4):
+        truth = random_model(rng, "full", 32.0)
+        data = sphere_set(truth, 32.0, 2000, 0.6, rng)
+        raw, inlier = add_spikes(data.raw, 0.01, 32.0, rng)
+        try:
+            fit(raw, sensor="mag", reference=32.0, model="full", method="lm")
+        except CalibrationError:
+            failures_lm += 1
+        r = fit(raw, sensor="mag", reference=32.0, model="full")
+        # Every spike that left the sphere by more than 5 noise sigmas is rejected (one that
+        # landed near it is a reading like any other).
+        off = np.abs(np.linalg.norm(truth.apply(raw), axis=1) - 32.0) > 3.0
+        assert (off & ~inlier).sum() >= 10 and not (r.weights[off & ~inlier] >= 0.5).any()
+        errors.append(magnitude_error_vs_truth(r.model, truth, 32.0))
+    assert failures_lm >= 1  # (the set of seeds includes one that broke every method)
+    assert max(errors) < 0.003  # within 0.3 % of |B|: the noise-limited figure is 0.1-0.2 %
