@@ -250,7 +250,15 @@ def robust_loop(
             result.residuals = None
         return geometric_refinement(problem, result, settings)
     cost = first_cost
-    if lms is not None or drop is not None:
+    if lms is not None and not small:
+        # Large N: the re-weighting starts at the least-median fit itself, its first
+        # weights from the residuals there, with the plain fit's moment sums (the
+        # concentration step below would rebuild them twice: it keeps only half).
+        result.outcome = LmOutcome(lms, None, 0, False, first_cost.evaluate)
+        eps = problem.residuals(lms, None if settings.record or eps is None else eps)
+        if settings.record:
+            result.history.append((lms, eps, ones))
+    elif lms is not None or drop is not None:
         if lms is not None:
             # Concentration step: LM on the h samples the least-median fit explains best.
             # (The first fit's residuals are dropped first, and the distances cover every
