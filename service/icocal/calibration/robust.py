@@ -47,6 +47,7 @@ from icocal.calibration.outer import (
     WeightedCost,
     iterate,
 )
+from icocal.calibration.quality import OUTLIER_WEIGHT
 from icocal.calibration.subsets import (
     SMALL_SAMPLE_LIMIT,
     coverage_rank,
@@ -348,7 +349,15 @@ def geometric_refinement(
     n_used = int(problem.used.sum())
     if n_used <= SMALL_SAMPLE_LIMIT or not outcome.converged:
         return result
-    weights = problem.prior_times(result.weights)
+    # Samples the loop rejected (outer weight below OUTLIER_WEIGHT) leave the cost: a
+    # tail sample keeps a weight of a few % while its eps^2 is tens of noise
+    # variances, and in the weights' gradient term that product outweighs the inliers
+    # (measured against the oracle, benchmarks.fit: 1.39 -> 1.22x its error with 15 %
+    # scattered outliers at N = 20 000, 1.41 -> 1.17x in the paper's region).
+    outer = result.weights
+    if float(outer.min()) < OUTLIER_WEIGHT:
+        outer = np.where(outer >= OUTLIER_WEIGHT, outer, 0.0)
+    weights = problem.prior_times(outer)
     theta = outcome.theta
     direct = problem.accumulation == "direct"
     sampson_weights = np.empty(problem.x.shape[0]) if direct else None
