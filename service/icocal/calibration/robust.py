@@ -8,16 +8,18 @@
    sets then only get step 5);
 2. with evidence, for small N it starts from the least-median fit
    (icocal.calibration.subsets) refined by LM on the h samples it fits best,
-   or from LM without the samples the sequential t-test flagged;
+   or from LM without the samples the sequential t-test flagged; for large N
+   from a least-median fit of a seeded 64-sample draw, when that explains the
+   bulk better than the plain fit (_subsample_start);
 3. its weights use median/MAD and a flat-topped kernel
    (icocal.calibration.weighting) on residuals standardised for prior weight
    and, for small N, for leverage;
 4. it is cheaper: the first LM fit stops early (first_fit_iterations) when it
    already shows outliers, and the outer loop runs capped LM steps
    (icocal.calibration.outer.iterate);
-5. above SMALL_SAMPLE_LIMIT samples, clean or not, it ends with one refit whose
-   weights are divided by |grad f|^2 (geometric_refinement): the paper's cost
-   counts directions of large scale more than the noise warrants.
+5. above SMALL_SAMPLE_LIMIT samples, clean or not, it ends at the minimum of
+   Sampson's cost, the first-order geometric distance (geometric_refinement):
+   the paper's cost counts directions of large scale more than the noise warrants.
 """
 
 from __future__ import annotations
