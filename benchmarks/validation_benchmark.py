@@ -130,7 +130,9 @@ def main(argv: list[str] | None = None) -> int:
             held.append(out.rms_pct)
             fresh.append(f)
             own.append(o)
-            ratios.append(out.rms_pct / f)
+            # Face means: the error of a new face mean; magnetometer cells: the
+            # calibration's own error (the held-out figure takes the noise off).
+            ratios.append(out.rms_pct / (f if sc.sensor == "accel" else o))
         within = sum(1 / TARGET <= r <= TARGET for r in ratios)
         print(
             f"| {sc.name} | {sc.fit_model} | {scheme} | {statistics.median(inside):.4f} | "

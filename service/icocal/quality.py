@@ -69,7 +69,9 @@ class FieldFitQuality(_Record):
     # orientations its fit did not see, in % of the reference.
     validation_error_rms_pct: float | None = None
     validation_error_max_pct: float | None = None
-    validation_scheme: str | None = None  # "leave-one-out" or "5-fold"
+    validation_scheme: str | None = None  # "leave-one-out" or "cell-fold"
+    validation_refits: int | None = None  # refits that succeeded
+    validation_failed_refits: int | None = None
     faces: tuple[FaceGravityError, ...] | None = None  # accelerometer only
 
 

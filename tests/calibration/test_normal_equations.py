@@ -3,12 +3,14 @@
 import numpy as np
 import pytest
 
-from icocal.calibration.models import SensorModel
+from icocal.calibration.models import SensorModel, k_from_theta
 from icocal.calibration.normal_equations import (
     MomentSums,
     direct_normal_equations,
     geometric_residuals,
+    gradient_coefficients,
     jacobian_rows,
+    monomials,
 )
 from icocal.vocabulary import ModelKind
 
@@ -84,3 +86,26 @@ def test_geometric_residuals_are_distances_to_the_ellipsoid(kind: ModelKind) -> 
     pushed = on + offsets[:, None] * normal
     d = geometric_residuals(pushed, theta, kind)
     assert np.allclose(d, -offsets, rtol=1e-3, atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["diagonal", "full"])
+def test_gradient_coefficients_against_finite_differences(kind: ModelKind) -> None:
+    """q . m(x) = |K K (x + b)|^2 and Q = dq/dtheta (the Sampson step's weight gradient)."""
+    rng = np.random.default_rng(8)
+    n_k = 3 if kind == "diagonal" else 6
+    theta = np.concatenate([rng.uniform(0.8, 1.2, 3), rng.uniform(-0.05, 0.05, n_k - 3),
+                            rng.uniform(-0.3, 0.3, 3)])  # fmt: skip
+    x = rng.normal(size=(50, 3))
+    q, Q = gradient_coefficients(theta, kind)
+    K = k_from_theta(theta, kind)
+    direct = np.linalg.norm((x + theta[n_k:]) @ K @ K, axis=1) ** 2
+    assert np.allclose(monomials(x) @ q, direct, rtol=1e-12)
+    step = 1e-6
+    for p in range(theta.size):
+        up, down = theta.copy(), theta.copy()
+        up[p] += step
+        down[p] -= step
+        numeric = (gradient_coefficients(up, kind)[0] - gradient_coefficients(down, kind)[0]) / (
+            2 * step
+        )
+        assert np.allclose(Q[:, p], numeric, rtol=1e-6, atol=1e-8), p

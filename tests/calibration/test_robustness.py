@@ -114,10 +114,15 @@ def test_robust_reaches_the_sampson_fit_on_clean_sets(kind: str) -> None:
     rng = np.random.default_rng(300)
     truth = random_model(rng, kind, 32.0)
     data = sphere_set(truth, 32.0, 5000, 0.6, rng)
-    robust = fit(data.raw, sensor="mag", reference=32.0, model=kind).model  # type: ignore[arg-type]
+    result = fit(data.raw, sensor="mag", reference=32.0, model=kind)  # type: ignore[arg-type]
+    robust = result.model
     start = fit(data.raw, sensor="mag", reference=32.0, model=kind, method="lm").model  # type: ignore[arg-type]
     best = _sampson_fit(data.raw, kind, theta_from(start.K, start.b, kind))  # type: ignore[arg-type]
-    assert np.allclose(theta_from(robust.K, robust.b, kind), best, rtol=0, atol=2e-5)  # type: ignore[arg-type]
+    # Within a tenth of each parameter's standard error; plain LM is more than one away.
+    se = np.array(result.quality.standard_errors)
+    gap = np.abs(theta_from(robust.K, robust.b, kind) - best) / se  # type: ignore[arg-type]
+    assert gap.max() < 0.1, gap
+    assert (np.abs(theta_from(start.K, start.b, kind) - best) / se).max() > 1.0  # type: ignore[arg-type]
     # ... and that matters: the frozen-weight refit (plain LM here) is measurably worse.
     e_robust = magnitude_error_vs_truth(robust, truth, 32.0)
     assert e_robust < 0.8 * magnitude_error_vs_truth(start, truth, 32.0)

@@ -65,16 +65,34 @@ def test_disturbed_faces_are_not_scored() -> None:
     assert held.rms_pct < 2.0 * fresh_error_pct(result.model, data, FACE_NOISE, 5)
 
 
-def test_k_fold_on_a_magnetometer_set_with_outliers() -> None:
+def test_magnetometer_folds_leave_out_whole_directions_and_take_the_noise_off() -> None:
     rng = np.random.default_rng(21)
     truth = syn.random_model(rng, "full", 32.0)
-    data = syn.sphere_set(truth, 32.0, 2000, 0.6, rng, outlier_fraction=0.15)
+    data = syn.sphere_set(truth, 32.0, 20000, 0.6, rng, outlier_fraction=0.15)
     result = fit(data.raw, sensor="mag", reference=32.0, model="full")
     held = held_out_error(data.raw, result, sensor="mag", reference=32.0, model="full")
-    assert held is not None and held.scheme == "5-fold" and held.refits == 5
-    assert held.scored == int(np.count_nonzero(result.weights >= 0.5))
-    truth_pct = fresh_error_pct(result.model, data, 0.6, 9)
-    assert 0.5 <= held.rms_pct / truth_pct <= 2.0
+    assert held is not None and held.scheme == "cell-fold" and held.refits == 5
+    assert held.scored == 20  # one score per direction cell (the icosahedron's faces)
+    own = 100.0 * syn.magnitude_error_vs_truth(result.model, truth, 32.0)
+    # The figure is the calibration's own error, not one reading's noise (1.9 % here).
+    assert held.rms_pct < 0.1 * result.quality.magnitude_error_rms_pct
+    assert 0.4 <= held.rms_pct / own <= 2.5, (held.rms_pct, own)
+
+
+def test_a_magnetometer_fit_that_does_not_carry_to_unseen_directions_is_caught() -> None:
+    # Samples from one hemisphere only, with a cross-axis coupling the diagonal model
+    # cannot follow: the directions left out are where that shows.
+    rng = np.random.default_rng(22)
+    K = np.diag([1.1, 0.95, 1.0])
+    K[0, 2] = K[2, 0] = 0.12
+    truth = SensorModel(K, np.array([3.0, -2.0, 1.0]), "full")
+    data = syn.sphere_set(truth, 32.0, 6000, 0.3, rng)
+    result = fit(data.raw, sensor="mag", reference=32.0, model="diagonal")
+    held = held_out_error(data.raw, result, sensor="mag", reference=32.0, model="diagonal")
+    good = fit(data.raw, sensor="mag", reference=32.0, model="full")
+    held_good = held_out_error(data.raw, good, sensor="mag", reference=32.0, model="full")
+    assert held is not None and held_good is not None
+    assert held.rms_pct > 10.0 * held_good.rms_pct
 
 
 def test_a_model_that_does_not_carry_to_new_orientations_fails_validation() -> None:

@@ -104,7 +104,8 @@ def test_results_carry_held_out_error_and_the_per_face_table() -> None:
     outcomes = {o.sensor: o for o in run_fit_job(fit_job)}
     accel, mag = outcomes["accel"].quality, outcomes["mag"].quality
     assert isinstance(accel, FieldFitQuality) and isinstance(mag, FieldFitQuality)
-    assert accel.validation_scheme == "leave-one-out" and mag.validation_scheme == "5-fold"
+    assert accel.validation_scheme == "leave-one-out" and mag.validation_scheme == "cell-fold"
+    assert (accel.validation_refits, accel.validation_failed_refits) == (20, 0)
     assert accel.validation_error_rms_pct is not None and mag.validation_error_rms_pct is not None
     # Held out, the faces show more error than the fit's own residuals, and stay small.
     assert accel.magnitude_error_rms_pct is not None

@@ -344,7 +344,8 @@ def _norm_factor(theta: FloatArray, kind: ModelKind, power: int) -> FloatArray:
 def _squared_norms_into(
     u: FloatArray, kind: ModelKind, factor: FloatArray, out: FloatArray
 ) -> FloatArray:
-    """|M u_k|^2 for rows u into ``out`` (u is overwritten), M symmetric given by factor.
+    """|M u_k|^2 for rows u into ``out``, M symmetric given by factor (the diagonal
+    model overwrites u with its squares; the full model leaves it as it is).
 
     Diagonal: sum_i w_i u_i^2 with w = factor, the squares in place and one
     product (no scaled copy of u); full: the squares of u M, summed."""

@@ -135,8 +135,7 @@ def _evidence(
         distance = geometric_residuals(problem.x, first.theta, kind, problem.chunk_rows)
         weights = None if problem.plain else prior
         z = evidence.max_robust_z(distance, weights, overwrite=True)
-        strength = z / evidence.z_bound(n)
-        return strength, _subsample_start(problem, first.theta) if strength > 1.0 else None, None
+        return z / evidence.z_bound(n), None, None
     xu = problem.on_used(problem.x)
     if search:
         quadric, score = least_median_fit(xu, kind, m)
@@ -178,8 +177,11 @@ def _subsample_start(problem: Problem, theta: FloatArray) -> FloatArray | None:
     squared-norm fit far enough that re-weighting from it cannot recover: their
     residuals grow with the square of their size. The least-median search
     (icocal.calibration.subsets) on SMALL_SAMPLE_LIMIT samples drawn with a fixed
-    seed cannot be moved by fewer than half of them; its fit is taken when its
-    h-th smallest distance over SCREEN_ROWS samples beats the plain fit's."""
+    seed scores each subset fit by a median-like order statistic, which outliers
+    move only if they fill half the draw; its 30 or 60 random subsets find a clean
+    one with high probability (at 30 % contamination, 9-point subsets: 92 %), and
+    its fit is taken only when its h-th smallest distance over SCREEN_ROWS samples
+    beats the plain fit's, so an unlucky search costs nothing."""
     used = np.flatnonzero(problem.used)
     rng = np.random.default_rng(SUBSAMPLE_SEED)
     pick = np.sort(rng.choice(used.size, size=SMALL_SAMPLE_LIMIT, replace=False))
@@ -253,20 +255,19 @@ def robust_loop(
             result.residuals = None
         return geometric_refinement(problem, result, settings)
     cost = first_cost
+    if not small:
+        lms = _subsample_start(problem, first.theta)  # (once the evidence is final)
     if lms is not None and not small:
         # Large N: the re-weighting starts at the least-median fit itself, its first
         # weights from the residuals there, with the plain fit's moment sums (the
         # concentration step below would rebuild them twice: it keeps only half).
+        # No fit is made here, so the history gains no entry.
         result.outcome = LmOutcome(lms, None, 0, False, first_cost.evaluate)
         eps = problem.residuals(lms, None if settings.record or eps is None else eps)
-        if settings.record:
-            result.history.append((lms, eps, ones))
     elif lms is not None or drop is not None:
         if lms is not None:
-            # Concentration step: LM on the h samples the least-median fit explains best.
-            # (The first fit's residuals are dropped first, and the distances cover every
-            # sample in place of a masked copy: at large N each (N,) array counts
-            # against the memory target.)
+            # Concentration step (small N): LM on the h samples the least-median fit
+            # explains best.
             result.residuals = eps = None
             lms_distance = distances(problem.x, lms, problem.model)
             if not problem.plain:
@@ -301,6 +302,17 @@ def robust_loop(
 
     result = iterate(problem, settings, result, cost=cost, rule=rule, capped=True)
     return geometric_refinement(problem, result, settings)
+
+
+# Sampson steps at most, and the largest parameter change (normalised units: K is
+# unit-free, b in reference magnitudes) below which no further step is taken. Each
+# step moves the fit about a tenth of the way the previous one did (measured: 3.3e-3
+# then 3e-4 at 0.6 uT on 32 uT, 3.9e-2 then 5.2e-4 with the paper's 2 uT), so after
+# a step below 0.5 % about 0.05 % is left, under the error of any fit measured here
+# (a second step at 0.6 uT changed the 200 000-sample error by 0.4 % of itself, and
+# costs a pass over the samples); noisier sets take the second step.
+SAMPSON_STEPS = 3
+SAMPSON_TOL = 5e-3
 
 
 class _SampsonCost:
@@ -339,13 +351,15 @@ def geometric_refinement(
     h = sum (W eps^2 / g) m, 10 numbers from the same pass as the weighted moment
     sums. The step takes W and h at the outer loop's fit and runs LM on the
     frozen-weight cost plus that linear term (a step of Kanatani's FNS scheme in
-    this notation). One step, one pass over the samples: it reaches S's minimum
-    (an LM fit of the distances themselves) to four significant digits of the
-    calibrated-magnitude error, measured at N = 2 000 and 20 000 on both models;
-    a second step changed nothing there. Below SMALL_SAMPLE_LIMIT (face means: low
-    noise, 1 % gain measured) it is skipped, as for a fit that did not converge; a
-    step that does not converge within max_iterations is dropped (the fit before
-    it stands).
+    this notation). A step is one pass over the samples; each moves the fit about
+    a tenth of the previous one's way, and the steps end when one changes no
+    parameter by more than SAMPSON_TOL (SAMPSON_STEPS at most). At 0.6 uT noise on
+    32 uT the first step alone reaches S's minimum (an LM fit of the distances
+    themselves) to four digits of the calibrated-magnitude error; with the paper's
+    2 uT the second is needed (0.29 -> 0.276 % against 0.276 % at N = 20 000).
+    Below SMALL_SAMPLE_LIMIT (face means: low noise, 1 % gain measured) it is
+    skipped, as for a fit that did not converge; a step that does not converge
+    within max_iterations ends the steps (the fit before it stands).
     """
     outcome = result.outcome
     n_used = int(problem.used.sum())
@@ -363,27 +377,43 @@ def geometric_refinement(
     theta = outcome.theta
     direct = problem.accumulation == "direct"
     sampson_weights = np.empty(problem.x.shape[0]) if direct else None
-    sums, h = sampson_sums(
-        problem.x,
-        theta,
-        problem.model,
-        weights,
-        problem.chunk_rows,
-        weights_out=sampson_weights,
-    )
-    _, Q = gradient_coefficients(theta, problem.model)
-    frozen = (
-        WeightedCost(problem, sampson_weights, None)
-        if sampson_weights is not None
-        else WeightedCost(problem, weights, sums)
-    )
-    cost = _SampsonCost(frozen, Q.T @ h, theta)
-    refined = levenberg_marquardt(
-        theta, cost.evaluate, cost.cost, max_iterations=problem.max_iterations
-    )
-    result.lm_iterations += refined.iterations
-    if not refined.converged:
+    refined: LmOutcome | None = None
+    for _ in range(SAMPSON_STEPS):
+        sums, h = sampson_sums(
+            problem.x,
+            theta,
+            problem.model,
+            weights,
+            problem.chunk_rows,
+            weights_out=sampson_weights,
+        )
+        _, Q = gradient_coefficients(theta, problem.model)
+        frozen = (
+            WeightedCost(problem, sampson_weights, None)
+            if sampson_weights is not None
+            else WeightedCost(problem, weights, sums)
+        )
+        cost = _SampsonCost(frozen, Q.T @ h, theta)
+        step = levenberg_marquardt(
+            theta, cost.evaluate, cost.cost, max_iterations=problem.max_iterations
+        )
+        result.lm_iterations += step.iterations
+        if not step.converged:
+            break
+        moved = float(np.max(np.abs(step.theta - theta)))
+        theta = step.theta
+        # The Sampson cost's own normal equations at the new point (the surrogate's
+        # carry its linear term in cost and phi): the report's standard errors use them.
+        refined = LmOutcome(theta, frozen.evaluate(theta), step.iterations, True)
+        if moved <= SAMPSON_TOL:
+            break
+    if refined is None:
         return result
+    result.outcome = refined
+    result.residuals = None
+    if settings.record:
+        result.history.append((refined.theta, problem.residuals(refined.theta), result.weights))
+    return result
     result.outcome = refined
     result.residuals = None
     if settings.record:

@@ -2,56 +2,69 @@
 
 An in-sample residual flatters a fit: the parameters were chosen to make exactly
 those residuals small, the more so the fewer samples per parameter (20 face means
-for 9 parameters). Refitting without some samples and scoring the fit on them
-measures what an operator gets at a new orientation: the calibration's own error
-plus the reading's noise, which is what the calibrated sensor will show there.
+for 9 parameters). Refitting without some orientations and scoring the refit there
+measures what an operator gets at a new orientation.
 
 - At most ``LEAVE_ONE_OUT_LIMIT`` samples (face means): leave one out, one refit per
-  scored sample (20 small refits for 20 faces).
-- More samples (magnetometer sets): ``K_FOLDS``-fold, the folds a seeded
-  permutation (the same samples give the same figure on every run).
+  scored sample (20 small refits for 20 faces); each face mean is scored.
+- More samples (magnetometer sets): the samples are grouped into ``DIRECTION_CELLS``
+  cells by the direction the full fit calibrates them to (the nearest of the
+  icosahedron's 20 face normals), the cells dealt into ``K_FOLDS`` folds with a
+  fixed seed, and each fold's cells refitted without and scored by their mean
+  error less that mean's noise (s^2 / n from the cell's own scatter). Whole
+  cells, because a magnetometer set is a dense sweep: a random split leaves each
+  held-out sample's neighbours in the training set, which tests nothing new;
+  noise-corrected cell means, because one sample's noise (1-2 % of the field)
+  would otherwise be all the figure shows. So for the magnetometer the figure is
+  the calibration's own error at new orientations; for face means, the error of
+  a new face mean (whose noise is small: 10 s of samples).
 
-Each scored sample's error is ``|K (x + b)| / reference - 1`` under the refit that
-did not see it. Samples the full fit rejected (outer weight below OUTLIER_WEIGHT)
-are never scored, since a disturbed reading's error says nothing about the
-calibration; they stay in the refits' training sets (all but their own fold's),
-where the same method deals with them again. A refit that fails (too few samples
-left, no convergence) is counted and skipped; the figure comes from the others.
+A score is ``|K (x + b)| / reference - 1`` under the refit that did not see it (for
+cells, its mean over the cell). Samples the full fit rejected (outer weight below
+OUTLIER_WEIGHT) are never scored, since a disturbed reading says nothing about the
+calibration; they stay in the other refits' training sets, where the same method
+deals with them again. A refit that fails (too few samples left, no convergence) is
+counted and skipped; the figure comes from the others.
 """
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from icocal.calibration.errors import CalibrationError, InvalidArgumentError
 from icocal.calibration.fit import FitResult, fit
 from icocal.calibration.models import FloatArray, SensorModel
 from icocal.calibration.quality import OUTLIER_WEIGHT
-from icocal.vocabulary import FieldSensor, Method, ModelKind
+from icocal.geometry import Icosahedron
+from icocal.vocabulary import FACE_COUNT, FieldSensor, Method, ModelKind
 
 # Up to this many samples every scored one gets its own refit; the 20 face means
 # of a session are the case this serves (design choice: 64 refits of at most 64
 # samples cost about 0.1 s, a k-fold split of so few leaves folds too small).
 LEAVE_ONE_OUT_LIMIT = 64
-# Folds above that (design choice: the common 5, each refit sees 80 % of the set).
+# Folds above that (design choice: the common 5, each refit sees 80 % of the set),
+# made of whole direction cells (the icosahedron's 20 faces: 4 cells a fold).
 K_FOLDS = 5
+DIRECTION_CELLS = FACE_COUNT
 FOLD_SEED = 0
+_CELL_NORMALS = Icosahedron().normals
 
 
 @dataclass(frozen=True)
 class HeldOutError:
     """The held-out figures of one fit, in % of the reference magnitude."""
 
-    rms_pct: float  # RMS of the scored samples' held-out errors
-    max_pct: float  # largest |held-out error|
-    scheme: str  # "leave-one-out" or "5-fold"
+    rms_pct: float  # RMS of the held-out scores (face means, or direction cells' means)
+    max_pct: float  # largest |score|
+    scheme: Literal["leave-one-out", "cell-fold"]
     refits: int  # refits that succeeded
     failed_refits: int
-    scored: int  # samples scored
+    scored: int  # scores: face means, or direction cells
 
 
 def calibrated_magnitude_errors(
@@ -89,16 +102,22 @@ def held_out_error(
     scorable = full.weights >= OUTLIER_WEIGHT
     if prior is not None:
         scorable &= prior > 0.0
+    scheme: Literal["leave-one-out", "cell-fold"]
     if n <= LEAVE_ONE_OUT_LIMIT:
         groups = [np.array([i]) for i in np.flatnonzero(scorable)]
+        cells = np.arange(n)  # (each sample its own cell)
         scheme = "leave-one-out"
     else:
-        order = np.random.default_rng(FOLD_SEED).permutation(n)
-        groups = [np.sort(part) for part in np.array_split(order, folds)]
-        scheme = f"{folds}-fold"
+        # The calibrated direction of each sample under the full fit picks its cell.
+        cells = np.argmax(full.model.apply(data) @ _CELL_NORMALS.T, axis=1)
+        order = np.random.default_rng(FOLD_SEED).permutation(DIRECTION_CELLS)
+        groups = [np.flatnonzero(np.isin(cells, part)) for part in np.array_split(order, folds)]
+        scheme = "cell-fold"
     errors: list[FloatArray] = []
     failed = 0
     for held in groups:
+        if held.size == 0:
+            continue
         keep = np.ones(n, dtype=bool)
         keep[held] = False
         try:
@@ -116,15 +135,33 @@ def held_out_error(
             continue
         scored = held[scorable[held]]
         if scored.size:
-            errors.append(calibrated_magnitude_errors(refit.model, data[scored], reference))
+            rel = calibrated_magnitude_errors(refit.model, data[scored], reference)
+            errors.append(_squared_cell_scores(rel, cells[scored]))
     if not errors:
         return None
-    rel = np.concatenate(errors)
+    squares = np.concatenate(errors)
     return HeldOutError(
-        rms_pct=100.0 * math.sqrt(float(rel @ rel) / rel.size),
-        max_pct=100.0 * float(np.max(np.abs(rel))),
+        rms_pct=100.0 * math.sqrt(max(float(squares.mean()), 0.0)),
+        max_pct=100.0 * math.sqrt(max(float(squares.max()), 0.0)),
         scheme=scheme,
-        refits=len(groups) - failed,
+        refits=sum(1 for g in groups if g.size) - failed,
         failed_refits=failed,
-        scored=int(rel.size),
+        scored=int(squares.size),
     )
+
+
+def _squared_cell_scores(rel: FloatArray, cells: NDArray[np.intp]) -> FloatArray:
+    """Per cell, the squared mean error less its noise: mean^2 - s^2 / n.
+
+    The mean of n noisy readings carries s^2 / n of noise variance on top of the
+    calibration's own squared error; taking it off leaves an unbiased estimate of
+    the latter (it may come out negative for a cell, which the RMS over cells
+    averages out). A cell of one reading (a face mean) is scored as it is."""
+    _, index, counts = np.unique(cells, return_inverse=True, return_counts=True)
+    means = np.bincount(index, weights=rel) / counts
+    squares = means * means
+    deviations = rel - means[index]
+    spread = np.bincount(index, weights=deviations * deviations)
+    several = counts > 1
+    squares[several] -= spread[several] / (counts[several] - 1) / counts[several]
+    return squares

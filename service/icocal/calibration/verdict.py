@@ -43,9 +43,11 @@ class Thresholds:
     # iron on a bare board is milder). |b| <= 180 uT: ArduPilot COMPASS_OFFS_MAX
     # default 1800 mG. RMS <= 5 %: MotionCal's "fit error < 5 %" gate.
     # Condition <= 300: a dense hemisphere of samples measures 300-380.
-    # Held-out RMS <= 7.5 %: 1.5x the in-sample gate (with thousands of samples the
-    # two differ little; the margin is for the folds' smaller sets).
-    mag: Bounds = Bounds(0.5, 2.0, 0.3, 180.0, 5.0, 300.0, 7.5)
+    # Held-out RMS <= 3 %: the held-out figure is the calibration's own error at
+    # orientations left out (noise taken off, icocal.calibration.validation), so a
+    # few tenths of a % on a good fit; 3 % of |B| is a fit that does not carry to
+    # the directions it did not see (design choice, 10x a typical figure).
+    mag: Bounds = Bounds(0.5, 2.0, 0.3, 180.0, 5.0, 300.0, 3.0)
     # Share of samples (or faces) the outer loop may reject: 8 of 20 faces,
     # keeping the 12 that imu_tk's minimum asks for (anchor study, section 10).
     max_outlier_fraction: float = 0.4

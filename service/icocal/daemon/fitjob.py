@@ -18,7 +18,7 @@ from numpy.typing import NDArray
 from icocal.calibration import CalibrationError, FitResult, fit
 from icocal.calibration.face_table import face_gravity_table
 from icocal.calibration.validation import HeldOutError, held_out_error
-from icocal.calibration.verdict import Thresholds, judge
+from icocal.calibration.verdict import Thresholds, Verdict, judge
 from icocal.quality import (
     FaceGravityError,
     FieldFitQuality,
@@ -116,22 +116,16 @@ def _quality(
     """The fit's report, its held-out error and (face means) the per-face table."""
     faces = None
     if spec.faces is not None:
-        faces = tuple(
-            FaceGravityError(
-                face=row.face,
-                before=row.before,
-                before_error_pct=row.before_error_pct,
-                after=row.after,
-                after_error_pct=row.after_error_pct,
-            )
-            for row in face_gravity_table(spec.faces, spec.samples, result.model, spec.reference)
-        )
+        table = face_gravity_table(spec.faces, spec.samples, result.model, spec.reference)
+        faces = tuple(FaceGravityError.model_validate(dataclasses.asdict(row)) for row in table)
     return FieldFitQuality.model_validate(
         {
             **result.quality.to_dict(),
             "validation_error_rms_pct": None if validation is None else validation.rms_pct,
             "validation_error_max_pct": None if validation is None else validation.max_pct,
             "validation_scheme": None if validation is None else validation.scheme,
+            "validation_refits": None if validation is None else validation.refits,
+            "validation_failed_refits": None if validation is None else validation.failed_refits,
             "faces": faces,
         }
     )
@@ -170,6 +164,9 @@ def _fit_vector(job: FitJob, spec: _VectorFit, thresholds: Thresholds) -> Sensor
         coverage=spec.coverage,
         validation=validation,
     )
+    if validation is None:
+        # No refit could be made or scored: a fit that fragile is not passed unchecked.
+        verdict = Verdict(False, (*verdict.reasons, "validation_unavailable"))
     return SensorOutcome(
         spec.sensor,
         spec.model,
