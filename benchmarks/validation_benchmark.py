@@ -4,13 +4,13 @@ Run: .venv/bin/python -m benchmarks.validation_benchmark [--trials N]
 
 For simulated sets with known truth (icocal.calibration.synthetic): fit, take the
 held-out error (icocal.calibration.validation: leave-one-out over 20 face means,
-5-fold over magnetometer sets), and compare it with the truth: the RMS of
-|calibrated| / reference - 1 over 2 000 fresh readings at new, uniformly random
-orientations with the same noise as the set (what the calibrated sensor will show
-there), and, for context, the same without noise (the calibration's own error, the
-fit benchmark's "mag err"). Target: held-out / truth within a factor of 2 on every
-set. The in-sample RMS (the fit's own report) is shown beside it: it is the figure
-that flatters the fit.
+folds of whole direction cells over magnetometer sets), and compare it with the
+truth: for face means, the RMS of |calibrated| / reference - 1 over 2 000 fresh face
+means at new, uniformly random orientations with the set's noise (what a new face
+will show); for magnetometer sets, whose held-out figure takes the noise off, the
+same without noise (the calibration's own error, the fit benchmark's "mag err").
+Target: held-out / truth within a factor of 2 on every set. The in-sample RMS (the
+fit's own report) is shown beside it: it is the figure that flatters the fit.
 """
 
 from __future__ import annotations
