@@ -35,3 +35,16 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     echo "$want" > "$stamp"
 fi
 export PATH="$VENV/bin:$PATH"
+
+# The dashboard's browser tests (tests/dashboard) drive Debian's chromium through Playwright,
+# which cannot download a browser of its own here. Only the test command needs it.
+if [ "$(basename "$0")" = "test" ] && ! command -v chromium >/dev/null 2>&1; then
+    if [ "$(id -u)" = "0" ] && command -v apt-get >/dev/null 2>&1; then
+        echo "bootstrap: installing chromium for the dashboard's browser tests" >&2
+        apt-get update -qq >/dev/null
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+    else
+        echo "bootstrap: no chromium; the dashboard's browser tests will skip" \
+             "(as root: apt-get install chromium)" >&2
+    fi
+fi

@@ -12,6 +12,7 @@ from contextlib import AbstractAsyncContextManager, asynccontextmanager
 from fastapi import FastAPI
 from fastapi.routing import APIRoute
 
+from icocal.api.dashboard import install_dashboard
 from icocal.api.domain_errors import install_domain_handlers
 from icocal.api.openapi import install_openapi
 from icocal.api.problems import install_problem_handlers, problem_openapi
@@ -64,6 +65,7 @@ def create_app(settings: Settings, *, runtime_factory: RuntimeFactory | None = N
     for module in (devices, sessions, units, simulation):
         app.include_router(module.router, prefix=API_PREFIX)
     app.include_router(system.metrics_router)
+    install_dashboard(app)  # the page at / and its files under /ui/
     problem_openapi(app)
     install_openapi(app, settings)
     return app
