@@ -43,13 +43,13 @@ def _no_process_outlives_its_daemon() -> Iterator[None]:
     assert not left, f"worker processes left running after the daemon stopped: {left}"
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def playwright() -> Iterator[Playwright]:
     with sync_playwright() as p:
         yield p
 
 
-@pytest.fixture(scope="session")
+@pytest.fixture(scope="package")
 def browser(playwright: Playwright) -> Iterator[Browser]:
     if shutil.which(CHROMIUM) is None:
         message = f"no Chromium at {CHROMIUM}: scripts/bootstrap.sh installs Debian's chromium"

@@ -48,6 +48,7 @@ class Observed:
     resumed_status: str
     stream_heads: list[Any]
     cut: int
+    live_cells: list[int]
     watched: WatchedPage
     errors_before_drop: list[str]
     focus_after_enter: str | None
@@ -95,6 +96,7 @@ def run(browser: Browser, daemon: LiveDaemon, relay: Relay) -> Iterator[Observed
         arg=DROP_AFTER_FACES,
     )
     w.screenshot("session-live")
+    live_cells = [int(n) for n in page.get_by_test_id("cells-filled").all_inner_texts()]
     errors_before_drop = list(w.errors)
     cut = relay.drop_all()
     status = page.get_by_test_id("stream-status")
@@ -123,6 +125,7 @@ def run(browser: Browser, daemon: LiveDaemon, relay: Relay) -> Iterator[Observed
         resumed_status,
         relay.event_stream_heads(),
         cut,
+        live_cells,
         w,
         errors_before_drop,
         focus_after_enter,
@@ -228,6 +231,19 @@ def test_the_batch_view_marks_units_beyond_median_plus_minus_k_mad(run: Observed
     if n:
         assert text.startswith(f"{n} value")
         expect(marked.first).to_contain_text("\u25b2")
+
+
+def test_the_coverage_map_shows_the_cells_the_daemon_counts(run: Observed) -> None:
+    page = run.watched.page
+    assert len(run.live_cells) == DEVICES
+    assert any(n > 0 for n in run.live_cells), "no cell was covered a third of the way in"
+    for device in run.session["devices"]:
+        cells = device["mag_cells"]
+        assert len(cells) == 192
+        filled = cells.count("1")
+        assert filled / len(cells) == pytest.approx(device["mag_coverage"])
+        card = page.locator(f".device-card[data-device='{device['device_id']}']")
+        expect(card.locator("canvas")).to_have_attribute("data-filled", str(filled))
 
 
 def test_an_export_downloads_from_the_results(run: Observed) -> None:

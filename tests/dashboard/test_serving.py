@@ -102,3 +102,21 @@ def test_vendored_libraries_carry_their_licences() -> None:
     for library in ("preact", "htm"):
         folder = STATIC_DIR / "vendor" / library
         assert (folder / "LICENSE").read_text(encoding="utf-8").strip()
+
+
+def test_the_coverage_map_shows_every_magnetometer_cell(base_url: str) -> None:
+    body = httpx.get(base_url + "/ui/mag-cells.json", params={"cells": 192}).json()
+    assert body["nside"] == 4
+    assert len(body["cells"]) == body["width"] * body["height"]
+    assert set(body["cells"]) == set(range(192))
+    # The north pole's row (top) holds only the first ring's 4 cells, the south's the last 4.
+    top = set(body["cells"][: body["width"]])
+    bottom = set(body["cells"][-body["width"] :])
+    assert top == {0, 1, 2, 3}
+    assert bottom == {188, 189, 190, 191}
+
+
+def test_a_cell_count_no_grid_has_is_refused_with_a_problem(base_url: str) -> None:
+    response = httpx.get(base_url + "/ui/mag-cells.json", params={"cells": 100})
+    assert response.status_code == 422
+    assert "12 nside^2" in response.json()["detail"]

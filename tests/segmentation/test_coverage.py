@@ -112,3 +112,19 @@ def test_segmenter_store_is_bounded_and_matches_coverage() -> None:
     # Kept samples are real readings from the stream.
     stream_rows = {tuple(r) for r in stream.mag}
     assert all(tuple(r) in stream_rows for r in kept)
+
+
+def test_covered_cells_are_the_cells_that_saw_enough_samples() -> None:
+    min_samples = 3
+    store = MagReservoir(4, 8, min_samples, np.zeros(3), seed=1)
+    # Two samples into every cell, then a third into cells 0..9 only: those ten count.
+    directions = _uniform_directions(200_000, 5)
+    cells = healpix_ring_index(directions, 4)
+    firsts = [directions[cells == c][:3] for c in range(192)]
+    for round_ in range(2):
+        store.add(np.full(192, float(round_)), np.array([f[round_] for f in firsts]) * 40.0)
+    store.add(np.full(10, 2.0), np.array([firsts[c][2] for c in range(10)]) * 40.0)
+    filled = store.filled_cells()
+    assert filled.shape == (192,)
+    assert np.flatnonzero(filled).tolist() == list(range(10))
+    assert int(filled.sum()) == store.coverage().cells_filled

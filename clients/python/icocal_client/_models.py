@@ -141,6 +141,8 @@ class SessionDevice(_Response):
     faces_captured: list[int]
     faces: dict[str, dict[str, Any]]
     mag_coverage: float
+    # Covered magnetometer cells, "1"/"0" per cell (HEALPix RING); None from older daemons.
+    mag_cells: str | None = None
     samples: int
     results: list[SensorResult]
 

@@ -157,6 +157,11 @@ class SessionDeviceOut(BaseModel):
     faces_captured: list[int]
     faces: dict[str, dict[str, Any]] = Field(description="Capture statistics by face number")
     mag_coverage: float
+    mag_cells: str | None = Field(
+        description="Magnetometer direction cells covered so far, one character per cell of "
+        "the segmenter's equal-area grid (HEALPix RING order, 12 nside^2 cells): 1 covered, "
+        "0 not. Null where not known (a session replayed from the registry)."
+    )
     samples: int
     results: list[SensorResultOut]
 

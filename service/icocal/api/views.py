@@ -53,6 +53,7 @@ def _device_run_out(run: DeviceRun) -> SessionDeviceOut:
         faces_captured=sorted(run.faces),
         faces={str(k): v for k, v in sorted(run.faces.items())},
         mag_coverage=run.coverage,
+        mag_cells=run.mag_cells or None,
         samples=run.samples,
         results=[
             SensorResultOut(

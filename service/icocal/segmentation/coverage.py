@@ -168,6 +168,11 @@ class MagReservoir:
             samples_kept=int(np.minimum(self._seen, self.keep).sum()),
         )
 
+    def filled_cells(self) -> NDArray[np.bool_]:
+        """Which cells count as covered, by the rule `coverage()` counts them with."""
+        filled: NDArray[np.bool_] = self._seen >= self.min_samples
+        return filled
+
     def cell_counts(self) -> IntArray:
         """Samples seen per cell over the whole run (a copy)."""
         return self._seen.copy()

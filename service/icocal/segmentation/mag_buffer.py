@@ -52,6 +52,10 @@ class MagBuffer:
         self.flush()
         return self.reservoir.coverage()
 
+    def filled_cells(self) -> NDArray[np.bool_]:
+        self.flush()
+        return self.reservoir.filled_cells()
+
     def samples(self) -> FloatArray:
         """Kept samples of the whole run, (M, 3) uT, in time order."""
         self.flush()

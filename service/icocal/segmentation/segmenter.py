@@ -101,6 +101,11 @@ class FaceSegmenter:
     def coverage(self) -> MagCoverage:
         return self._mag.coverage()
 
+    @property
+    def coverage_cells(self) -> NDArray[np.bool_]:
+        """Per equal-area cell (HEALPix RING order), whether it counts as covered."""
+        return self._mag.filled_cells()
+
     def mag_samples(self) -> FloatArray:
         """Kept magnetometer samples of the whole run, (M, 3) uT, in time order."""
         return self._mag.samples()

@@ -11,16 +11,20 @@ from __future__ import annotations
 
 import base64
 import hashlib
+import json
 import re
 from dataclasses import asdict
 from functools import cache
 from pathlib import Path
+from typing import Annotated
 
-from fastapi import APIRouter, FastAPI
-from fastapi.responses import HTMLResponse, JSONResponse
+from fastapi import APIRouter, FastAPI, Query
+from fastapi.responses import HTMLResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 
 from icocal.api.dashboard.net import icosahedron_net
+from icocal.api.dashboard.sphere_map import nside_for, sphere_map
+from icocal.api.problems import InvalidError
 
 STATIC_DIR = Path(__file__).parent / "static"
 ASSET_PREFIX = "/ui"
@@ -58,6 +62,20 @@ async def dashboard_page() -> HTMLResponse:
 @router.get(f"{ASSET_PREFIX}/net.json")
 async def dashboard_net() -> JSONResponse:
     return JSONResponse([asdict(t) for t in icosahedron_net()])
+
+
+@cache
+def _sphere_map_json(nside: int) -> bytes:
+    return json.dumps(asdict(sphere_map(nside)), separators=(",", ":")).encode()
+
+
+@router.get(f"{ASSET_PREFIX}/mag-cells.json")
+async def dashboard_mag_cells(cells: Annotated[int, Query(ge=12, le=12 * 64 * 64)]) -> Response:
+    """Which magnetometer cell each pixel of the page's coverage map shows."""
+    nside = nside_for(cells)
+    if nside is None:
+        raise InvalidError(f"no equal-area grid has {cells} cells (it has 12 nside^2)")
+    return Response(_sphere_map_json(nside), media_type="application/json")
 
 
 def install_dashboard(app: FastAPI) -> None:

@@ -236,6 +236,7 @@ class SessionCollection:
         session = self.session
         run.pose, run.face, run.next_face = view.state, view.face, view.next_face
         run.coverage, run.samples = view.coverage, view.samples
+        run.mag_cells = view.mag_cells
         for event in events:
             if isinstance(event, PoseUpdate):
                 run.fraction = event.fraction

@@ -95,6 +95,7 @@ class DeviceRun:
     next_face: int | None = 1
     faces: dict[int, dict[str, Any]] = field(default_factory=dict)
     coverage: float = 0.0
+    mag_cells: str = ""  # covered magnetometer cells, one "1"/"0" each (tracker.DeviceView)
     complete: bool = False
     samples: int = 0
     reason: str | None = None

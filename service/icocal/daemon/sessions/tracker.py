@@ -37,6 +37,8 @@ class DeviceView:
     coverage: float
     complete: bool
     samples: int
+    # One character per magnetometer cell, "1" covered, "0" not: what the dashboard maps.
+    mag_cells: str = ""
 
 
 @dataclass(frozen=True)
@@ -79,6 +81,7 @@ class SessionTracker:
             seg.coverage.fraction,
             seg.is_complete,
             self.samples[dev],
+            np.where(seg.coverage_cells, ord("1"), ord("0")).astype(np.uint8).tobytes().decode(),
         )
 
     def declare(self, dev: str, face: int) -> DeclareResult:

@@ -5,6 +5,11 @@ import { request, ApiError } from "./api.js";
 import { followEvents } from "./events.js";
 import { NetView, NetLegend } from "./net.js";
 import { ResultsView } from "./results.js";
+import { CoverageMap } from "./coverage.js";
+
+// Coverage events carry only the fraction; the cells come with the session's JSON,
+// fetched again at most this often while coverage changes (notify, then refetch).
+const CELLS_REFRESH_MS = 1000;
 
 const TERMINAL = new Set(["completed", "failed", "cancelled", "interrupted"]);
 
@@ -77,9 +82,21 @@ export function SessionView({ id, caps, onError }) {
   const [stream, setStream] = useState({ text: "connecting", connections: 0 });
   const [problem, setProblem] = useState("");
   const [final, setFinal] = useState(null);
+  const [cells, setCells] = useState({});
   useEffect(() => {
     const abort = new AbortController();
     let state = null;
+    let refreshing = null;
+    const cellsOf = (session) => Object.fromEntries(session.devices.map((d) => [d.device_id, d.mag_cells]));
+    // One refetch at a time, and not more often than CELLS_REFRESH_MS.
+    const refreshCells = () => {
+      if (refreshing || abort.signal.aborted) return;
+      refreshing = new Promise((resolve) => setTimeout(resolve, CELLS_REFRESH_MS))
+        .then(() => request(`/v1/sessions/${encodeURIComponent(id)}`, { signal: abort.signal }))
+        .then((session) => setCells(cellsOf(session)))
+        .catch(() => {}) // the next coverage event tries again; the final snapshot settles it
+        .finally(() => (refreshing = null));
+    };
     (async () => {
       try {
         const [session, layout] = await Promise.all([
@@ -88,6 +105,7 @@ export function SessionView({ id, caps, onError }) {
         ]);
         setNet(layout);
         setSnapshot(session);
+        setCells(cellsOf(session));
         state = { state: "created", reason: null, devices: {} };
         for (const d of session.devices) state.devices[d.device_id] = freshDevice(d);
         setLive(state);
@@ -97,10 +115,13 @@ export function SessionView({ id, caps, onError }) {
           onEvent: (type, data) => {
             state = apply(state, type, data);
             setLive(state);
+            if (type === "coverage") refreshCells();
           },
         });
         if (!abort.signal.aborted && state && TERMINAL.has(state.state)) {
-          setFinal(await request(`/v1/sessions/${encodeURIComponent(id)}`));
+          const ended = await request(`/v1/sessions/${encodeURIComponent(id)}`);
+          setCells(cellsOf(ended));
+          setFinal(ended);
         }
       } catch (err) {
         if (abort.signal.aborted) return;
@@ -124,7 +145,7 @@ export function SessionView({ id, caps, onError }) {
     ${caps.operator && !ended && html`<${Controls} id=${id} snapshot=${snapshot} live=${live} />`}
     <${NetLegend} />
     <div class="device-cards">${Object.values(live.devices).map(
-      (d, i) => html`<${DeviceCard} device=${d} net=${net} index=${i} snapshot=${snapshot} />`,
+      (d, i) => html`<${DeviceCard} device=${d} net=${net} index=${i} snapshot=${snapshot} cells=${cells[d.id]} />`,
     )}</div>
     ${final && html`<${ResultsView} session=${final} caps=${caps} />`}
   </section>`;
@@ -139,7 +160,7 @@ function poseWords(device) {
   return "moving";
 }
 
-function DeviceCard({ device, net, index, snapshot }) {
+function DeviceCard({ device, net, index, snapshot, cells }) {
   const last = device.order.length ? device.faces.get(device.order[device.order.length - 1]) : null;
   const temp = last && last.temp && last.temp.mean.length ? last.temp.mean[0] : null;
   const wantsMag = snapshot.sensors.includes("mag");
@@ -154,7 +175,8 @@ function DeviceCard({ device, net, index, snapshot }) {
       ${` \u00b7 temperature ${temp === null ? "\u2014" : `${temp.toFixed(1)} \u00b0C`}`}</p>
     ${wantsMag && html`<label class="meter">Magnetometer coverage
       <meter min="0" max="1" low=${need} optimum="1" value=${device.coverage}></meter>
-      <span data-testid="coverage">${Math.round(device.coverage * 100)} %</span> (needs ${Math.round(need * 100)} %)</label>`}
+      <span data-testid="coverage">${Math.round(device.coverage * 100)} %</span> (needs ${Math.round(need * 100)} %)</label>
+      <${CoverageMap} cells=${cells} serial=${device.serial} />`}
     <p class="small">Captured in order: <span data-testid="face-order">${device.order.join(" ")}</span></p>
     ${device.refused.length > 0 && html`<ul class="refused">${device.refused.map((r) => html`<li>refused ${r}</li>`)}</ul>`}
     ${device.verdicts && html`<p data-testid="verdicts">${Object.entries(device.verdicts).map(
