@@ -94,7 +94,7 @@ function StartForm({ devices }) {
   const [serials, setSerials] = useState({});
   const [sensors, setSensors] = useState(new Set(SENSORS));
   const [mode, setMode] = useState("auto");
-  const [hold, setHold] = useState("3");
+  const [hold, setHold] = useState(""); // empty: the daemon's configured hold time
   const [problem, setProblem] = useState("");
   const [busy, setBusy] = useState(false);
   const fields = useRef({});
@@ -160,7 +160,7 @@ function StartForm({ devices }) {
       <option value="triggered">triggered: operator declares each face</option>
     </select></label>
     <label>Hold time per face (s) <input name="hold" type="number" min="0.2" max="600" step="0.1"
-      value=${hold} onInput=${(e) => setHold(e.target.value)} /></label>
+      placeholder="daemon default" value=${hold} onInput=${(e) => setHold(e.target.value)} /></label>
     ${problem && html`<p class="problem" role="alert">${problem}</p>`}
     <button type="submit" disabled=${busy || free.length === 0}>Start session</button>
   </form>`;
