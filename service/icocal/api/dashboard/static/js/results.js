@@ -14,6 +14,8 @@ const REASONS = {
   poorly_conditioned: "the poses did not pin the parameters down (poorly conditioned fit)",
   too_many_outliers: "too many samples or faces had to be set aside as outliers",
   coverage_too_low: "too few orientations were visited",
+  validation_error_high: "the calibration does not carry to orientations its fit left out",
+  validation_unavailable: "no held-out check could be made: the fit is too fragile",
 };
 
 export function reasonWords(code) {
@@ -22,21 +24,13 @@ export function reasonWords(code) {
 
 const fmt = (v, digits = 4) => (v === null || v === undefined ? "\u2014" : Number(v).toFixed(digits));
 
-function norm(v) {
-  return Math.hypot(v[0], v[1], v[2]);
-}
-
-// |g| error of each face's mean before (raw) and after (K (raw + b)) the accelerometer fit.
-export function faceErrors(device, accel) {
+// |g| error of each face's mean before (nominal scale) and after the accelerometer fit:
+// the daemon's per-face table (quality.faces, the paper's Tables IV-VII), in face order.
+export function faceErrors(accel) {
   const g = accel.quality.reference;
-  return Object.values(device.faces)
+  return [...(accel.quality.faces || [])]
     .sort((a, b) => a.face - b.face)
-    .map((stats) => {
-      const raw = stats.accel.mean;
-      const shifted = raw.map((x, i) => x + accel.b[i]);
-      const calibrated = accel.K.map((row) => row[0] * shifted[0] + row[1] * shifted[1] + row[2] * shifted[2]);
-      return { face: stats.face, before: norm(raw) - g, after: norm(calibrated) - g };
-    });
+    .map((row) => ({ face: row.face, before: row.before - g, after: row.after - g }));
 }
 
 // Two panels, each on its own scale: after a good fit the errors are a hundred times
@@ -130,7 +124,7 @@ export function ResultsView({ session, caps }) {
         <div class="result-grid">
           <div>${d.results.map((r) => html`<${SensorResult} result=${r} />`)}
             ${d.results.some((r) => r.accepted) && html`<${Exports} serial=${d.serial} caps=${caps} />`}</div>
-          ${accel && Object.keys(d.faces).length > 0 && html`<${FaceErrorBars} rows=${faceErrors(d, accel)} serial=${d.serial} />`}
+          ${accel && (accel.quality.faces || []).length > 0 && html`<${FaceErrorBars} rows=${faceErrors(accel)} serial=${d.serial} />`}
         </div>
       </article>`;
     })}
