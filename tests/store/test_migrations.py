@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from datetime import UTC, datetime
 
 import numpy as np
@@ -28,7 +29,7 @@ def _inspect(db_url: str) -> tuple[set[str], set[str]]:
 
 def test_empty_database_migrates_to_head_matching_the_schema_module(db_url: str) -> None:
     with Registry.open(db_url) as registry:
-        assert registry.schema_revision() == head_revision() == "0002"
+        assert registry.schema_revision() == head_revision() == "0003"
     engine = create_engine(parse_url(db_url))
     try:
         with engine.connect() as connection:
@@ -56,8 +57,8 @@ def test_upgrade_from_revision_1_keeps_the_data(db_url: str) -> None:
     finally:
         engine.dispose()
 
-    with Registry.open(db_url) as registry:  # upgrades 0001 -> 0002
-        assert registry.schema_revision() == "0002"
+    with Registry.open(db_url) as registry:  # upgrades 0001 -> head
+        assert registry.schema_revision() == head_revision()
         assert [c.calibration_id for c in registry.history("SN-1")] == ids
         assert [c.record for c in registry.history("SN-1")] == records
         assert registry.latest_accepted_all("SN-1")["accel"].record == records[-1]
@@ -79,3 +80,56 @@ def test_downgrade_to_revision_1_and_back_keeps_calibrations(db_url: str) -> Non
     assert "raw_archives" not in _inspect(db_url)[0]
     with Registry.open(db_url) as registry:
         assert registry.get_calibration(stored).record == calibration("kept")
+
+
+def test_upgrade_from_revision_2_lists_old_sessions_by_serial(db_url: str) -> None:
+    """Sessions stored before revision 3 name their units only in their settings; the
+    upgrade copies them into session_units, so the serial filter finds them."""
+    migrate(db_url, "0002")
+    now = datetime(2026, 2, 1, tzinfo=UTC)
+    engine = create_engine(parse_url(db_url)).execution_options(**{WRITE_OPTION: True})
+    try:
+        with engine.begin() as c:
+            _entities.ensure_bench(c, BENCH, "", now)
+            for serial in ("OLD-1", "OLD-2"):
+                _entities.ensure_unit(c, serial, now)
+            c.execute(
+                sa.insert(sa.table(
+                    "sessions", *(sa.column(n) for n in (
+                        "session_id", "bench_id", "state", "settings", "created_at",
+                        "updated_at",
+                    ))
+                )),
+                [
+                    {
+                        "session_id": "old-session",
+                        "bench_id": BENCH,
+                        "state": "completed",
+                        "settings": json.dumps({"serials": {"i2c-1/0x68": "OLD-1"}}),
+                        "created_at": now.replace(tzinfo=None),
+                        "updated_at": now.replace(tzinfo=None),
+                    }
+                ],
+            )  # fmt: skip
+    finally:
+        engine.dispose()
+    with Registry.open(db_url) as registry:
+        assert registry.schema_revision() == "0003"
+        page = registry.session_page(serial="OLD-1")
+        assert [s.session_id for s in page.sessions] == ["old-session"]
+        assert page.sessions[0].serials == ("OLD-1",)
+        assert registry.session_page(serial="OLD-2").sessions == []
+
+
+def test_downgrade_to_revision_2_drops_bindings_and_keeps_calibrations(db_url: str) -> None:
+    with Registry.open(db_url) as registry:
+        registry.ensure_bench(BENCH)
+        registry.ensure_unit("SN-1")
+        kept = registry.store_calibration(calibration("kept"))
+        registry.retire_calibration(kept, "bench fault")
+    downgrade(db_url, "0002")
+    tables, _ = _inspect(db_url)
+    assert "unit_bindings" not in tables and "session_units" not in tables
+    with Registry.open(db_url) as registry:  # back to head: the retirement went with 0003
+        assert registry.get_calibration(kept).retired is None
+        assert registry.get_calibration(kept).record == calibration("kept")

@@ -13,21 +13,26 @@ from icocal.quality import quality_json, stored_quality
 from icocal.store._entities import get_bench, get_device, get_session, get_unit
 from icocal.store._sql import insert_or_ignore
 from icocal.store.errors import (
+    CalibrationRetiredError,
     IdempotencyConflictError,
     InvalidRecordError,
+    NoCalibrationError,
     UnknownCalibrationError,
 )
 from icocal.store.records import (
     CalibrationRecord,
+    CalibrationSet,
     Provenance,
+    Retirement,
     StoredCalibration,
     require_text,
 )
 from icocal.store.schema import calibrations, units
-from icocal.vocabulary import SENSORS
+from icocal.vocabulary import SENSORS, Sensor
 
 _NEWEST_FIRST = (calibrations.c.calibrated_at.desc(), calibrations.c.calibration_id.desc())
 _OLDEST_FIRST = (calibrations.c.calibrated_at, calibrations.c.calibration_id)
+_IN_FORCE = calibrations.c.retired_at.is_(None)  # retired rows are history, never current
 
 
 def content_digest(record: CalibrationRecord) -> str:
@@ -125,7 +130,10 @@ def to_stored(row: sa.Row[Any]) -> StoredCalibration:
         session_id=row.session_id,
         device_id=row.device_id,
     )
-    return StoredCalibration(row.calibration_id, record, row.stored_at)
+    retired = None
+    if row.retired_at is not None:
+        retired = Retirement(row.retired_at, row.retired_reason or "", row.retired_by)
+    return StoredCalibration(row.calibration_id, record, row.stored_at, retired)
 
 
 def _check_sensor(sensor: str) -> None:
@@ -149,7 +157,11 @@ def _latest_per_sensor_query() -> sa.Select[Any]:
     ranked = (
         sa.select(calibrations.c.calibration_id, rank)
         .join(units, units.c.unit_id == calibrations.c.unit_id)
-        .where(units.c.serial == sa.bindparam("serial"), calibrations.c.accepted.is_(True))
+        .where(
+            units.c.serial == sa.bindparam("serial"),
+            calibrations.c.accepted.is_(True),
+            _IN_FORCE,
+        )
         .subquery()
     )
     newest = sa.select(ranked.c.calibration_id).where(ranked.c.rank == 1)
@@ -161,11 +173,8 @@ _LATEST_PER_SENSOR = _latest_per_sensor_query()
 
 
 def latest_accepted_per_sensor(c: sa.Connection, serial: str) -> dict[str, StoredCalibration]:
-    """The newest accepted calibration of each sensor of a unit, in one query.
-
-    The production line asks this for every unit it builds; one windowed query
-    instead of a unit look-up plus one query per sensor keeps it cheap.
-    """
+    """The newest accepted, unretired calibration of each sensor of a unit, in one query,
+    whichever sessions they come from (the "mixed" selection, only on request)."""
     require_text("serial", serial)
     rows = c.execute(_LATEST_PER_SENSOR, {"serial": serial}).all()
     if not rows:
@@ -186,3 +195,92 @@ def by_session(c: sa.Connection, session_id: str) -> list[StoredCalibration]:
     get_session(c, session_id)
     query = _select().where(calibrations.c.session_id == session_id)
     return [to_stored(r) for r in c.execute(query.order_by(calibrations.c.calibration_id))]
+
+
+# The session of the unit's newest calibration in force: the unit's current session.
+_NEWEST_IN_FORCE = (
+    sa.select(calibrations.c.calibration_id, calibrations.c.session_id)
+    .join(units, units.c.unit_id == calibrations.c.unit_id)
+    .where(units.c.serial == sa.bindparam("serial"), _IN_FORCE)
+    .order_by(*_NEWEST_FIRST)
+    .limit(1)
+)
+_OF_SESSION = (
+    _select()
+    .where(
+        units.c.serial == sa.bindparam("serial"),
+        calibrations.c.session_id == sa.bindparam("session_id"),
+        _IN_FORCE,
+    )
+    .order_by(*_OLDEST_FIRST)
+)
+
+
+def _per_sensor(rows: list[sa.Row[Any]]) -> dict[Sensor, StoredCalibration]:
+    """Oldest first in, the newest of each sensor out (a session stores one per sensor)."""
+    found: dict[Sensor, StoredCalibration] = {}
+    for row in rows:
+        found[row.sensor] = to_stored(row)
+    return {s: found[s] for s in SENSORS if s in found}
+
+
+def current(c: sa.Connection, serial: str) -> CalibrationSet:
+    """The unit's current calibration: everything its latest session with a verdict for it
+    stored, accepted or not (the caller decides what a failure means), never mixed."""
+    require_text("serial", serial)
+    newest = c.execute(_NEWEST_IN_FORCE, {"serial": serial}).one_or_none()
+    if newest is None:
+        get_unit(c, serial)
+        raise NoCalibrationError(f"unit {serial!r} has no calibration", serial)
+    if newest.session_id is None:  # stored outside any session: it stands alone
+        alone = to_stored(_one_row(c, newest.calibration_id))
+        return CalibrationSet(serial, "current", None, {alone.sensor: alone})
+    rows = list(c.execute(_OF_SESSION, {"serial": serial, "session_id": newest.session_id}))
+    return CalibrationSet(serial, "current", newest.session_id, _per_sensor(rows))
+
+
+def of_session(c: sa.Connection, serial: str, session_id: str) -> CalibrationSet:
+    """What one named session stored for the unit (retired calibrations left out)."""
+    get_unit(c, serial)
+    get_session(c, session_id)
+    rows = list(c.execute(_OF_SESSION, {"serial": serial, "session_id": session_id}))
+    if not rows:
+        raise NoCalibrationError(
+            f"session {session_id} stored no calibration in force for unit {serial!r}",
+            serial,
+            session_id,
+        )
+    return CalibrationSet(serial, "session", session_id, _per_sensor(rows))
+
+
+def mixed(c: sa.Connection, serial: str) -> CalibrationSet:
+    found = latest_accepted_per_sensor(c, serial)
+    if not found:
+        raise NoCalibrationError(f"unit {serial!r} has no accepted calibration", serial)
+    ordered: dict[Sensor, StoredCalibration] = {s: found[s] for s in SENSORS if s in found}
+    return CalibrationSet(serial, "mixed", None, ordered)
+
+
+def _one_row(c: sa.Connection, calibration_id: int) -> sa.Row[Any]:
+    row = _one(c, calibrations.c.calibration_id == calibration_id)
+    if row is None:
+        raise UnknownCalibrationError(f"no calibration with id {calibration_id}")
+    return row
+
+
+def retire(
+    c: sa.Connection, calibration_id: int, reason: str, retired_by: str | None, now: datetime
+) -> StoredCalibration:
+    """Withdraw a calibration (kept in the history with the reason); never twice."""
+    require_text("reason", reason, max_len=1000)
+    stored = to_stored(_one_row(c, calibration_id))
+    if stored.retired is not None:
+        raise CalibrationRetiredError(calibration_id, stored.retired.reason)
+    changed = c.execute(
+        sa.update(calibrations)
+        .where(calibrations.c.calibration_id == calibration_id, _IN_FORCE)
+        .values(retired_at=now, retired_reason=reason, retired_by=retired_by)
+    ).rowcount
+    if changed != 1:  # retired concurrently between the read and the update
+        raise CalibrationRetiredError(calibration_id, "retired concurrently")
+    return to_stored(_one_row(c, calibration_id))

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import uuid
+from collections.abc import Sequence
 from datetime import datetime
 from typing import Any
 
@@ -13,6 +14,7 @@ from icocal.store.errors import (
     IdempotencyConflictError,
     InvalidRecordError,
     InvalidTransitionError,
+    SerialBoundElsewhereError,
     UnknownBenchError,
     UnknownDeviceError,
     UnknownSessionError,
@@ -23,15 +25,26 @@ from icocal.store.records import (
     SESSION_STATES,
     TERMINAL_SESSION_STATES,
     Bench,
+    Binding,
+    ChipIdentity,
     Device,
     FaceCapture,
     Session,
     StoredFaceCapture,
     Unit,
+    UnitAssignment,
     require_json_object,
     require_text,
 )
-from icocal.store.schema import benches, devices, face_captures, sessions, units
+from icocal.store.schema import (
+    benches,
+    devices,
+    face_captures,
+    session_units,
+    sessions,
+    unit_bindings,
+    units,
+)
 
 # Which state a session may move to from each state (same-state writes are no-ops).
 _NEXT_STATES = {
@@ -100,11 +113,25 @@ def get_unit(c: sa.Connection, serial: str) -> Unit:
 
 
 def create_session(
-    c: sa.Connection, bench_id: str, settings: object, session_id: str | None, now: datetime
+    c: sa.Connection,
+    bench_id: str,
+    settings: object,
+    session_id: str | None,
+    now: datetime,
+    *,
+    assignments: Sequence[UnitAssignment] = (),
+    bound_by: str | None = None,
 ) -> Session:
     get_bench(c, bench_id)
     clean = require_json_object("settings", settings)
     sid = require_text("session_id", session_id) if session_id is not None else str(uuid.uuid4())
+    serials = [a.serial for a in assignments]
+    if len(set(serials)) != len(serials):
+        raise InvalidRecordError(f"a session calibrates each unit once; serials: {serials}")
+    # Every binding is checked before anything is written, so a refused session leaves
+    # no unit, binding or session row behind (and the transaction rolls back anyway).
+    unit_ids = {a.serial: ensure_unit(c, a.serial, now).unit_id for a in assignments}
+    changes = [_binding_change(c, unit_ids[a.serial], a) for a in assignments]
     values = {
         "session_id": sid,
         "bench_id": bench_id,
@@ -117,7 +144,86 @@ def create_session(
     session = get_session(c, sid)
     if session.bench_id != bench_id or session.settings != clean:
         raise IdempotencyConflictError(f"session {sid}", sid, ["bench_id", "settings"])
-    return session
+    for assignment, change in zip(assignments, changes, strict=True):
+        unit_id = unit_ids[assignment.serial]
+        row = {
+            "session_id": sid,
+            "unit_id": unit_id,
+            "slot": assignment.slot,
+            "who_am_i": assignment.chip.who_am_i,
+            "fingerprint": assignment.chip.fingerprint,
+        }
+        insert_or_ignore(c, session_units, row, ["session_id", "unit_id"])
+        if change is not None:
+            c.execute(
+                sa.insert(unit_bindings).values(
+                    unit_id=unit_id,
+                    kind=change,
+                    who_am_i=assignment.chip.who_am_i,
+                    fingerprint=assignment.chip.fingerprint,
+                    session_id=sid,
+                    bench_id=bench_id,
+                    slot=assignment.slot,
+                    bound_by=bound_by,
+                    bound_at=now,
+                )
+            )
+    return get_session(c, sid)
+
+
+def _binding_change(c: sa.Connection, unit_id: int, assignment: UnitAssignment) -> str | None:
+    """ "bound" (first chip), "rebound" (another chip, asked for), or None (same chip)."""
+    if not assignment.chip.known:
+        return None  # nothing to bind to (a chip that reports no identity)
+    current = _current_binding(c, unit_id)
+    if current is None:
+        return "bound"
+    if current.chip == assignment.chip:
+        return None
+    if not assignment.rebind:
+        raise SerialBoundElsewhereError(
+            assignment.serial, current.chip.label(), assignment.chip.label(), current.session_id
+        )
+    return "rebound"
+
+
+_BINDINGS = sa.select(unit_bindings, units.c.serial).join(
+    units, units.c.unit_id == unit_bindings.c.unit_id
+)
+
+
+def _current_binding(c: sa.Connection, unit_id: int) -> Binding | None:
+    row = c.execute(
+        _BINDINGS.where(unit_bindings.c.unit_id == unit_id)
+        .order_by(unit_bindings.c.binding_id.desc())
+        .limit(1)
+    ).one_or_none()
+    return None if row is None else _binding(row)
+
+
+def _binding(row: sa.Row[Any]) -> Binding:
+    return Binding(
+        binding_id=row.binding_id,
+        serial=row.serial,
+        kind=row.kind,
+        chip=ChipIdentity(row.who_am_i, row.fingerprint),
+        session_id=row.session_id,
+        bench_id=row.bench_id,
+        slot=row.slot,
+        bound_by=row.bound_by,
+        bound_at=row.bound_at,
+    )
+
+
+def list_bindings(c: sa.Connection, serial: str) -> list[Binding]:
+    """Every binding of the unit, oldest first; the last is the one in force."""
+    unit = get_unit(c, serial)
+    rows = c.execute(
+        _BINDINGS.where(unit_bindings.c.unit_id == unit.unit_id).order_by(
+            unit_bindings.c.binding_id
+        )
+    )
+    return [_binding(r) for r in rows]
 
 
 def get_session(c: sa.Connection, session_id: str) -> Session:
@@ -125,10 +231,26 @@ def get_session(c: sa.Connection, session_id: str) -> Session:
     row = c.execute(sa.select(sessions).where(sessions.c.session_id == session_id)).one_or_none()
     if row is None:
         raise UnknownSessionError(f"no session {session_id!r} in the registry", session_id)
-    return _session(row)
+    return _session(row, session_serials(c, [session_id]).get(session_id, ()))
 
 
-def _session(row: sa.Row[Any]) -> Session:
+def session_serials(c: sa.Connection, session_ids: Sequence[str]) -> dict[str, tuple[str, ...]]:
+    """The serials each session calibrates, sorted, in one query."""
+    if not session_ids:
+        return {}
+    rows = c.execute(
+        sa.select(session_units.c.session_id, units.c.serial)
+        .join(units, units.c.unit_id == session_units.c.unit_id)
+        .where(session_units.c.session_id.in_(list(session_ids)))
+        .order_by(units.c.serial)
+    )
+    out: dict[str, list[str]] = {}
+    for row in rows:
+        out.setdefault(row.session_id, []).append(row.serial)
+    return {k: tuple(v) for k, v in out.items()}
+
+
+def _session(row: sa.Row[Any], serials: tuple[str, ...] = ()) -> Session:
     return Session(
         session_id=row.session_id,
         bench_id=row.bench_id,
@@ -139,6 +261,7 @@ def _session(row: sa.Row[Any]) -> Session:
         started_at=row.started_at,
         finished_at=row.finished_at,
         state_reason=row.state_reason,
+        serials=serials,
     )
 
 
@@ -186,8 +309,10 @@ def list_sessions(
         query = query.where(sessions.c.bench_id == bench_id)
     if state is not None:
         query = query.where(sessions.c.state == state)
-    query = query.order_by(sessions.c.created_at.desc(), sessions.c.session_id).limit(limit)
-    return [_session(r) for r in c.execute(query)]
+    query = query.order_by(sessions.c.created_at.desc(), sessions.c.session_id.desc())
+    rows = list(c.execute(query.limit(limit)))
+    serials = session_serials(c, [r.session_id for r in rows])
+    return [_session(r, serials.get(r.session_id, ())) for r in rows]
 
 
 def mark_interrupted(c: sa.Connection, bench_id: str, reason: str, now: datetime) -> list[Session]:

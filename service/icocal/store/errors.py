@@ -8,10 +8,14 @@ Hierarchy (every class names the offending value in its message)::
     ├── InvalidRecordError          malformed input (shapes, non-finite numbers, empty serial, ...)
     │   └── RawArchiveTooLargeError compressed raw samples exceed the archive cap
     ├── InvalidTransitionError      a session state change that the life cycle forbids
+    │   └── InvalidCursorError      a session-list cursor this registry did not hand out
     ├── IdempotencyConflictError    same idempotency key, different content
+    ├── SerialBoundElsewhereError   a session puts a bound serial on another chip
+    ├── CalibrationRetiredError     retiring a calibration that is already retired
     └── NotFoundError (also LookupError)
         ├── UnknownBenchError, UnknownDeviceError, UnknownUnitError, UnknownSessionError
-        └── UnknownCalibrationError, UnknownRawArchiveError
+        ├── UnknownCalibrationError, UnknownRawArchiveError
+        └── NoCalibrationError      a known unit (or session) holds no calibration asked for
 """
 
 from __future__ import annotations
@@ -55,6 +59,10 @@ class RawArchiveTooLargeError(InvalidRecordError):
         )
 
 
+class InvalidCursorError(InvalidRecordError):
+    """The cursor is not one the session list handed out (or was altered)."""
+
+
 class InvalidTransitionError(RegistryError):
     """A session cannot move from its current state to the requested one."""
 
@@ -71,6 +79,29 @@ class IdempotencyConflictError(RegistryError):
             f"different content (fields: {', '.join(self.fields) or 'unknown'}); "
             "refusing to overwrite"
         )
+
+
+class SerialBoundElsewhereError(RegistryError):
+    """The serial is bound to another chip; only a request that says rebind may move it."""
+
+    def __init__(self, serial: str, bound: str, requested: str, session_id: str | None) -> None:
+        self.serial = serial
+        self.bound_chip = bound
+        self.requested_chip = requested
+        self.bound_session_id = session_id
+        where = f" by session {session_id}" if session_id else ""
+        super().__init__(
+            f"serial {serial!r} is bound to the chip with {bound}{where}, not to the chip "
+            f"with {requested}; a request with rebind=true (admin) may move it"
+        )
+
+
+class CalibrationRetiredError(RegistryError):
+    """The calibration was retired already; a retirement is never overwritten."""
+
+    def __init__(self, calibration_id: int, reason: str) -> None:
+        self.calibration_id = calibration_id
+        super().__init__(f"calibration {calibration_id} is already retired ({reason})")
 
 
 class NotFoundError(RegistryError, LookupError):
@@ -103,3 +134,12 @@ class UnknownCalibrationError(NotFoundError):
 
 class UnknownRawArchiveError(NotFoundError):
     pass
+
+
+class NoCalibrationError(NotFoundError):
+    """The unit exists but holds no calibration of the kind asked for."""
+
+    def __init__(self, message: str, serial: str, session_id: str | None = None) -> None:
+        super().__init__(message)
+        self.serial = serial
+        self.session_id = session_id

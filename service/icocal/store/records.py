@@ -13,7 +13,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -163,6 +163,79 @@ class Session:
     started_at: datetime | None
     finished_at: datetime | None
     state_reason: str | None
+    # The serials the session calibrates (revision 0003 keeps them in session_units).
+    serials: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class SessionPage:
+    """One page of sessions, newest first; `next_cursor` fetches the next (None: the end)."""
+
+    sessions: list[Session]
+    next_cursor: str | None
+
+
+@dataclass(frozen=True)
+class ChipIdentity:
+    """What tells one IMU from another: its WHO_AM_I variant and its AK8963 fuse-ROM
+    fingerprint (the ASA bytes; None on a chip without a magnetometer).
+
+    The fuse ROM is written at the factory per die, so two chips rarely share it; it is
+    not a serial number (AK8963C datasheet 8.3.11: ASA holds sensitivity adjustments), so
+    a swapped chip is caught with high probability, not certainty.
+    """
+
+    who_am_i: int | None
+    fingerprint: str | None
+
+    def __post_init__(self) -> None:
+        if self.who_am_i is not None and (
+            isinstance(self.who_am_i, bool)
+            or not isinstance(self.who_am_i, int)
+            or not 0 <= self.who_am_i <= 0xFF
+        ):
+            raise InvalidRecordError(f"who_am_i must be a byte or None, got {self.who_am_i!r}")
+        if self.fingerprint is not None:
+            require_text("fingerprint", self.fingerprint)
+
+    @property
+    def known(self) -> bool:
+        return self.who_am_i is not None or self.fingerprint is not None
+
+    def label(self) -> str:
+        who = f"0x{self.who_am_i:02x}" if self.who_am_i is not None else "?"
+        return f"WHO_AM_I {who}, fingerprint {self.fingerprint or 'none'}"
+
+
+@dataclass(frozen=True)
+class UnitAssignment:
+    """A unit placed on a bench slot for a session, and whether it may change chips."""
+
+    serial: str
+    slot: str
+    chip: ChipIdentity
+    rebind: bool = False
+
+    def __post_init__(self) -> None:
+        require_text("serial", self.serial)
+        require_text("slot", self.slot)
+        if not isinstance(self.chip, ChipIdentity):
+            raise InvalidRecordError("chip must be a ChipIdentity")
+
+
+@dataclass(frozen=True)
+class Binding:
+    """One binding of a serial to a chip: "bound" the first time, "rebound" on a change."""
+
+    binding_id: int
+    serial: str
+    kind: Literal["bound", "rebound"]
+    chip: ChipIdentity
+    session_id: str | None
+    bench_id: str
+    slot: str
+    bound_by: str | None
+    bound_at: datetime
 
 
 @dataclass(frozen=True)
@@ -320,10 +393,20 @@ class CalibrationRecord:
 
 
 @dataclass(frozen=True)
+class Retirement:
+    """An administrator withdrew a calibration: it stays in the history, never current."""
+
+    retired_at: datetime
+    reason: str
+    retired_by: str | None
+
+
+@dataclass(frozen=True)
 class StoredCalibration:
     calibration_id: int
     record: CalibrationRecord
     stored_at: datetime
+    retired: Retirement | None = None
 
     @property
     def serial(self) -> str:
@@ -349,3 +432,27 @@ class RawArchiveInfo:
     stored_bytes: int
     sha256: str
     created_at: datetime
+
+
+# How a set of calibrations was chosen: the unit's current session, a named session, or
+# the newest accepted calibration of each sensor whatever its session (asked for only).
+Selection = Literal["current", "session", "mixed"]
+
+
+@dataclass(frozen=True)
+class CalibrationSet:
+    """Calibrations of one unit chosen together, by sensor."""
+
+    serial: str
+    selection: Selection
+    session_id: str | None  # the one session they all come from; None for "mixed"
+    calibrations: dict[Sensor, StoredCalibration]
+
+    @property
+    def failures(self) -> dict[Sensor, tuple[str, ...]]:
+        """The sensors whose verdict is a failure, with their reason codes."""
+        return {s: c.record.reasons for s, c in self.calibrations.items() if not c.accepted}
+
+    @property
+    def accepted(self) -> bool:
+        return bool(self.calibrations) and not self.failures

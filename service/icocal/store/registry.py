@@ -9,7 +9,7 @@ no ORM or Core row object leaves this package.
 from __future__ import annotations
 
 import sqlite3
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
@@ -20,7 +20,7 @@ import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.engine import Engine
 
-from icocal.store import _calibrations, _entities, raw_archive
+from icocal.store import _calibrations, _entities, _session_list, raw_archive
 from icocal.store.backend import (
     DEFAULT_BUSY_TIMEOUT_MS,
     WRITE_OPTION,
@@ -34,14 +34,18 @@ from icocal.store.errors import RegistryError
 from icocal.store.migrate import current_revision, head_revision, upgrade_engine
 from icocal.store.records import (
     Bench,
+    Binding,
     CalibrationRecord,
+    CalibrationSet,
     Device,
     FaceCapture,
     RawArchiveInfo,
     Session,
+    SessionPage,
     StoredCalibration,
     StoredFaceCapture,
     Unit,
+    UnitAssignment,
 )
 from icocal.vocabulary import SENSORS, Sensor
 
@@ -183,10 +187,35 @@ class Registry:
     # -- sessions and face captures ----------------------------------------------------------
 
     def create_session(
-        self, bench_id: str, settings: Mapping[str, Any], *, session_id: str | None = None
+        self,
+        bench_id: str,
+        settings: Mapping[str, Any],
+        *,
+        session_id: str | None = None,
+        assignments: Sequence[UnitAssignment] = (),
+        bound_by: str | None = None,
     ) -> Session:
+        """Store a session and the units it calibrates, binding each serial to its chip.
+
+        A serial bound to another chip raises SerialBoundElsewhereError unless its
+        assignment says rebind; then nothing at all is stored. `bound_by` names who
+        asked (a token name) in the binding history.
+        """
         with self._write() as c:
-            return _entities.create_session(c, bench_id, settings, session_id, self._clock())
+            return _entities.create_session(
+                c,
+                bench_id,
+                settings,
+                session_id,
+                self._clock(),
+                assignments=assignments,
+                bound_by=bound_by,
+            )
+
+    def bindings(self, serial: str) -> list[Binding]:
+        """Every binding of the serial to a chip, oldest first (the last is in force)."""
+        with self._read() as c:
+            return _entities.list_bindings(c, serial)
 
     def set_session_state(
         self, session_id: str, state: str, *, reason: str | None = None
@@ -204,6 +233,30 @@ class Registry:
         """Newest first."""
         with self._read() as c:
             return _entities.list_sessions(c, bench_id, state, limit)
+
+    def session_page(
+        self,
+        *,
+        bench_id: str | None = None,
+        states: Sequence[str] = (),
+        serial: str | None = None,
+        created_after: datetime | None = None,
+        created_before: datetime | None = None,
+        limit: int = 50,
+        cursor: str | None = None,
+    ) -> SessionPage:
+        """Newest first, filtered; pass `next_cursor` back for the next page."""
+        with self._read() as c:
+            return _session_list.session_page(
+                c,
+                bench_id=bench_id,
+                states=states,
+                serial=serial,
+                created_after=created_after,
+                created_before=created_before,
+                limit=limit,
+                cursor=cursor,
+            )
 
     def mark_interrupted_sessions(
         self, bench_id: str, *, reason: str = "daemon restarted during the session"
@@ -230,12 +283,45 @@ class Registry:
         with self._write() as c:
             return _calibrations.store(c, record, self._clock())
 
+    def store_calibrations(self, records: Sequence[CalibrationRecord]) -> list[int]:
+        """Store several (one unit's results of a session) in one transaction: a reader
+        sees all of them or none, so a unit is never current with half a session."""
+        with self._write() as c:
+            now = self._clock()
+            return [_calibrations.store(c, record, now) for record in records]
+
+    def current_calibration(self, serial: str) -> CalibrationSet:
+        """The unit's current set: all its latest session stored for it, accepted or not.
+
+        NoCalibrationError for a unit without one, UnknownUnitError for an unknown serial.
+        """
+        with self._read() as c:
+            return _calibrations.current(c, serial)
+
+    def session_calibration(self, serial: str, session_id: str) -> CalibrationSet:
+        """What one session stored for the unit; NoCalibrationError if nothing."""
+        with self._read() as c:
+            return _calibrations.of_session(c, serial, session_id)
+
+    def mixed_calibration(self, serial: str) -> CalibrationSet:
+        """The newest accepted calibration of each sensor, across sessions (asked for only)."""
+        with self._read() as c:
+            return _calibrations.mixed(c, serial)
+
+    def retire_calibration(
+        self, calibration_id: int, reason: str, *, retired_by: str | None = None
+    ) -> StoredCalibration:
+        """Withdraw a calibration: kept in the history with the reason, never current again."""
+        with self._write() as c:
+            return _calibrations.retire(c, calibration_id, reason, retired_by, self._clock())
+
     def get_calibration(self, calibration_id: int) -> StoredCalibration:
         with self._read() as c:
             return _calibrations.get(c, calibration_id)
 
     def latest_accepted_all(self, serial: str) -> dict[Sensor, StoredCalibration]:
-        """Per sensor; sensors never accepted are absent."""
+        """Per sensor, across sessions (retired ones left out); sensors never accepted are
+        absent. What the line flashes is `current_calibration`; this is the mixed view."""
         with self._read() as c:
             found = _calibrations.latest_accepted_per_sensor(c, serial)
         return {s: found[s] for s in SENSORS if s in found}

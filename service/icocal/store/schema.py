@@ -87,6 +87,8 @@ sessions = sa.Table(
     sa.Column("finished_at", UtcDateTime, nullable=True),
     sa.Column("state_reason", sa.Text, nullable=True),
     sa.Index(None, "bench_id", "state"),
+    # Revision 0003: the session list pages through creation times.
+    sa.Index(None, "created_at"),
 )
 
 face_captures = sa.Table(
@@ -131,6 +133,10 @@ calibrations = sa.Table(
     sa.Column("reference_magnitude", sa.Double, nullable=True),
     sa.Column("calibrated_at", UtcDateTime, nullable=False),
     sa.Column("stored_at", UtcDateTime, nullable=False),
+    # Revision 0003: an administrator's withdrawal; a retired row is kept but never current.
+    sa.Column("retired_at", UtcDateTime, nullable=True),
+    sa.Column("retired_reason", sa.Text, nullable=True),
+    sa.Column("retired_by", sa.String(ID_LEN), nullable=True),
     sa.Index(None, "session_id"),
     # Revision 0002: every unit query walks (unit, sensor) newest first.
     sa.Index(None, "unit_id", "sensor", "calibrated_at"),
@@ -154,4 +160,38 @@ raw_archives = sa.Table(
     sa.Column("data", sa.LargeBinary, nullable=False),
     sa.Column("created_at", UtcDateTime, nullable=False),
     sa.Index(None, "session_id"),
+)
+
+# Revision 0003: the units a session calibrates, and on which chip (filter by serial).
+session_units = sa.Table(
+    "session_units",
+    metadata,
+    sa.Column(
+        "session_id",
+        sa.String(ID_LEN),
+        sa.ForeignKey("sessions.session_id"),
+        primary_key=True,
+    ),
+    sa.Column("unit_id", sa.Integer, sa.ForeignKey("units.unit_id"), primary_key=True),
+    sa.Column("slot", sa.String(ID_LEN), nullable=False),
+    sa.Column("who_am_i", sa.Integer, nullable=True),
+    sa.Column("fingerprint", sa.String(ID_LEN), nullable=True),
+    sa.Index(None, "unit_id"),
+)
+
+# Revision 0003: every binding of a serial to a chip; the newest is the one in force.
+unit_bindings = sa.Table(
+    "unit_bindings",
+    metadata,
+    sa.Column("binding_id", sa.Integer, primary_key=True, autoincrement=True),
+    sa.Column("unit_id", sa.Integer, sa.ForeignKey("units.unit_id"), nullable=False),
+    sa.Column("kind", sa.String(16), nullable=False),  # "bound" or "rebound"
+    sa.Column("who_am_i", sa.Integer, nullable=True),
+    sa.Column("fingerprint", sa.String(ID_LEN), nullable=True),
+    sa.Column("session_id", sa.String(ID_LEN), sa.ForeignKey("sessions.session_id")),
+    sa.Column("bench_id", sa.String(ID_LEN), nullable=False),
+    sa.Column("slot", sa.String(ID_LEN), nullable=False),
+    sa.Column("bound_by", sa.String(ID_LEN), nullable=True),
+    sa.Column("bound_at", UtcDateTime, nullable=False),
+    sa.Index(None, "unit_id"),
 )
