@@ -16,7 +16,7 @@ from typing import Any, Literal
 import yaml
 
 from icocal.quality import quality_json
-from icocal.store import Provenance, StoredCalibration
+from icocal.store import CalibrationSet, Provenance, StoredCalibration
 from icocal.vocabulary import Sensor
 
 FORMAT_VERSION = 1
@@ -115,3 +115,11 @@ def c_header(document: Mapping[str, Any]) -> str:
         ]
     lines.append(f"#endif /* {guard} */")
     return "\n".join(lines) + "\n"
+
+
+def calibration_set_document(chosen: CalibrationSet) -> dict[str, Any]:
+    """`unit_document` of a chosen set, saying how it was chosen and from which session."""
+    document = unit_document(chosen.serial, chosen.calibrations)
+    document["selection"] = chosen.selection
+    document["session_id"] = chosen.session_id
+    return document

@@ -65,6 +65,9 @@ class ServerSettings(_Section):
     # this daemon drop the entry at once; the limit bounds staleness when other
     # benches write to a shared registry. 0 turns the cache off.
     unit_cache_s: float = Field(default=1.0, ge=0.0, le=3600.0)
+    # Request bodies above this are refused with 413 before they are parsed. The largest
+    # legitimate body (a session of 64 devices) is under 10 kB.
+    max_body_bytes: int = Field(default=64 * 1024, ge=1024, le=64 * 1024 * 1024)
 
 
 class StoreSettings(_Section):

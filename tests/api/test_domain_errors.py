@@ -77,6 +77,6 @@ def test_an_unknown_unit_and_session_keep_their_own_problem_types(client: httpx.
     assert body["session_id"] == "s-404"  # as the daemon's own session lookup answers
 
 
-def test_what_has_no_problem_type_of_its_own_is_plainly_not_found(client: httpx.Client) -> None:
-    body = problem(client.get("/v1/test/calibrations/404"), 404, "not-found")
+def test_an_unknown_calibration_has_its_own_problem_type(client: httpx.Client) -> None:
+    body = problem(client.get("/v1/test/calibrations/404"), 404, "calibration-not-found")
     assert "404" in body["detail"]

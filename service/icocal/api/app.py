@@ -14,7 +14,7 @@ from fastapi.routing import APIRoute
 
 from icocal.api.domain_errors import install_domain_handlers
 from icocal.api.openapi import install_openapi
-from icocal.api.problems import install_problem_handlers, problem_openapi
+from icocal.api.problems import BodyLimitMiddleware, install_problem_handlers, problem_openapi
 from icocal.api.routes import devices, sessions, simulation, system, units
 from icocal.api.state import AppState
 from icocal.api.tokens import TokenVerifier
@@ -59,6 +59,7 @@ def create_app(settings: Settings, *, runtime_factory: RuntimeFactory | None = N
     app.state.token_verifier = state.verifier
     install_problem_handlers(app)
     install_domain_handlers(app)
+    app.add_middleware(BodyLimitMiddleware, max_bytes=settings.server.max_body_bytes)
     app.add_middleware(ApiVersionHeader)  # outermost: every answer carries the version
     app.include_router(system.router, prefix=API_PREFIX)
     for module in (devices, sessions, units, simulation):

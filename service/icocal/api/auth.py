@@ -1,8 +1,10 @@
 """Bearer-token auth with scopes, and the loopback rule for running without tokens.
 
-Scopes: ``operator`` (calibration sessions), ``reader`` (units, exports,
-devices), ``admin`` (everything). With no token configured auth is off, which
-is only safe on a loopback address: `check_bind_allowed` enforces that before
+Scopes: ``operator`` (runs calibration sessions), ``reader`` (reads units,
+exports, devices, sessions and their results), ``admin`` (everything, and what
+only an administrator does: retire a calibration, rebind a serial to another
+chip); docs/api.md tabulates every endpoint. With no token configured auth is
+off, which is only safe on a loopback address: `check_bind_allowed` enforces that before
 the server binds.
 """
 
@@ -63,8 +65,10 @@ def _verifier(request: Request) -> TokenVerifier:
     return verifier
 
 
-def require(scope: Scope) -> Callable[..., Awaitable[Principal]]:
-    """A dependency that admits a request holding `scope` (admin holds every scope)."""
+def require(*scopes: Scope) -> Callable[..., Awaitable[Principal]]:
+    """A dependency that admits a request holding any of `scopes` (admin holds all)."""
+    if not scopes:
+        raise ValueError("require() needs at least one scope")
 
     async def dependency(
         request: Request,
@@ -79,16 +83,19 @@ def require(scope: Scope) -> Callable[..., Awaitable[Principal]]:
         principal = verifier.verify(credentials.credentials.strip())
         if principal is None:
             raise UnauthorisedError("The bearer token is not valid.", invalid_token=True)
-        if not principal.allows(scope):
+        if not any(principal.allows(scope) for scope in scopes):
+            wanted = " or ".join(repr(s) for s in scopes)
             raise ForbiddenError(
-                f"Token {principal.name!r} lacks the {scope!r} scope.", required_scope=scope
+                f"Token {principal.name!r} lacks the {wanted} scope.", required_scope=scopes[0]
             )
         return principal
 
-    dependency.__name__ = f"require_{scope}"
+    dependency.__name__ = f"require_{'_or_'.join(scopes)}"
     return dependency
 
 
 OperatorDep = Annotated[Principal, Depends(require("operator"))]
 ReaderDep = Annotated[Principal, Depends(require("reader"))]
+# Sessions and their results are read by whoever runs them and by readers (dashboards).
+SessionReaderDep = Annotated[Principal, Depends(require("operator", "reader"))]
 AdminDep = Annotated[Principal, Depends(require("admin"))]

@@ -23,6 +23,38 @@ class UnitNotFoundProblemError(NotFoundError):
     code, title = "unit-not-found", "Unit not found"
 
 
+class NoCalibrationProblemError(NotFoundError):
+    code, title = "no-calibration", "No calibration"
+
+
+class CalibrationNotFoundProblemError(NotFoundError):
+    code, title = "calibration-not-found", "Calibration not found"
+
+
+class LatestCalibrationFailedProblemError(ConflictError):
+    code, title = "latest-calibration-failed", "The unit's latest calibration failed"
+
+
+class CalibrationFailedProblemError(ConflictError):
+    code, title = "calibration-failed", "The session's calibration of the unit failed"
+
+
+class SerialBoundElsewhereProblemError(ConflictError):
+    code, title = "serial-bound-elsewhere", "Serial bound to another chip"
+
+
+class CalibrationRetiredProblemError(ConflictError):
+    code, title = "calibration-retired", "Calibration already retired"
+
+
+class InvalidSerialProblemError(InvalidError):
+    code, title = "invalid-serial", "Malformed serial"
+
+
+class InvalidCursorProblemError(InvalidError):
+    code, title = "invalid-cursor", "Invalid cursor"
+
+
 class DeviceBusyProblemError(ConflictError):
     code, title = "device-busy", "Device busy"
 
@@ -49,11 +81,20 @@ _MAPPING: dict[type[daemon.DaemonError], type[ProblemError]] = {
 }
 
 
+_NAMED_IDS = (
+    "device_id",
+    "session_id",
+    "serial",
+    "calibration_id",
+    "bound_chip",
+    "requested_chip",
+    "bound_session_id",
+)
+
+
 def _extensions(exc: Exception) -> dict[str, Any]:
     """The ids an error names, as the problem's extension members."""
-    return {
-        k: v for k, v in vars(exc).items() if k in ("device_id", "session_id") and v is not None
-    }
+    return {k: v for k, v in vars(exc).items() if k in _NAMED_IDS and v is not None}
 
 
 def as_problem(exc: daemon.DaemonError) -> ProblemError:
@@ -68,25 +109,37 @@ async def _on_daemon_error(request: Request, exc: Exception) -> object:
 
 # The registry's lookups each name what is missing; an unknown device is not an unknown unit.
 # Benches, calibrations and raw archives have no problem type of their own: not-found.
-_STORE_MAPPING: dict[type[store.NotFoundError], type[ProblemError]] = {
+_STORE_MAPPING: dict[type[store.RegistryError], type[ProblemError]] = {
     store.UnknownDeviceError: UnknownDeviceProblemError,
     store.UnknownSessionError: SessionNotFoundProblemError,
     store.UnknownUnitError: UnitNotFoundProblemError,
+    store.UnknownCalibrationError: CalibrationNotFoundProblemError,
+    store.NoCalibrationError: NoCalibrationProblemError,
+    store.SerialBoundElsewhereError: SerialBoundElsewhereProblemError,
+    store.CalibrationRetiredError: CalibrationRetiredProblemError,
+    store.InvalidCursorError: InvalidCursorProblemError,
 }
+# The registry errors a request can cause, beyond lookups; others are bugs (500).
+_STORE_REQUEST_ERRORS = (
+    store.SerialBoundElsewhereError,
+    store.CalibrationRetiredError,
+    store.InvalidCursorError,
+)
 
 
-def store_problem(exc: store.NotFoundError) -> ProblemError:
+def store_problem(exc: store.RegistryError) -> ProblemError:
     # The same extensions as the daemon's errors: a session the daemon no longer holds
     # answers with its session_id whichever of the two looked it up.
     return _STORE_MAPPING.get(type(exc), NotFoundError)(str(exc), **_extensions(exc))
 
 
-async def _on_store_not_found(request: Request, exc: Exception) -> object:
-    assert isinstance(exc, store.NotFoundError)
+async def _on_store_error(request: Request, exc: Exception) -> object:
+    assert isinstance(exc, store.RegistryError)
     handler = request.app.exception_handlers[ProblemError]
     return await handler(request, store_problem(exc))
 
 
 def install_domain_handlers(app: FastAPI) -> None:
     app.add_exception_handler(daemon.DaemonError, _on_daemon_error)  # type: ignore[arg-type]
-    app.add_exception_handler(store.NotFoundError, _on_store_not_found)  # type: ignore[arg-type]
+    for kind in (store.NotFoundError, *_STORE_REQUEST_ERRORS):
+        app.add_exception_handler(kind, _on_store_error)  # type: ignore[arg-type]

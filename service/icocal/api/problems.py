@@ -282,6 +282,77 @@ class UnexpectedErrorMiddleware:
             await _problem_response(problem)(scope, receive, send)
 
 
+DEFAULT_MAX_BODY_BYTES = 64 * 1024  # settings.server.max_body_bytes
+
+
+def _too_large(path: str, size: int | None, limit: int) -> ProblemResponse:
+    told = f"is {size} bytes" if size is not None else "is longer"
+    problem = Problem(
+        type=problem_type("body-too-large"),
+        title="Request body too large",
+        status=413,
+        code="body-too-large",
+        detail=f"The request body {told}; this daemon reads at most {limit} bytes "
+        "(server.max_body_bytes).",
+        instance=path,
+    )
+    problem.max_body_bytes = limit  # type: ignore[attr-defined]  # extension member
+    return _problem_response(problem, {"Connection": "close"})
+
+
+class BodyLimitMiddleware:
+    """Refuses a request body over `max_bytes` with 413 before anything parses it.
+
+    A Content-Length over the limit is refused unread. A chunked body (no length) is
+    read up to the limit here and handed on whole, or refused once it passes it: the
+    JSON parser and validation never see a large body, so one request cannot spend
+    seconds of the event loop that also drains the devices' FIFOs.
+    """
+
+    def __init__(self, app: ASGIApp, max_bytes: int = DEFAULT_MAX_BODY_BYTES) -> None:
+        self.app = app
+        self.max_bytes = max_bytes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        headers = dict(scope.get("headers") or [])
+        length = headers.get(b"content-length")
+        path = scope.get("path", "?")
+        if length is not None:
+            try:
+                size = int(length)
+            except ValueError:
+                size = None
+            if size is not None and size > self.max_bytes:
+                await _too_large(path, size, self.max_bytes)(scope, receive, send)
+                return
+            await self.app(scope, receive, send)
+            return
+        if b"chunked" not in headers.get(b"transfer-encoding", b"").lower():
+            await self.app(scope, receive, send)
+            return
+        buffered: list[Message] = []
+        total = 0
+        while True:
+            message = await receive()
+            buffered.append(message)
+            if message["type"] != "http.request":
+                break
+            total += len(message.get("body", b""))
+            if total > self.max_bytes:
+                await _too_large(path, None, self.max_bytes)(scope, receive, send)
+                return
+            if not message.get("more_body", False):
+                break
+
+        async def replay() -> Message:
+            return buffered.pop(0) if buffered else await receive()
+
+        await self.app(scope, replay, send)
+
+
 def install_problem_handlers(app: FastAPI) -> None:
     app.add_exception_handler(StarletteHTTPException, _on_http_exception)
     app.add_exception_handler(RequestValidationError, _on_validation_error)
@@ -312,12 +383,14 @@ def problem_openapi(app: FastAPI) -> None:
         problem_schemas = Problem.model_json_schema(ref_template="#/components/schemas/{model}")
         schemas.update(problem_schemas.pop("$defs", {}))
         schemas["Problem"] = problem_schemas
-        declared = problem_responses(422, 500)
+        declared = problem_responses(413, 422, 500)
         for path_item in schema.get("paths", {}).values():
             for operation in path_item.values():
                 responses = operation.setdefault("responses", {})
                 if "422" in responses:
                     responses["422"] = declared[422]
+                if "requestBody" in operation:  # BodyLimitMiddleware
+                    responses.setdefault("413", declared[413])
                 responses.setdefault("500", declared[500])
         # Drop FastAPI's own validation schemas once nothing refers to them.
         for name in ("HTTPValidationError", "ValidationError"):

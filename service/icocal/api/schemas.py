@@ -65,6 +65,10 @@ class DeviceOut(BaseModel):
 class DeviceAssignment(_Body):
     device_id: DeviceId
     serial: str = Field(pattern=SERIAL_PATTERN, description="Unit serial number")
+    rebind: bool = Field(
+        default=False,
+        description="Move the serial to this chip from the one it is bound to (admin scope)",
+    )
 
 
 class SessionCreate(_Body):
@@ -182,8 +186,40 @@ class SessionSummary(BaseModel):
     id: str
     state: str
     reason: str | None
+    bench_id: str
+    serials: list[str] = Field(description="The units the session calibrates")
     created_at: datetime
     finished_at: datetime | None
+
+
+class RetirementOut(BaseModel):
+    retired_at: datetime
+    reason: str
+    retired_by: str | None = Field(description="The token that retired it (null: auth off)")
+
+
+class RetireRequest(_Body):
+    reason: str = Field(
+        min_length=1, max_length=1000, description="Why the calibration must not be used"
+    )
+
+    @field_validator("reason")
+    @classmethod
+    def _trimmed(cls, value: str) -> str:
+        if not value.strip() or value != value.strip():
+            raise ValueError("reason must be text without surrounding whitespace")
+        return value
+
+
+class BindingOut(BaseModel):
+    kind: Literal["bound", "rebound"]
+    who_am_i: str | None = Field(description="WHO_AM_I of the chip, hex")
+    fingerprint: str | None = Field(description="Hex of the chip's AK8963 fuse-ROM ASA bytes")
+    session_id: str | None = Field(description="The session that bound it")
+    bench_id: str
+    slot: str
+    bound_by: str | None = Field(description="The token that asked (null: auth off)")
+    bound_at: datetime
 
 
 class CalibrationOut(BaseModel):
@@ -199,13 +235,23 @@ class CalibrationOut(BaseModel):
     session_id: str | None
     quality: dict[str, Any]
     provenance: dict[str, Any]
+    retired: RetirementOut | None = Field(description="Set once an administrator retired it")
 
 
 class UnitCalibration(BaseModel):
     format_version: int
     convention: str
     serial: str
-    sensors: dict[str, dict[str, Any]]
+    selection: Literal["current", "session", "mixed"] = Field(
+        description="current: the unit's latest session; session: the one asked for; "
+        "mixed: the newest accepted of each sensor, across sessions (asked for)"
+    )
+    session_id: str | None = Field(
+        description="The one session every sensor comes from (null when mixed)"
+    )
+    sensors: dict[str, dict[str, Any]] = Field(
+        description="Per sensor; each entry's session_id names the session that made it"
+    )
 
 
 class SensorTruth(BaseModel):

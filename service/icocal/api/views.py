@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 from icocal.api.schemas import (
+    BindingOut,
     CalibrationOut,
     DeviceCounters,
     DeviceOut,
     PoseOut,
+    RetirementOut,
     SensorResultOut,
     SessionDeviceOut,
     SessionOut,
@@ -16,7 +18,7 @@ from icocal.daemon.sessions.model import CalibrationSession, DeviceRun
 from icocal.exports import provenance_dict
 from icocal.hardware import DeviceInfo
 from icocal.quality import quality_json
-from icocal.store import StoredCalibration
+from icocal.store import Binding, StoredCalibration
 
 
 def device_out(bench: HardwareBench, info: DeviceInfo, busy_in: str | None) -> DeviceOut:
@@ -104,4 +106,27 @@ def calibration_out(stored: StoredCalibration) -> CalibrationOut:
         session_id=rec.session_id,
         quality=quality_json(rec.quality),
         provenance=provenance_dict(rec.provenance),
+        retired=(
+            None
+            if stored.retired is None
+            else RetirementOut(
+                retired_at=stored.retired.retired_at,
+                reason=stored.retired.reason,
+                retired_by=stored.retired.retired_by,
+            )
+        ),
+    )
+
+
+def binding_out(binding: Binding) -> BindingOut:
+    who = binding.chip.who_am_i
+    return BindingOut(
+        kind=binding.kind,
+        who_am_i=f"0x{who:02x}" if who is not None else None,
+        fingerprint=binding.chip.fingerprint,
+        session_id=binding.session_id,
+        bench_id=binding.bench_id,
+        slot=binding.slot,
+        bound_by=binding.bound_by,
+        bound_at=binding.bound_at,
     )

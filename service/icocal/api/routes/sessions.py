@@ -2,15 +2,18 @@
 
 from __future__ import annotations
 
+import asyncio
 from collections.abc import AsyncIterator
+from datetime import datetime
 from typing import Annotated
+from urllib.parse import urlencode
 
-from fastapi import APIRouter, Header, Query, Response
+from fastapi import APIRouter, Header, Query, Request, Response
 from fastapi.responses import StreamingResponse
 
-from icocal.api.auth import OperatorDep
-from icocal.api.deps import SessionsDep
-from icocal.api.problems import problem_responses
+from icocal.api.auth import OperatorDep, SessionReaderDep
+from icocal.api.deps import RegistryDep, SessionsDep
+from icocal.api.problems import ForbiddenError, InvalidError, problem_responses
 from icocal.api.schemas import (
     CaptureAnswer,
     CaptureRequest,
@@ -20,8 +23,12 @@ from icocal.api.schemas import (
     SessionSummary,
 )
 from icocal.api.sse import SSE_MEDIA_TYPE, event_stream_response, frame, keep_alive, retry_field
+from icocal.api.tokens import ANONYMOUS
 from icocal.api.views import session_out
 from icocal.daemon.sessions.lifecycle import SessionRequest
+from icocal.daemon.sessions.model import SessionState
+from icocal.daemon.sessions.stored import list_sessions as stored_sessions
+from icocal.store.records import MAX_TEXT
 
 router = APIRouter(tags=["sessions"])
 
@@ -32,8 +39,15 @@ router = APIRouter(tags=["sessions"])
     responses=problem_responses(401, 403, 404, 409, 503),
 )
 async def create_session(
-    body: SessionCreate, _: OperatorDep, sessions: SessionsDep, response: Response
+    body: SessionCreate, principal: OperatorDep, sessions: SessionsDep, response: Response
 ) -> SessionOut:
+    rebind = frozenset(d.device_id for d in body.devices if d.rebind)
+    if rebind and not principal.allows("admin"):
+        # Moving a serial to another chip is an administrator's decision (docs/api.md).
+        raise ForbiddenError(
+            f"Token {principal.name!r} may not rebind a serial; that needs the 'admin' scope.",
+            required_scope="admin",
+        )
     request = SessionRequest(
         serials={d.device_id: d.serial for d in body.devices},
         sensors=tuple(body.sensors),
@@ -42,28 +56,78 @@ async def create_session(
         faces_required=body.faces_required,
         mag_coverage_required=body.mag_coverage_required,
         timeout_s=body.timeout_s,
+        rebind=rebind,
+        requested_by=None if principal is ANONYMOUS else principal.name,
     )
     session = await sessions.create(request)
     response.headers["Location"] = f"/v1/sessions/{session.session_id}"
     return session_out(session)
 
 
-@router.get("/sessions", responses=problem_responses(401, 403, 503))
-async def list_sessions(_: OperatorDep, sessions: SessionsDep) -> list[SessionSummary]:
+@router.get("/sessions", responses=problem_responses(401, 403, 404, 503))
+async def list_sessions(
+    *,
+    request: Request,
+    _: SessionReaderDep,
+    sessions: SessionsDep,
+    registry: RegistryDep,
+    response: Response,
+    limit: Annotated[int, Query(ge=1, le=500, description="Sessions per page")] = 50,
+    cursor: Annotated[
+        str | None,
+        Query(min_length=1, max_length=1000, description="From the previous page's Next-Cursor"),
+    ] = None,
+    serial: Annotated[
+        str | None,
+        Query(min_length=1, max_length=MAX_TEXT, description="Only sessions calibrating it"),
+    ] = None,
+    state: Annotated[
+        list[SessionState] | None, Query(description="Only sessions in these states")
+    ] = None,
+    created_after: Annotated[
+        datetime | None, Query(description="Created at or after (ISO 8601 with zone)")
+    ] = None,
+    created_before: Annotated[
+        datetime | None, Query(description="Created before (ISO 8601 with zone)")
+    ] = None,
+) -> list[SessionSummary]:
+    """The sessions the registry holds (before a restart too), newest first, a page at a
+    time: the next page's cursor comes in the Next-Cursor and Link headers."""
+    for name, value in (("created_after", created_after), ("created_before", created_before)):
+        if value is not None and value.tzinfo is None:
+            raise InvalidError(f"{name} needs a time zone (e.g. 2026-12-17T08:00:00Z)")
+    listed, next_cursor = await asyncio.to_thread(
+        stored_sessions,
+        registry,
+        sessions.sessions,
+        states=state or (),
+        serial=serial,
+        created_after=created_after,
+        created_before=created_before,
+        limit=limit,
+        cursor=cursor,
+    )
+    if next_cursor is not None:
+        query = [(k, v) for k, v in request.query_params.multi_items() if k != "cursor"]
+        link = f"{request.url.path}?{urlencode([*query, ('cursor', next_cursor)])}"
+        response.headers["Next-Cursor"] = next_cursor
+        response.headers["Link"] = f'<{link}>; rel="next"'
     return [
         SessionSummary(
             id=s.session_id,
             state=s.state.value,
             reason=s.reason,
+            bench_id=s.bench_id,
+            serials=list(s.serials),
             created_at=s.created_at,
             finished_at=s.finished_at,
         )
-        for s in sessions.recent()
+        for s in listed
     ]
 
 
 @router.get("/sessions/{session_id}", responses=problem_responses(401, 403, 404, 503))
-async def get_session(session_id: str, _: OperatorDep, sessions: SessionsDep) -> SessionOut:
+async def get_session(session_id: str, _: SessionReaderDep, sessions: SessionsDep) -> SessionOut:
     return session_out(await sessions.find(session_id))
 
 
@@ -91,7 +155,7 @@ async def cancel_session(session_id: str, _: OperatorDep, sessions: SessionsDep)
 )
 async def session_events(
     session_id: str,
-    _: OperatorDep,
+    _: SessionReaderDep,
     sessions: SessionsDep,
     last_event_id: Annotated[str | None, Header()] = None,
     after: Annotated[int | None, Query(ge=0, description="Resume after this event id")] = None,

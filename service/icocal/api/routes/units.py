@@ -1,22 +1,85 @@
-"""Per-unit calibrations for the production line: latest accepted, history, exports."""
+"""Per-unit calibrations for the production line: the current one, history, exports,
+chip bindings, and an administrator's retirement of a calibration."""
 
 from __future__ import annotations
 
 import asyncio
-from typing import Annotated, Literal
+import re
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Path, Query, Response
 
-from icocal.api.auth import ReaderDep
+from icocal.api.auth import AdminDep, ReaderDep
 from icocal.api.deps import RegistryDep, UnitCacheDep
-from icocal.api.domain_errors import UnitNotFoundProblemError
-from icocal.api.problems import problem_responses
-from icocal.api.schemas import SERIAL_PATTERN, CalibrationOut, UnitCalibration
-from icocal.api.views import calibration_out
-from icocal.exports import MEDIA_TYPES, unit_document
+from icocal.api.domain_errors import (
+    CalibrationFailedProblemError,
+    CalibrationNotFoundProblemError,
+    InvalidSerialProblemError,
+    LatestCalibrationFailedProblemError,
+)
+from icocal.api.problems import InvalidError, problem_responses
+from icocal.api.schemas import (
+    SERIAL_PATTERN,
+    BindingOut,
+    CalibrationOut,
+    RetireRequest,
+    UnitCalibration,
+)
+from icocal.api.tokens import ANONYMOUS
+from icocal.api.views import binding_out, calibration_out
+from icocal.exports import MEDIA_TYPES, calibration_set_document, render
+from icocal.store import CalibrationSet, Registry
 
 router = APIRouter(tags=["units"])
-SerialPath = Annotated[str, Path(pattern=SERIAL_PATTERN, description="Unit serial number")]
+_SERIAL = re.compile(SERIAL_PATTERN)
+# Declared in the OpenAPI document but checked here, so that a malformed serial gets
+# its own problem code (invalid-serial) rather than the generic validation-failed.
+SerialPath = Annotated[
+    str,
+    Path(description="Unit serial number", json_schema_extra={"pattern": SERIAL_PATTERN}),
+]
+
+
+def checked_serial(serial: str) -> str:
+    if not _SERIAL.fullmatch(serial):
+        raise InvalidSerialProblemError(
+            f"{serial[:120]!r} is not a serial: 1-100 characters of A-Z a-z 0-9 . _ : -, "
+            "starting with a letter or digit",
+            serial=serial[:120],
+        )
+    return serial
+
+
+def _refuse_failed(chosen: CalibrationSet) -> None:
+    """A failed verdict is never served as parameters to flash; the problem says which."""
+    failures = chosen.failures
+    if not failures:
+        return
+    listed = "; ".join(f"{s}: {', '.join(r)}" for s, r in failures.items())
+    extensions: dict[str, Any] = {
+        "serial": chosen.serial,
+        "session_id": chosen.session_id,
+        "failures": {s: list(r) for s, r in failures.items()},
+        "calibration_ids": {s: c.calibration_id for s, c in chosen.calibrations.items()},
+    }
+    if chosen.selection == "current":
+        raise LatestCalibrationFailedProblemError(
+            f"unit {chosen.serial!r}: its latest calibration (session {chosen.session_id}) "
+            f"failed ({listed}); an earlier accepted one is reachable with ?session=ID "
+            "(see /calibrations)",
+            **extensions,
+        )
+    raise CalibrationFailedProblemError(
+        f"unit {chosen.serial!r}: session {chosen.session_id} failed ({listed})", **extensions
+    )
+
+
+def _choose(registry: Registry, serial: str, session: str | None, mix: bool) -> CalibrationSet:
+    if session is not None:
+        return registry.session_calibration(serial, session)
+    if mix:
+        return registry.mixed_calibration(serial)
+    return registry.current_calibration(serial)
 
 
 @router.get(
@@ -29,23 +92,45 @@ SerialPath = Annotated[str, Path(pattern=SERIAL_PATTERN, description="Unit seria
                 "text/x-chdr": {"schema": {"type": "string"}},
             }
         },
-        **problem_responses(401, 403, 404, 503),
+        **problem_responses(401, 403, 404, 409, 503),
     },
 )
 async def get_unit_calibration(
+    *,
     serial: SerialPath,
     _: ReaderDep,
     registry: RegistryDep,
     cache: UnitCacheDep,
     format: Annotated[Literal["json", "yaml", "c"], Query(description="Export format")] = "json",
+    session: Annotated[
+        str | None,
+        Query(
+            min_length=1,
+            max_length=200,
+            description="This session's calibration of the unit instead of the current one",
+        ),
+    ] = None,
+    mix: Annotated[
+        bool,
+        Query(description="The newest accepted calibration of each sensor, across sessions"),
+    ] = False,
 ) -> Response:
-    body = cache.get(serial, format)
+    """The unit's current calibration: every sensor from its latest session with a verdict
+    for it. 409 latest-calibration-failed when that verdict is a failure."""
+    checked_serial(serial)
+    if session is not None and mix:
+        raise InvalidError("Ask for one session or for the mixed view, not both.")
+    current = session is None and not mix
+    body = cache.get(serial, format) if current else None
     if body is None:
         generation = cache.generation(serial)
-        latest = await asyncio.to_thread(registry.latest_accepted_all, serial)
-        if not latest:
-            raise UnitNotFoundProblemError(f"unit {serial!r} has no accepted calibration")
-        body = cache.put(serial, unit_document(serial, latest), format, generation)
+        chosen = await asyncio.to_thread(_choose, registry, serial, session, mix)
+        _refuse_failed(chosen)
+        document = calibration_set_document(chosen)
+        if current:
+            body = cache.put(serial, document, format, generation)
+        else:
+            body = render(document, format)
     filename = f"{serial}-calibration.{'h' if format == 'c' else format}"
     return Response(
         body,
@@ -54,10 +139,56 @@ async def get_unit_calibration(
     )
 
 
-@router.get("/units/{serial}/calibrations", responses=problem_responses(401, 403, 404, 503))
+@router.get("/units/{serial}/calibrations", responses=problem_responses(401, 403, 404, 422, 503))
 async def get_unit_history(
     serial: SerialPath, _: ReaderDep, registry: RegistryDep
 ) -> list[CalibrationOut]:
-    await asyncio.to_thread(registry.get_unit, serial)
+    """Every calibration of the unit, accepted, failed or retired, oldest first."""
+    checked_serial(serial)
     history = await asyncio.to_thread(registry.history, serial)
     return [calibration_out(c) for c in history]
+
+
+@router.get("/units/{serial}/bindings", responses=problem_responses(401, 403, 404, 422, 503))
+async def get_unit_bindings(
+    serial: SerialPath, _: ReaderDep, registry: RegistryDep
+) -> list[BindingOut]:
+    """Every binding of the serial to a chip, oldest first; the last one is in force."""
+    checked_serial(serial)
+    bindings = await asyncio.to_thread(registry.bindings, serial)
+    return [binding_out(b) for b in bindings]
+
+
+@router.post(
+    "/units/{serial}/calibrations/{calibration_id}/retire",
+    responses=problem_responses(401, 403, 404, 409, 503),
+)
+async def retire_calibration(
+    *,
+    serial: SerialPath,
+    calibration_id: Annotated[int, Path(ge=1, le=2**62)],
+    body: RetireRequest,
+    principal: AdminDep,
+    registry: RegistryDep,
+    cache: UnitCacheDep,
+) -> CalibrationOut:
+    """Withdraw a calibration (admin): it stays in the history with the reason and is
+    never current again, so the unit's previous session may become current."""
+    checked_serial(serial)
+
+    def retire() -> CalibrationOut:
+        found = registry.get_calibration(calibration_id)
+        if found.serial != serial:
+            raise CalibrationNotFoundProblemError(
+                f"unit {serial!r} has no calibration {calibration_id}",
+                serial=serial,
+                calibration_id=calibration_id,
+            )
+        by = None if principal is ANONYMOUS else principal.name
+        return calibration_out(
+            registry.retire_calibration(calibration_id, body.reason, retired_by=by)
+        )
+
+    retired = await asyncio.to_thread(retire)
+    cache.invalidate(serial)
+    return retired

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import collections
+import dataclasses
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -131,6 +132,8 @@ class SessionFits:
         gyro = next((o for o in outcomes if o.sensor == "gyro" and o.b is not None), None)
         # Stored with every sensor's record: the bias a still gyro reads (calibrated = raw + b).
         gyro_bias = as_vector3(-gyro.b) if gyro is not None and gyro.b is not None else None
+        records: list[CalibrationRecord] = []
+        results: list[SensorResult] = []
         for outcome in outcomes:
             self.fit_seconds.append((outcome.sensor, outcome.seconds))
             reference = None
@@ -142,35 +145,34 @@ class SessionFits:
             K = outcome.K if outcome.K is not None else np.eye(3)
             b = outcome.b if outcome.b is not None else np.zeros(3)
             quality = outcome.quality
-            record = CalibrationRecord(
-                idempotency_key=f"{session.session_id}/{run.device_id}/{outcome.sensor}",
-                serial=run.serial,
-                sensor=outcome.sensor,
-                model=outcome.model,
-                K=as_matrix3(K),
-                b=as_vector3(b),
-                accepted=outcome.accepted,
-                reasons=outcome.reasons,
-                quality=quality,
-                provenance=Provenance(
-                    software_version=__version__,
-                    bench_id=self.settings.bench_id,
-                    fixture_id=self.settings.fixture_id or "default",
-                    device_fingerprint=run.fingerprint,
-                    input_digest=digest,
-                    temp_min_c=inputs.temp_min_c,
-                    temp_max_c=inputs.temp_max_c,
-                    reference_magnitude=reference,
-                ),
-                calibrated_at=datetime.now(UTC),
-                session_id=session.session_id,
-                device_id=run.registry_id,
-                gyro_bias=gyro_bias,
+            records.append(
+                CalibrationRecord(
+                    idempotency_key=f"{session.session_id}/{run.device_id}/{outcome.sensor}",
+                    serial=run.serial,
+                    sensor=outcome.sensor,
+                    model=outcome.model,
+                    K=as_matrix3(K),
+                    b=as_vector3(b),
+                    accepted=outcome.accepted,
+                    reasons=outcome.reasons,
+                    quality=quality,
+                    provenance=Provenance(
+                        software_version=__version__,
+                        bench_id=self.settings.bench_id,
+                        fixture_id=self.settings.fixture_id or "default",
+                        device_fingerprint=run.fingerprint,
+                        input_digest=digest,
+                        temp_min_c=inputs.temp_min_c,
+                        temp_max_c=inputs.temp_max_c,
+                        reference_magnitude=reference,
+                    ),
+                    calibrated_at=datetime.now(UTC),
+                    session_id=session.session_id,
+                    device_id=run.registry_id,
+                    gyro_bias=gyro_bias,
+                )
             )
-            calibration_id = await asyncio.to_thread(self.registry.store_calibration, record)
-            if self.on_stored is not None:
-                self.on_stored(run.serial)
-            run.results.append(
+            results.append(
                 SensorResult(
                     outcome.sensor,
                     outcome.model,
@@ -180,8 +182,17 @@ class SessionFits:
                     outcome.reasons,
                     quality,
                     outcome.error,
-                    calibration_id,
+                    None,
                 )
             )
+        # One transaction for the unit's sensors: a fetch sees all of this session's
+        # verdicts for the unit or none, never accel from here and mag from before.
+        ids = await asyncio.to_thread(self.registry.store_calibrations, records)
+        if self.on_stored is not None:
+            self.on_stored(run.serial)
+        run.results.extend(
+            dataclasses.replace(result, calibration_id=calibration_id)
+            for result, calibration_id in zip(results, ids, strict=True)
+        )
         run.state = DeviceState.DONE
         session.events.append(result_event(run))

@@ -51,7 +51,7 @@ from icocal.daemon.sessions.stored import load_stored_session, replay_events
 from icocal.daemon.sessions.tracker import SessionTracker
 from icocal.daemon.workers import ProcessActor, WorkerError, WorkerPool
 from icocal.settings import Settings
-from icocal.store import Registry
+from icocal.store import ChipIdentity, Registry, UnitAssignment
 from icocal.vocabulary import Sensor
 
 __all__ = ["Fit", "References", "SessionManager", "SessionRequest"]
@@ -81,6 +81,9 @@ class SessionRequest:
     faces_required: int | None = None
     mag_coverage_required: float | None = None
     timeout_s: float | None = None
+    # Devices whose unit may move to this chip from the one its serial is bound to.
+    rebind: frozenset[str] = frozenset()
+    requested_by: str | None = None  # who asked (a token name), for the binding history
 
 
 class SessionManager:
@@ -220,6 +223,27 @@ class SessionManager:
                         "leave 'mag' out of sensors"
                     )
             session_id = uuid.uuid4().hex
+            assignments = [
+                UnitAssignment(
+                    serial,
+                    dev,
+                    ChipIdentity(
+                        self.bench.drivers[dev].who_am_i, self.bench.drivers[dev].fingerprint
+                    ),
+                    rebind=dev in request.rebind,
+                )
+                for dev, serial in spec.serials.items()
+            ]
+            # First: a serial bound to another chip refuses the session before anything
+            # (unit, device, session) is stored.
+            await asyncio.to_thread(
+                self.registry.create_session,
+                self.settings.bench_id,
+                self._stored_settings(spec),
+                session_id=session_id,
+                assignments=assignments,
+                bound_by=request.requested_by,
+            )
             runs = {}
             for dev, serial in spec.serials.items():
                 driver = self.bench.drivers[dev]
@@ -227,15 +251,8 @@ class SessionManager:
                 stored = await asyncio.to_thread(
                     self.registry.ensure_device, self.settings.bench_id, dev, fingerprint
                 )
-                await asyncio.to_thread(self.registry.ensure_unit, serial)
                 runs[dev] = DeviceRun(dev, serial, fingerprint, stored.device_id)
             session = CalibrationSession(session_id, spec, runs)
-            await asyncio.to_thread(
-                self.registry.create_session,
-                self.settings.bench_id,
-                self._stored_settings(spec),
-                session_id=session_id,
-            )
             for dev in spec.serials:
                 self._busy[dev] = session_id
             self.sessions[session_id] = session

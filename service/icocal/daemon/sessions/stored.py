@@ -8,6 +8,9 @@ registry kept (faces, results, the final state) and ends.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from datetime import datetime
 from typing import Any, cast
 
 from icocal.daemon.errors import SessionNotFoundError, SessionStateError
@@ -19,6 +22,7 @@ from icocal.daemon.sessions.events import (
     result_event,
 )
 from icocal.daemon.sessions.model import (
+    REGISTRY_STATE,
     CalibrationSession,
     DeviceRun,
     DeviceState,
@@ -32,7 +36,7 @@ from icocal.store import InvalidRecordError, NotFoundError, Registry
 from icocal.vocabulary import FACE_COUNT, Sensor
 
 # The registry's coarser states, seen from the API (store.records.SESSION_STATES).
-_API_STATE = {
+API_STATE = {
     "pending": SessionState.CREATED,
     "running": SessionState.COLLECTING,
     "completed": SessionState.COMPLETED,
@@ -93,7 +97,7 @@ def load_stored_session(registry: Registry, session_id: str) -> CalibrationSessi
                 calibration_id=cal.calibration_id,
             )
         )
-    state = _API_STATE[stored.state]
+    state = API_STATE[stored.state]
     for run in runs.values():
         run.next_face = None
         if run.results:
@@ -113,6 +117,65 @@ def load_stored_session(registry: Registry, session_id: str) -> CalibrationSessi
         started_at=stored.started_at,
         finished_at=stored.finished_at,
     )
+
+
+@dataclass(frozen=True)
+class SessionListing:
+    """One row of the session list: the registry's record, the live state if held."""
+
+    session_id: str
+    state: SessionState
+    reason: str | None
+    bench_id: str
+    serials: tuple[str, ...]
+    created_at: datetime
+    finished_at: datetime | None
+
+
+def list_sessions(
+    registry: Registry,
+    held: Mapping[str, CalibrationSession],
+    *,
+    states: Sequence[SessionState] = (),
+    serial: str | None = None,
+    created_after: datetime | None = None,
+    created_before: datetime | None = None,
+    limit: int = 50,
+    cursor: str | None = None,
+) -> tuple[list[SessionListing], str | None]:
+    """A page of the sessions the registry holds, newest first, and the next cursor.
+
+    Blocking (registry reads): call it from a worker thread. The registry keeps one
+    "running" state for collecting and fitting; a session this daemon holds shows its
+    live state, and a filter on one of the two drops the other from the page, so a
+    page may hold fewer than `limit` sessions (only a missing cursor means the end).
+    """
+    page = registry.session_page(
+        states=sorted({REGISTRY_STATE[s] for s in states}),
+        serial=serial,
+        created_after=created_after,
+        created_before=created_before,
+        limit=limit,
+        cursor=cursor,
+    )
+    out = []
+    for stored in page.sessions:
+        live = held.get(stored.session_id)
+        state = live.state if live is not None else API_STATE[stored.state]
+        if states and state not in states:
+            continue
+        out.append(
+            SessionListing(
+                session_id=stored.session_id,
+                state=state,
+                reason=live.reason if live is not None else stored.state_reason,
+                bench_id=stored.bench_id,
+                serials=stored.serials,
+                created_at=stored.created_at,
+                finished_at=live.finished_at if live is not None else stored.finished_at,
+            )
+        )
+    return out, page.next_cursor
 
 
 def replay_events(session: CalibrationSession, after: int = 0) -> EventLog:
