@@ -39,12 +39,17 @@ def test_missing_wrong_and_insufficient_tokens(secured: Daemon) -> None:
     assert exc.value.status == 401
     with Client(secured.url, token=READER) as reader:
         assert len(reader.devices()) == 1
+        assert reader.sessions() == []  # readers see sessions and their results
         with pytest.raises(AuthError) as exc:
-            reader.sessions()
+            reader.create_session({reader.devices()[0].id: "SN-AUTH"})
         assert (exc.value.status, exc.value.code) == (403, "forbidden")
         assert exc.value.extensions["required_scope"] == "operator"
     with Client(secured.url, token=OPERATOR) as operator:
         assert operator.sessions() == []
+        # Retiring a calibration is an administrator's: not even the operator may.
+        with pytest.raises(AuthError) as exc:
+            operator.retire_calibration("SN-AUTH", 1, "wrong fixture")
+        assert exc.value.status == 403 and exc.value.extensions["required_scope"] == "admin"
 
 
 def test_token_from_the_environment(secured: Daemon, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -57,8 +62,10 @@ def test_ctl_exit_code_six_on_auth_failures(secured: Daemon) -> None:
     denied = ctl(secured.url, "devices")
     assert denied.returncode == 6, denied.stderr
     assert "401" in denied.stderr
-    forbidden = ctl(secured.url, "sessions", env={"ICOCAL_TOKEN": READER})
+    forbidden = ctl(secured.url, "cancel", "some-session", env={"ICOCAL_TOKEN": READER})
     assert forbidden.returncode == 6 and "403" in forbidden.stderr
+    readable = ctl(secured.url, "sessions", "--json", env={"ICOCAL_TOKEN": READER})
+    assert readable.returncode == 0 and json.loads(readable.stdout) == []
     ok = ctl(secured.url, "devices", "--json", "--token", READER)
     assert ok.returncode == 0, ok.stderr
     assert len(json.loads(ok.stdout)) == 1

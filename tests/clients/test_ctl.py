@@ -108,8 +108,12 @@ def test_failed_verdict_exits_four(daemon: Daemon, device_ids: list[str]) -> Non
     assert again.returncode == 4
     (result,) = json.loads(again.stdout)["devices"][0]["results"]
     assert not result["accepted"] and result["reasons"]
-    # Nothing accepted, so there is nothing to fetch for this serial.
-    assert ctl(daemon.url, "fetch", "CTL-FAIL").returncode == 3
+    # The unit's latest (only) verdict is a failure: fetch says so, exits 4, writes nothing.
+    fetched = ctl(daemon.url, "fetch", "CTL-FAIL")
+    assert fetched.returncode == 4 and fetched.stdout == ""
+    assert "latest-calibration-failed" in fetched.stderr and session_id in fetched.stderr
+    # Nor is a mixed view made up of no accepted calibration at all.
+    assert ctl(daemon.url, "fetch", "CTL-FAIL", "--mix").returncode == 3
 
 
 def test_not_found_bad_input_cancel_and_unreachable(daemon: Daemon, device_ids: list[str]) -> None:

@@ -31,6 +31,8 @@ RESPONSES: dict[type[BaseModel], str] = {
     m.SessionSummary: "SessionSummary",
     m.CaptureResponse: "CaptureResponse",
     m.Calibration: "CalibrationOut",
+    m.Retirement: "RetirementOut",
+    m.Binding: "BindingOut",
     m.UnitCalibration: "UnitCalibration",
     m.SimulatedDevice: "SimulatedDeviceTruth",
     m.Fixture: "FixtureOut",
@@ -39,6 +41,8 @@ RESPONSES: dict[type[BaseModel], str] = {
 REQUESTS: dict[type[BaseModel], str] = {
     m.SessionCreate: "SessionCreate",
     m.CaptureRequest: "CaptureRequest",
+    m.RetireRequest: "RetireRequest",
+    m.DeviceAssignment: "DeviceAssignment",
 }
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
+from datetime import datetime
 from typing import Any, Generic, TypeVar
 from urllib.parse import quote
 
@@ -58,7 +59,7 @@ class Call(Generic[T]):
     method: str
     path: str
     parse: Callable[[httpx.Response], T]
-    params: dict[str, str] = field(default_factory=dict)
+    params: dict[str, str] | httpx.QueryParams = field(default_factory=dict)
     body: dict[str, Any] | None = None
 
 
@@ -125,8 +126,40 @@ def create_session(request: m.SessionCreate) -> Call[m.Session]:
     return Call("POST", "/v1/sessions", _model(m.Session), body=body)
 
 
-def sessions() -> Call[list[m.SessionSummary]]:
-    return Call("GET", "/v1/sessions", _model(list[m.SessionSummary]))
+_SUMMARIES = pydantic.TypeAdapter(list[m.SessionSummary])
+
+
+def _session_page(response: httpx.Response) -> m.SessionPage:
+    try:
+        found = _SUMMARIES.validate_json(response.content)
+    except pydantic.ValidationError as exc:
+        raise ResponseError(f"{response.request.url.path}: unexpected body: {exc}") from exc
+    return m.SessionPage(sessions=found, next_cursor=response.headers.get("Next-Cursor"))
+
+
+def session_page(
+    *,
+    limit: int | None = None,
+    cursor: str | None = None,
+    serial: str | None = None,
+    states: Sequence[str] = (),
+    created_after: datetime | None = None,
+    created_before: datetime | None = None,
+) -> Call[m.SessionPage]:
+    params: list[tuple[str, str | int | float | bool | None]] = []
+    if limit is not None:
+        params.append(("limit", str(limit)))
+    if cursor is not None:
+        params.append(("cursor", cursor))
+    if serial is not None:
+        params.append(("serial", serial))
+    params += [("state", s) for s in states]
+    for name, when in (("created_after", created_after), ("created_before", created_before)):
+        if when is not None:
+            if when.tzinfo is None:
+                raise ValueError(f"{name} needs a time zone")
+            params.append((name, when.isoformat()))
+    return Call("GET", "/v1/sessions", _session_page, params=httpx.QueryParams(params))
 
 
 def session(session_id: str) -> Call[m.Session]:
@@ -150,23 +183,56 @@ def events_path(session_id: str) -> str:
     return f"/v1/sessions/{segment(session_id)}/events"
 
 
-def unit_calibration(serial: str) -> Call[m.UnitCalibration]:
+def _choice(fmt: str, session: str | None, mix: bool) -> dict[str, str]:
+    if session is not None and mix:
+        raise ValueError("ask for one session or for the mixed view, not both")
+    params = {"format": fmt}
+    if session is not None:
+        params["session"] = session
+    if mix:
+        params["mix"] = "true"
+    return params
+
+
+def unit_calibration(
+    serial: str, *, session: str | None = None, mix: bool = False
+) -> Call[m.UnitCalibration]:
     return Call(
         "GET",
         f"/v1/units/{segment(serial)}/calibration",
         _model(m.UnitCalibration),
-        params={"format": "json"},
+        params=_choice("json", session, mix),
     )
 
 
-def export_calibration(serial: str, fmt: m.ExportFormat) -> Call[str]:
+def export_calibration(
+    serial: str, fmt: m.ExportFormat, *, session: str | None = None, mix: bool = False
+) -> Call[str]:
     if fmt not in m.EXPORT_FORMATS:
         raise ValueError(f"unknown format {fmt!r}; use one of {', '.join(m.EXPORT_FORMATS)}")
-    return Call("GET", f"/v1/units/{segment(serial)}/calibration", _text, params={"format": fmt})
+    return Call(
+        "GET",
+        f"/v1/units/{segment(serial)}/calibration",
+        _text,
+        params=_choice(fmt, session, mix),
+    )
 
 
 def calibration_history(serial: str) -> Call[list[m.Calibration]]:
     return Call("GET", f"/v1/units/{segment(serial)}/calibrations", _model(list[m.Calibration]))
+
+
+def bindings(serial: str) -> Call[list[m.Binding]]:
+    return Call("GET", f"/v1/units/{segment(serial)}/bindings", _model(list[m.Binding]))
+
+
+def retire_calibration(serial: str, calibration_id: int, reason: str) -> Call[m.Calibration]:
+    return Call(
+        "POST",
+        f"/v1/units/{segment(serial)}/calibrations/{calibration_id}/retire",
+        _model(m.Calibration),
+        body=m.RetireRequest(reason=reason).model_dump(),
+    )
 
 
 def simulation_devices() -> Call[list[m.SimulatedDevice]]:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import time
 from collections.abc import AsyncIterator, Mapping, Sequence
+from datetime import datetime
 from types import TracebackType
 from typing import TypeVar
 
@@ -113,8 +114,40 @@ class AsyncClient:
         )
         return await self._send(_api.create_session(request))
 
-    async def sessions(self) -> list[m.SessionSummary]:
-        return await self._send(_api.sessions())
+    async def session_page(
+        self,
+        *,
+        limit: int | None = None,
+        cursor: str | None = None,
+        serial: str | None = None,
+        states: Sequence[str] = (),
+        created_after: datetime | None = None,
+        created_before: datetime | None = None,
+    ) -> m.SessionPage:
+        """One page of the sessions the daemon's registry holds, newest first; pass
+        `next_cursor` back as `cursor` for the next page."""
+        call = _api.session_page(
+            limit=limit,
+            cursor=cursor,
+            serial=serial,
+            states=states,
+            created_after=created_after,
+            created_before=created_before,
+        )
+        return await self._send(call)
+
+    async def sessions(
+        self, *, serial: str | None = None, states: Sequence[str] = ()
+    ) -> list[m.SessionSummary]:
+        """Every session matching the filters, newest first (all pages)."""
+        found: list[m.SessionSummary] = []
+        cursor = None
+        while True:
+            page = await self.session_page(cursor=cursor, serial=serial, states=states, limit=500)
+            found += page.sessions
+            cursor = page.next_cursor
+            if cursor is None:
+                return found
 
     async def session(self, session_id: str) -> m.Session:
         return await self._send(_api.session(session_id))
@@ -172,14 +205,33 @@ class AsyncClient:
         return await self.session(session_id)
 
     # ------------------------------------------------------------------ units
-    async def unit_calibration(self, serial: str) -> m.UnitCalibration:
-        return await self._send(_api.unit_calibration(serial))
+    async def unit_calibration(
+        self, serial: str, *, session: str | None = None, mix: bool = False
+    ) -> m.UnitCalibration:
+        return await self._send(_api.unit_calibration(serial, session=session, mix=mix))
 
-    async def export_calibration(self, serial: str, fmt: m.ExportFormat = "json") -> str:
-        return await self._send(_api.export_calibration(serial, fmt))
+    async def export_calibration(
+        self,
+        serial: str,
+        fmt: m.ExportFormat = "json",
+        *,
+        session: str | None = None,
+        mix: bool = False,
+    ) -> str:
+        return await self._send(_api.export_calibration(serial, fmt, session=session, mix=mix))
 
     async def calibration_history(self, serial: str) -> list[m.Calibration]:
         return await self._send(_api.calibration_history(serial))
+
+    async def bindings(self, serial: str) -> list[m.Binding]:
+        """Every binding of the serial to a chip, oldest first (the last is in force)."""
+        return await self._send(_api.bindings(serial))
+
+    async def retire_calibration(
+        self, serial: str, calibration_id: int, reason: str
+    ) -> m.Calibration:
+        """Withdraw a calibration (admin scope); it stays in the history, never current."""
+        return await self._send(_api.retire_calibration(serial, calibration_id, reason))
 
     # ------------------------------------------------------------------ simulation
     async def simulation_devices(self) -> list[m.SimulatedDevice]:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator, Mapping, Sequence
+from datetime import datetime
 from types import TracebackType
 from typing import TypeVar
 
@@ -116,8 +117,40 @@ class Client:
         )
         return self._send(_api.create_session(request))
 
-    def sessions(self) -> list[m.SessionSummary]:
-        return self._send(_api.sessions())
+    def session_page(
+        self,
+        *,
+        limit: int | None = None,
+        cursor: str | None = None,
+        serial: str | None = None,
+        states: Sequence[str] = (),
+        created_after: datetime | None = None,
+        created_before: datetime | None = None,
+    ) -> m.SessionPage:
+        """One page of the sessions the daemon's registry holds, newest first; pass
+        `next_cursor` back as `cursor` for the next page."""
+        call = _api.session_page(
+            limit=limit,
+            cursor=cursor,
+            serial=serial,
+            states=states,
+            created_after=created_after,
+            created_before=created_before,
+        )
+        return self._send(call)
+
+    def sessions(
+        self, *, serial: str | None = None, states: Sequence[str] = ()
+    ) -> list[m.SessionSummary]:
+        """Every session matching the filters, newest first (all pages)."""
+        found: list[m.SessionSummary] = []
+        cursor = None
+        while True:
+            page = self.session_page(cursor=cursor, serial=serial, states=states, limit=500)
+            found += page.sessions
+            cursor = page.next_cursor
+            if cursor is None:
+                return found
 
     def session(self, session_id: str) -> m.Session:
         return self._send(_api.session(session_id))
@@ -183,17 +216,36 @@ class Client:
         return self.session(session_id)
 
     # ------------------------------------------------------------------ units
-    def unit_calibration(self, serial: str) -> m.UnitCalibration:
-        """The latest accepted calibration of each sensor of a unit."""
-        return self._send(_api.unit_calibration(serial))
+    def unit_calibration(
+        self, serial: str, *, session: str | None = None, mix: bool = False
+    ) -> m.UnitCalibration:
+        """The unit's current calibration: all of its latest session (ConflictError with
+        code latest-calibration-failed if that failed); `session` picks another session,
+        `mix` the newest accepted of each sensor across sessions."""
+        return self._send(_api.unit_calibration(serial, session=session, mix=mix))
 
-    def export_calibration(self, serial: str, fmt: m.ExportFormat = "json") -> str:
+    def export_calibration(
+        self,
+        serial: str,
+        fmt: m.ExportFormat = "json",
+        *,
+        session: str | None = None,
+        mix: bool = False,
+    ) -> str:
         """The same document rendered by the daemon as JSON, YAML or a C header."""
-        return self._send(_api.export_calibration(serial, fmt))
+        return self._send(_api.export_calibration(serial, fmt, session=session, mix=mix))
 
     def calibration_history(self, serial: str) -> list[m.Calibration]:
         """Every calibration of a unit, accepted or not, oldest first."""
         return self._send(_api.calibration_history(serial))
+
+    def bindings(self, serial: str) -> list[m.Binding]:
+        """Every binding of the serial to a chip, oldest first (the last is in force)."""
+        return self._send(_api.bindings(serial))
+
+    def retire_calibration(self, serial: str, calibration_id: int, reason: str) -> m.Calibration:
+        """Withdraw a calibration (admin scope); it stays in the history, never current."""
+        return self._send(_api.retire_calibration(serial, calibration_id, reason))
 
     # ------------------------------------------------------------------ simulation
     def simulation_devices(self) -> list[m.SimulatedDevice]:

@@ -16,6 +16,7 @@ from pydantic import BaseModel, ConfigDict, Field
 Sensor = Literal["accel", "gyro", "mag"]
 Mode = Literal["auto", "triggered"]
 ExportFormat = Literal["json", "yaml", "c"]
+Selection = Literal["current", "session", "mixed"]
 ALL_SENSORS: tuple[Sensor, ...] = ("accel", "gyro", "mag")
 EXPORT_FORMATS: tuple[ExportFormat, ...] = ("json", "yaml", "c")
 # Session states after which nothing changes any more (the SSE stream ends there).
@@ -83,6 +84,8 @@ class Device(_Response):
 class DeviceAssignment(_Request):
     device_id: str = Field(min_length=1, max_length=100)
     serial: str = Field(min_length=1, max_length=100)
+    # Move the serial to this chip from the one it is bound to (needs the admin scope).
+    rebind: bool = False
 
 
 class SessionCreate(_Request):
@@ -179,11 +182,44 @@ class SessionSummary(_Response):
     id: str
     state: str
     reason: str | None
+    # Optional, so that this client still reads a daemon that does not report them.
+    bench_id: str | None = None
+    serials: list[str] = Field(default_factory=list)
     created_at: datetime
     finished_at: datetime | None
 
 
+class SessionPage(_Response):
+    """One page of GET /v1/sessions; `next_cursor` is None on the last page."""
+
+    sessions: list[SessionSummary]
+    next_cursor: str | None
+
+
 # --------------------------------------------------------------------------- units
+class Retirement(_Response):
+    retired_at: datetime
+    reason: str
+    retired_by: str | None
+
+
+class RetireRequest(_Request):
+    reason: str = Field(min_length=1, max_length=1000)
+
+
+class Binding(_Response):
+    """One binding of a serial to a chip (WHO_AM_I and AK8963 fuse-ROM fingerprint)."""
+
+    kind: Literal["bound", "rebound"]
+    who_am_i: str | None
+    fingerprint: str | None
+    session_id: str | None
+    bench_id: str
+    slot: str
+    bound_by: str | None
+    bound_at: datetime
+
+
 class Calibration(_Response):
     calibration_id: int
     serial: str
@@ -197,14 +233,18 @@ class Calibration(_Response):
     session_id: str | None
     quality: dict[str, Any]
     provenance: dict[str, Any]
+    retired: Retirement | None = None
 
 
 class UnitCalibration(_Response):
-    """GET /v1/units/{serial}/calibration?format=json: latest accepted per sensor."""
+    """GET /v1/units/{serial}/calibration?format=json: one session's calibration of a
+    unit (its latest, or the one asked for), or, asked for, a mix across sessions."""
 
     format_version: int
     convention: str
     serial: str
+    selection: Selection = "current"
+    session_id: str | None = None
     sensors: dict[str, dict[str, Any]]
 
 

@@ -13,6 +13,7 @@ from icocal_client._client import Client
 from icocal_client._models import ALL_SENSORS, EXPORT_FORMATS, Sensor, Session
 from icocal_client.cli._exit import CtlError, ExitCode
 from icocal_client.cli._render import (
+    bindings_table,
     devices_table,
     history_table,
     parameters_view,
@@ -72,12 +73,18 @@ def cmd_devices(args: argparse.Namespace, out: Console) -> int:
 
 def cmd_sessions(args: argparse.Namespace, out: Console) -> int:
     with _client(args) as client:
-        sessions = client.sessions()
+        page = client.session_page(
+            limit=args.limit, serial=args.serial, states=args.state or (), cursor=args.cursor
+        )
     if args.json:
-        print_json(out, sessions)
+        print_json(out, page.sessions)  # a list, as before paging; the cursor goes to stderr
     else:
-        for s in sessions:
-            out.print(f"{s.id}  {s.state:<11} {s.created_at:%Y-%m-%d %H:%M:%S}  {s.reason or ''}")
+        for s in page.sessions:
+            when = f"{s.created_at:%Y-%m-%d %H:%M:%S}"
+            units = ",".join(s.serials)
+            out.print(f"{s.id}  {s.state:<11} {when}  {units}  {s.reason or ''}")
+        if page.next_cursor is not None:
+            Console(stderr=True).print(f"more: --cursor {page.next_cursor}", markup=False)
     return ExitCode.OK
 
 
@@ -176,7 +183,11 @@ def cmd_results(args: argparse.Namespace, out: Console) -> int:
 
 def cmd_fetch(args: argparse.Namespace, out: Console) -> int:
     with _client(args) as client:
-        text = client.export_calibration(args.serial, args.format)
+        # A failed latest calibration is a ConflictError (latest-calibration-failed):
+        # main() prints why and exits 4, and nothing is written.
+        text = client.export_calibration(
+            args.serial, args.format, session=args.session, mix=args.mix
+        )
     if args.output is None or args.output == "-":
         sys.stdout.write(text)
         sys.stdout.flush()
@@ -202,6 +213,26 @@ def cmd_history(args: argparse.Namespace, out: Console) -> int:
     return ExitCode.OK
 
 
+def cmd_bindings(args: argparse.Namespace, out: Console) -> int:
+    with _client(args) as client:
+        bindings = client.bindings(args.serial)
+    if args.json:
+        print_json(out, bindings)
+    else:
+        out.print(bindings_table(args.serial, bindings))
+    return ExitCode.OK
+
+
+def cmd_retire(args: argparse.Namespace, out: Console) -> int:
+    with _client(args) as client:
+        retired = client.retire_calibration(args.serial, args.calibration_id, args.reason)
+    if args.json:
+        print_json(out, retired)
+    else:
+        out.print(f"calibration {retired.calibration_id} of {retired.serial} retired")
+    return ExitCode.OK
+
+
 def positive(value: str) -> float:
     try:
         number = float(value)
@@ -222,7 +253,11 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
 
     add("info", cmd_info, "daemon version, bench and health")
     add("devices", cmd_devices, "list the devices on the bench")
-    add("sessions", cmd_sessions, "list sessions, newest first")
+    p = add("sessions", cmd_sessions, "list stored sessions, newest first, a page at a time")
+    p.add_argument("--serial", help="only sessions that calibrate this unit")
+    p.add_argument("--state", action="append", help="only sessions in this state (repeat)")
+    p.add_argument("--limit", type=int, default=50, help="sessions per page (1-500)")
+    p.add_argument("--cursor", help="continue where the previous page ended")
 
     p = add("start", cmd_start, "start a calibration session")
     p.add_argument(
@@ -257,10 +292,28 @@ def register(sub: Any, common: argparse.ArgumentParser) -> None:
     p = add("results", cmd_results, "a session's verdicts (exit 4 if any unit failed)")
     p.add_argument("session")
 
-    p = add("fetch", cmd_fetch, "a unit's latest accepted calibration", json_flag=False)
+    p = add(
+        "fetch",
+        cmd_fetch,
+        "a unit's current calibration (exit 4 if its latest session failed)",
+        json_flag=False,
+    )
     p.add_argument("serial")
     p.add_argument("--format", choices=EXPORT_FORMATS, default="json")
     p.add_argument("--output", "-o", metavar="FILE", help="write to FILE instead of stdout")
+    choice = p.add_mutually_exclusive_group()
+    choice.add_argument("--session", metavar="ID", help="this session's calibration instead")
+    choice.add_argument(
+        "--mix", action="store_true", help="newest accepted of each sensor, across sessions"
+    )
 
     p = add("history", cmd_history, "every calibration of a unit, oldest first")
     p.add_argument("serial")
+
+    p = add("bindings", cmd_bindings, "the chips a unit's serial was bound to, oldest first")
+    p.add_argument("serial")
+
+    p = add("retire", cmd_retire, "withdraw a calibration (admin token)")
+    p.add_argument("serial")
+    p.add_argument("calibration_id", type=int, metavar="ID")
+    p.add_argument("--reason", required=True, help="why it must not be used")

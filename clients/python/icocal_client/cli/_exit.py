@@ -35,7 +35,13 @@ class CtlError(Exception):
         self.code = code
 
 
+# Conflicts that are a failed verdict, not a busy device: a line script stops the unit.
+FAILED_VERDICT_CODES = frozenset({"latest-calibration-failed", "calibration-failed"})
+
+
 def exit_code_for(error: IcocalError) -> ExitCode:
+    if isinstance(error, ApiError) and error.code in FAILED_VERDICT_CODES:
+        return ExitCode.FAILED
     if isinstance(error, TransportError):
         return ExitCode.UNREACHABLE
     if isinstance(error, AuthError):

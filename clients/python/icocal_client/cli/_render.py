@@ -11,7 +11,7 @@ from rich.console import Console, Group, RenderableType
 from rich.table import Table
 from rich.text import Text
 
-from icocal_client._models import Calibration, Device, SensorResult, Session
+from icocal_client._models import Binding, Calibration, Device, SensorResult, Session
 
 
 def print_json(console: Console, value: BaseModel | Sequence[BaseModel] | dict[str, Any]) -> None:
@@ -122,6 +122,25 @@ def history_table(serial: str, history: Sequence[Calibration]) -> Table:
             verdict(c.accepted),
             c.calibrated_at.isoformat(timespec="seconds"),
             (c.session_id or "-")[:8],
-            ", ".join(c.reasons),
+            ", ".join(c.reasons)
+            + (f" [retired: {c.retired.reason}]" if c.retired is not None else ""),
+        )
+    return table
+
+
+def bindings_table(serial: str, bindings: Sequence[Binding]) -> Table:
+    table = Table(title=f"Chip bindings of {serial} (oldest first)", title_justify="left")
+    for name in ("kind", "who_am_i", "fingerprint", "bench", "slot", "session", "by", "at"):
+        table.add_column(name)
+    for b in bindings:
+        table.add_row(
+            b.kind,
+            b.who_am_i or "-",
+            b.fingerprint or "-",
+            b.bench_id,
+            b.slot,
+            (b.session_id or "-")[:8],
+            b.bound_by or "-",
+            b.bound_at.isoformat(timespec="seconds"),
         )
     return table
