@@ -106,6 +106,11 @@ def test_a_restart_keeps_stored_calibrations_and_marks_the_interrupted_session(
             sorted(r["sensor"] for r in d["results"]) == SENSORS and d["state"] == "done"
             for d in kept["devices"]
         )
+        # The session list comes from the registry: it survives the restart too.
+        listed = client.get("/v1/sessions").json()
+        assert [s["id"] for s in listed] == [interrupted_id, completed_id]
+        assert [s["state"] for s in listed] == ["interrupted", "completed"]
+        assert listed[1]["serials"] == sorted(stored)
         assert client.get("/v1/sessions/no-such-session").status_code == 404
         assert client.get("/v1/sessions/no-such-session/events").status_code == 404
         # Their event streams replay what was stored, then end.

@@ -86,7 +86,7 @@ def test_cancel_frees_the_devices_and_stores_nothing(
 
     # Nothing was stored as accepted (nor at all) for the cancelled units ...
     for i in range(len(devices)):
-        _problem(client.get(f"/v1/units/CANCEL-{i}/calibration"), 404, "unit-not-found")
+        _problem(client.get(f"/v1/units/CANCEL-{i}/calibration"), 404, "no-calibration")
         assert client.get(f"/v1/units/CANCEL-{i}/calibrations").json() == []
     with Registry.open(daemon.app.state.icocal.settings.store.url) as registry:
         assert registry.by_session(session_id) == []
