@@ -121,8 +121,11 @@ def _quality(sensor: Sensor) -> Quality:
 
 
 def _seed_unit(registry: Registry, serial: str) -> None:
-    for sensor in SENSORS:
-        registry.store_calibration(
+    # One session per unit, as the daemon stores them: the unit's current calibration is
+    # the whole of its latest session (a record without a session stands alone).
+    session = registry.create_session("benchmark", {}, session_id=f"bench-{serial}")
+    registry.store_calibrations(
+        [
             CalibrationRecord(
                 idempotency_key=f"bench/{serial}/{sensor}",
                 serial=serial,
@@ -141,8 +144,11 @@ def _seed_unit(registry: Registry, serial: str) -> None:
                     input_digest="0" * 64,
                 ),
                 calibrated_at=datetime.now(UTC),
+                session_id=session.session_id,
             )
-        )
+            for sensor in SENSORS
+        ]
+    )
 
 
 @contextlib.contextmanager
