@@ -155,6 +155,18 @@ def test_a_failed_recalibration_is_refused_and_the_history_is_intact(
         assert mixed["sensors"]["accel"]["session_id"] == accepted["id"]
         gyro_from = failed["id"] if results["gyro"]["accepted"] else accepted["id"]
         assert mixed["sensors"]["gyro"]["session_id"] == gyro_from
+        # A named session with mix: its sensors (it has all), a failed one still refused.
+        both = {"session": accepted["id"], "mix": "true"}
+        anchored = reader.get("/v1/units/LINE-1/calibration", params=both).json()
+        assert anchored["selection"] == "mixed"
+        assert {e["session_id"] for e in anchored["sensors"].values()} == {accepted["id"]}
+        _problem(
+            reader.get(
+                "/v1/units/LINE-1/calibration", params={"session": failed["id"], "mix": "true"}
+            ),
+            409,
+            "calibration-failed",
+        )
         # The other unit of the first session is untouched.
         other = reader.get("/v1/units/LINE-2/calibration").json()
         assert other["session_id"] == accepted["id"]

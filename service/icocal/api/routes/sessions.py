@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import re
 from collections.abc import AsyncIterator
 from datetime import datetime
 from typing import Annotated
@@ -10,6 +11,7 @@ from urllib.parse import urlencode
 
 from fastapi import APIRouter, Header, Query, Request, Response
 from fastapi.responses import StreamingResponse
+from pydantic import BeforeValidator
 
 from icocal.api.auth import OperatorDep, SessionReaderDep
 from icocal.api.deps import RegistryDep, SessionsDep
@@ -64,6 +66,16 @@ async def create_session(
     return session_out(session)
 
 
+_ISO_DATE = re.compile(r"\d{4}-\d{2}-\d{2}[Tt ]")
+
+
+def _iso_text(value: object) -> object:
+    # pydantic reads "0.5" as a Unix time; a query time must be written out as one.
+    if isinstance(value, str) and not _ISO_DATE.match(value):
+        raise ValueError("not an ISO 8601 date-time, e.g. 2026-12-17T08:00:00Z")
+    return value
+
+
 @router.get("/sessions", responses=problem_responses(401, 403, 404, 503))
 async def list_sessions(
     *,
@@ -85,10 +97,14 @@ async def list_sessions(
         list[SessionState] | None, Query(description="Only sessions in these states")
     ] = None,
     created_after: Annotated[
-        datetime | None, Query(description="Created at or after (ISO 8601 with zone)")
+        datetime | None,
+        BeforeValidator(_iso_text),
+        Query(description="Created at or after (ISO 8601 with zone)"),
     ] = None,
     created_before: Annotated[
-        datetime | None, Query(description="Created before (ISO 8601 with zone)")
+        datetime | None,
+        BeforeValidator(_iso_text),
+        Query(description="Created before (ISO 8601 with zone)"),
     ] = None,
 ) -> list[SessionSummary]:
     """The sessions the registry holds (before a restart too), newest first, a page at a

@@ -17,7 +17,7 @@ from icocal.api.domain_errors import (
     InvalidSerialProblemError,
     LatestCalibrationFailedProblemError,
 )
-from icocal.api.problems import InvalidError, problem_responses
+from icocal.api.problems import problem_responses
 from icocal.api.schemas import (
     SERIAL_PATTERN,
     BindingOut,
@@ -28,7 +28,8 @@ from icocal.api.schemas import (
 from icocal.api.tokens import ANONYMOUS
 from icocal.api.views import binding_out, calibration_out
 from icocal.exports import MEDIA_TYPES, calibration_set_document, render
-from icocal.store import CalibrationSet, Registry
+from icocal.store import CalibrationSet, NoCalibrationError, Registry
+from icocal.vocabulary import SENSORS
 
 router = APIRouter(tags=["units"])
 _SERIAL = re.compile(SERIAL_PATTERN)
@@ -76,7 +77,19 @@ def _refuse_failed(chosen: CalibrationSet) -> None:
 
 def _choose(registry: Registry, serial: str, session: str | None, mix: bool) -> CalibrationSet:
     if session is not None:
-        return registry.session_calibration(serial, session)
+        chosen = registry.session_calibration(serial, session)
+        if not mix:
+            return chosen
+        # Both: that session's sensors, the sensors it lacks from the newest accepted
+        # elsewhere. A failure in the named session is still refused, never filled in.
+        _refuse_failed(chosen)
+        try:
+            others = registry.mixed_calibration(serial).calibrations
+        except NoCalibrationError:
+            others = {}
+        merged = {**others, **chosen.calibrations}
+        ordered = {s: merged[s] for s in SENSORS if s in merged}
+        return CalibrationSet(serial, "mixed", None, ordered)
     if mix:
         return registry.mixed_calibration(serial)
     return registry.current_calibration(serial)
@@ -112,14 +125,15 @@ async def get_unit_calibration(
     ] = None,
     mix: Annotated[
         bool,
-        Query(description="The newest accepted calibration of each sensor, across sessions"),
+        Query(
+            description="The newest accepted calibration of each sensor, across sessions; "
+            "with session: that session's sensors, the ones it lacks from elsewhere"
+        ),
     ] = False,
 ) -> Response:
     """The unit's current calibration: every sensor from its latest session with a verdict
     for it. 409 latest-calibration-failed when that verdict is a failure."""
     checked_serial(serial)
-    if session is not None and mix:
-        raise InvalidError("Ask for one session or for the mixed view, not both.")
     current = session is None and not mix
     body = cache.get(serial, format) if current else None
     if body is None:
