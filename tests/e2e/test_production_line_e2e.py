@@ -257,6 +257,9 @@ def test_bad_input_gets_its_own_problem_and_changes_nothing(
             "calibration-failed",
         )
         _problem(admin.get("/v1/sessions", params={"cursor": "garbage"}), 422, "invalid-cursor")
+        padded = admin.get("/v1/units/LINE-1/calibration", params={"session": " padded "})
+        _problem(padded, 422, "invalid")
+        _problem(admin.get("/v1/sessions", params={"serial": " LINE-1"}), 422, "invalid")
         _problem(
             admin.get("/v1/sessions", params={"serial": "NO-SUCH-UNIT"}), 404, "unit-not-found"
         )

@@ -118,19 +118,25 @@ _STORE_MAPPING: dict[type[store.RegistryError], type[ProblemError]] = {
     store.SerialBoundElsewhereError: SerialBoundElsewhereProblemError,
     store.CalibrationRetiredError: CalibrationRetiredProblemError,
     store.InvalidCursorError: InvalidCursorProblemError,
+    # An id from a request the registry cannot even look up (padded, too long, ...).
+    store.InvalidRecordError: InvalidError,
 }
 # The registry errors a request can cause, beyond lookups; others are bugs (500).
 _STORE_REQUEST_ERRORS = (
     store.SerialBoundElsewhereError,
     store.CalibrationRetiredError,
-    store.InvalidCursorError,
+    store.InvalidRecordError,
 )
 
 
 def store_problem(exc: store.RegistryError) -> ProblemError:
-    # The same extensions as the daemon's errors: a session the daemon no longer holds
-    # answers with its session_id whichever of the two looked it up.
-    return _STORE_MAPPING.get(type(exc), NotFoundError)(str(exc), **_extensions(exc))
+    # The nearest mapped class (InvalidCursorError before InvalidRecordError); a lookup
+    # with no type of its own (a bench, a raw archive) is plainly not-found. The same
+    # extensions as the daemon's errors: a session the daemon no longer holds answers
+    # with its session_id whichever of the two looked it up.
+    kind = next((k for k in type(exc).__mro__ if k in _STORE_MAPPING), None)
+    problem = _STORE_MAPPING[kind] if kind is not None else NotFoundError
+    return problem(str(exc), **_extensions(exc))
 
 
 async def _on_store_error(request: Request, exc: Exception) -> object:
