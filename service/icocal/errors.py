@@ -26,12 +26,16 @@ The whole tree, in one place (httpx writes its hierarchy out the same way)::
     │   ├── UnsupportedDatabaseError (also ValueError)
     │   ├── RegistryCorruptError               SQLite integrity_check failed
     │   ├── InvalidRecordError (also ValueError)
-    │   │   └── RawArchiveTooLargeError
+    │   │   ├── RawArchiveTooLargeError
+    │   │   └── InvalidCursorError             a session-list cursor it did not hand out
     │   ├── InvalidTransitionError             a session state change the life cycle forbids
     │   ├── IdempotencyConflictError           same key, different content
+    │   ├── SerialBoundElsewhereError          a bound serial put on another chip
+    │   ├── CalibrationRetiredError            retiring a retired calibration
     │   └── NotFoundError (also LookupError)
     │       ├── UnknownBenchError, UnknownDeviceError, UnknownUnitError, UnknownSessionError
-    │       └── UnknownCalibrationError, UnknownRawArchiveError
+    │       ├── UnknownCalibrationError, UnknownRawArchiveError
+    │       └── NoCalibrationError             a known unit without the calibration asked for
     ├── DaemonError                            icocal.daemon: a session request refused; `code`
     │   ├── UnknownDeviceError                 no such device on this bench
     │   ├── DeviceBusyError
@@ -48,12 +52,16 @@ The whole tree, in one place (httpx writes its hierarchy out the same way)::
     ├── ProblemError                           icocal.api.problems: one RFC 9457 problem type
     │   ├── NotFoundError                      404 (below: icocal.api.domain_errors)
     │   │   ├── UnknownDeviceProblemError, SessionNotFoundProblemError
-    │   │   └── UnitNotFoundProblemError
+    │   │   ├── UnitNotFoundProblemError, NoCalibrationProblemError
+    │   │   └── CalibrationNotFoundProblemError
     │   ├── ConflictError                      409
     │   │   ├── DeviceBusyProblemError, DeviceUnavailableProblemError
-    │   │   └── SessionStateProblemError
+    │   │   ├── SessionStateProblemError, SerialBoundElsewhereProblemError
+    │   │   ├── LatestCalibrationFailedProblemError, CalibrationFailedProblemError
+    │   │   └── CalibrationRetiredProblemError
     │   ├── InvalidError                       422
-    │   │   └── InvalidSessionProblemError
+    │   │   ├── InvalidSessionProblemError
+    │   │   └── InvalidSerialProblemError, InvalidCursorProblemError
     │   ├── UnauthorisedError                  401
     │   ├── ForbiddenError                     403
     │   └── UnavailableError                   503
