@@ -17,6 +17,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, ClassVar, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 from pydantic_settings import (
     BaseSettings,
@@ -26,6 +27,8 @@ from pydantic_settings import (
 )
 
 from icocal.errors import IcocalError
+from icocal.geometry import GeometryError
+from icocal.geometry.mounting import check_rotation
 from icocal.vocabulary import FACE_COUNT, Method, ModelKind
 
 ENV_PREFIX = "ICOCAL_"
@@ -72,6 +75,36 @@ class StoreSettings(_Section):
     url: str = ""
 
 
+class MountingSetting(_Section):
+    """A device slot whose mounting (sensor frame to fixture frame) is known.
+
+    Without any, every mounting is found during the session and face numbers are fixed
+    only up to the icosahedron's 60 rotational symmetries (docs/daemon.md, "Mountings").
+    """
+
+    slot: str = Field(min_length=1, description="device id, e.g. i2c-1/0x68")
+    # Row-major 3x3 matrix mapping sensor-frame vectors into the fixture frame, or
+    # "aligned": the sensor's axes are the fixture's.
+    rotation: Literal["aligned"] | list[list[float]] = "aligned"
+
+    @field_validator("rotation")
+    @classmethod
+    def _check_rotation(cls, value: Literal["aligned"] | list[list[float]]) -> Any:
+        if value == "aligned":
+            return value
+        try:
+            check_rotation(value, "the rotation")
+        except GeometryError as exc:
+            raise ValueError(str(exc)) from None
+        return value
+
+    def matrix(self) -> Any:
+        """The rotation as a (3, 3) float array."""
+        if self.rotation == "aligned":
+            return np.eye(3)
+        return np.asarray(self.rotation, dtype=np.float64)
+
+
 class HardwareSettings(_Section):
     buses: list[str] = Field(default_factory=lambda: ["/dev/i2c-1"])
     # 7-bit addresses of I2C multiplexers on each bus; 0x08-0x77 is the range
@@ -79,6 +112,16 @@ class HardwareSettings(_Section):
     mux_addresses: list[int] = Field(default_factory=list)
     # MPU-9255 ODR = 1 kHz / (1 + SMPLRT_DIV) with the DLPF on (register map rev 1.6, 4.4).
     sample_rate_hz: float = Field(default=500.0, gt=0.0, le=1000.0)
+    mountings: list[MountingSetting] = Field(default_factory=list)
+
+    @field_validator("mountings")
+    @classmethod
+    def _one_per_slot(cls, value: list[MountingSetting]) -> list[MountingSetting]:
+        slots = [m.slot for m in value]
+        twice = sorted({s for s in slots if slots.count(s) > 1})
+        if twice:
+            raise ValueError(f"more than one mounting for slot {', '.join(twice)}")
+        return value
 
     @field_validator("mux_addresses")
     @classmethod
@@ -101,10 +144,26 @@ class OperatorSettings(_Section):
     perturbations: bool = True
 
 
+class FixtureSettings(_Section):
+    # The fixture's engraved numbers: face_numbering[i] is the number printed on the
+    # face the daemon's convention calls i+1 (docs/segmentation.md); a permutation of 1..20.
+    face_numbering: list[int] | None = None
+
+    @field_validator("face_numbering")
+    @classmethod
+    def _permutation(cls, value: list[int] | None) -> list[int] | None:
+        if value is not None and sorted(value) != list(range(1, FACE_COUNT + 1)):
+            raise ValueError(f"must be a permutation of 1..{FACE_COUNT}")
+        return value
+
+
 class SimulationSettings(_Section):
     devices: int = Field(default=0, ge=0, le=64)  # 0 = real hardware
     speed: float = Field(default=1.0, gt=0.0)
     seed: int = 0
+    # How the simulated boards sit in the fixture: "random" (any orientation, as real
+    # boards in holders do) or "aligned" (within a few degrees of the fixture's axes).
+    mounting: Literal["random", "aligned"] = "random"
     operator: OperatorSettings = Field(default_factory=OperatorSettings)
 
 
@@ -236,6 +295,7 @@ class Settings(BaseSettings):
     server: ServerSettings = Field(default_factory=ServerSettings)
     store: StoreSettings = Field(default_factory=StoreSettings)
     hardware: HardwareSettings = Field(default_factory=HardwareSettings)
+    fixture: FixtureSettings = Field(default_factory=FixtureSettings)
     simulation: SimulationSettings = Field(default_factory=SimulationSettings)
     sessions: SessionSettings = Field(default_factory=SessionSettings)
     workers: WorkerSettings = Field(default_factory=WorkerSettings)

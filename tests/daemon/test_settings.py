@@ -4,6 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from icocal.settings import TOKENS_CREDENTIAL, SettingsError, load_settings
@@ -208,3 +209,49 @@ def test_two_tokens_with_one_hash_are_refused(tmp_path: Path) -> None:
 def test_settings_import_without_fastapi() -> None:
     code = "import sys, icocal.settings; sys.exit('fastapi' in sys.modules)"
     assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+
+
+def test_configured_mountings_and_face_numbering_are_read(tmp_path: Path) -> None:
+    config = write(
+        tmp_path / "c.toml",
+        '[[hardware.mountings]]\nslot = "i2c-1/0x68"\nrotation = "aligned"\n'
+        '[[hardware.mountings]]\nslot = "i2c-1/0x69"\n'
+        "rotation = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]\n"
+        f"[fixture]\nface_numbering = {list(range(20, 0, -1))}\n",
+    )
+    settings = load_settings(config)
+    first, second = settings.hardware.mountings
+    assert (first.slot, first.matrix().tolist()) == ("i2c-1/0x68", np.eye(3).tolist())
+    assert second.matrix()[0].tolist() == [0.0, -1.0, 0.0]
+    assert settings.fixture.face_numbering == list(range(20, 0, -1))
+
+
+@pytest.mark.parametrize(
+    ("rotation", "problem"),
+    [
+        ("[[1.0, 0.0, 0.0], [0.0, 1.1, 0.0], [0.0, 0.0, 1.0]]", "not orthonormal"),
+        ("[[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]", "determinant -1"),
+        ("[[1.0, 0.0], [0.0, 1.0]]", "3x3"),
+    ],
+)
+def test_a_mounting_that_is_no_rotation_is_a_settings_error_naming_the_key(
+    tmp_path: Path, rotation: str, problem: str
+) -> None:
+    config = write(
+        tmp_path / "c.toml", f'[[hardware.mountings]]\nslot = "i2c-1/0x68"\nrotation = {rotation}\n'
+    )
+    with pytest.raises(SettingsError) as info:
+        load_settings(config)
+    message = str(info.value)
+    assert "hardware.mountings.0.rotation" in message and problem in message
+
+
+def test_the_simulated_mounting_defaults_to_random_and_reads_the_environment(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    assert load_settings().simulation.mounting == "random"
+    monkeypatch.setenv("ICOCAL_SIMULATION__MOUNTING", "aligned")
+    assert load_settings().simulation.mounting == "aligned"
+    monkeypatch.setenv("ICOCAL_SIMULATION__MOUNTING", "glued")
+    with pytest.raises(SettingsError, match=r"simulation\.mounting"):
+        load_settings()

@@ -30,6 +30,10 @@ from tests.e2e.harness import (
 # turn that brought it there.
 SPEED = 8.0
 WRONG_FACE = 20  # face 1 points down when face 20 points up: as wrong as it gets
+# The boards sit at random orientations and nothing says how: the first two declared
+# faces (1 and 2, neighbours) give each device's mounting, so the wrong declaration is
+# made on the third face, when the daemon can tell which face gravity says is down.
+WRONG_ON = 2  # faces declared before the wrong one
 
 
 @pytest.fixture(scope="module")
@@ -77,7 +81,8 @@ def test_declared_faces_are_captured_and_a_wrong_face_is_refused(daemon: LiveDae
             if face is None or face in declared:
                 time.sleep(0.02)
                 continue
-            if not declared:
+            if len(declared) == WRONG_ON:
+                wait_until(lambda: captured(declared[-1]), 10, f"face {declared[-1]} captured")
                 _declare_wrong(client, session_id, face, events)
             answer = client.post(f"/v1/sessions/{session_id}/captures", json={"face": face})
             assert answer.status_code == 200, answer.text
@@ -152,7 +157,7 @@ def test_a_client_that_declares_for_one_device_and_stops_ends_incomplete(
     assert events[-1].type == "state" and events[-1].data["state"] == "failed"
     assert session["state"] == "failed", session["reason"]
     by_id = {d["device_id"]: d for d in session["devices"]}
-    assert by_id[declared_for]["faces_captured"] == [1]
+    assert by_id[declared_for]["faces_captured"] == [1], [e for e in events if e.type != "pose"]
     assert by_id[other]["faces_captured"] == []
     for device in session["devices"]:
         assert device["state"] == "failed"

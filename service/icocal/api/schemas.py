@@ -147,6 +147,13 @@ class SensorResultOut(BaseModel):
     calibration_id: int | None
 
 
+class MountingOut(BaseModel):
+    rotation: list[list[float]] | None = Field(
+        description="Sensor frame to fixture frame (row-major 3x3), once determined"
+    )
+    status: str = Field(description="configured, determined, or what is still needed")
+
+
 class SessionDeviceOut(BaseModel):
     device_id: str
     serial: str
@@ -158,6 +165,7 @@ class SessionDeviceOut(BaseModel):
     faces: dict[str, dict[str, Any]] = Field(description="Capture statistics by face number")
     mag_coverage: float
     samples: int
+    mounting: MountingOut
     results: list[SensorResultOut]
 
 

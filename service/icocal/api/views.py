@@ -6,6 +6,7 @@ from icocal.api.schemas import (
     CalibrationOut,
     DeviceCounters,
     DeviceOut,
+    MountingOut,
     PoseOut,
     SensorResultOut,
     SessionDeviceOut,
@@ -54,6 +55,10 @@ def _device_run_out(run: DeviceRun) -> SessionDeviceOut:
         faces={str(k): v for k, v in sorted(run.faces.items())},
         mag_coverage=run.coverage,
         samples=run.samples,
+        mounting=MountingOut(
+            rotation=[list(row) for row in run.mounting] if run.mounting else None,
+            status=run.mounting_status,
+        ),
         results=[
             SensorResultOut(
                 sensor=r.sensor,

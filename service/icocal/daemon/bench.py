@@ -125,7 +125,12 @@ def open_simulated(settings: Settings) -> HardwareBench:
     clock = PacedClock(sim_settings.speed)
     # PacedClock satisfies the simulator's clock protocol (now/sleep); the union type
     # only lists the simulator's own clocks.
-    sim = SimBench.create(sim_settings.devices, seed=sim_settings.seed, clock=cast(SimClock, clock))
+    from icocal.hardware.sim.truth import TruthSpread  # noqa: PLC0415
+
+    spread = TruthSpread(mounting="random" if sim_settings.mounting == "random" else "spread")
+    sim = SimBench.create(
+        sim_settings.devices, seed=sim_settings.seed, clock=cast(SimClock, clock), spread=spread
+    )
     config = DriverConfig(rate_hz=settings.hardware.sample_rate_hz)
     found = {info.id: info for info in scan(sim.buses, config=config, timebase=clock)}
     drivers = _initialise(

@@ -60,10 +60,17 @@ class PoseMachine:
     The public attributes are read by FaceSegmenter; everything else is internal.
     """
 
-    def __init__(self, config: SegmenterConfig, fixture: Icosahedron, mounting: FloatArray) -> None:
+    def __init__(
+        self, config: SegmenterConfig, fixture: Icosahedron, mounting: FloatArray | None
+    ) -> None:
         self.config = config
         self.fixture = fixture
+        # None: not known yet. Holds are then told apart by their gravity directions in
+        # the sensor's own frame and carry provisional labels (-1, -2, ...) in auto mode,
+        # or the declared face in triggered mode, until `relabel` names their faces.
         self.mounting = mounting
+        self.captured_gravity: dict[int, FloatArray] = {}  # face label -> mean gravity
+        self._provisional = 0
         self.device_id = ""  # set by start(); names the device in events
         self.hold_n = 0  # accepted samples a hold needs, set by start()
         self.state = PoseState.MOVING
@@ -249,6 +256,7 @@ class PoseMachine:
     def _finish(self, hold: Hold, events: list[ProgressEvent], finished: list[Hold]) -> None:
         finished.append(hold)
         self.captured_faces.add(hold.face)
+        self.captured_gravity[hold.face] = hold.stats.mean[ACCEL].copy()
         self._last_gravity = hold.stats.mean[ACCEL].copy()
         self._last_face = hold.face
         # The capture's gyro mean is the bias estimate; the stillness rate test
@@ -263,6 +271,9 @@ class PoseMachine:
         cfg = self.config
         g = judged.gravity[j]
         t = float(judged.t[j])
+        if self.mounting is None:
+            self._decide_unmounted(judged, j, events)
+            return
         face, residual = self.fixture.down_face(g, self.mounting)
         if cfg.mode is SegmenterMode.TRIGGERED:
             declared = self._declared
@@ -309,3 +320,64 @@ class PoseMachine:
             self._set_state(PoseState.CAPTURED, face, t, events, 1.0)
             return
         self._start_hold(face, judged, j, residual, events)
+
+    # ------------------------------------------------------ before the mounting is known
+    def _same_pose(self, g: FloatArray) -> int | None:
+        """The captured label whose gravity (sensor frame) g matches, if any."""
+        for label, seen in self.captured_gravity.items():
+            if angle_deg(g, seen) <= self.config.face_match_max_deg:
+                return label
+        return None
+
+    def _decide_unmounted(self, judged: JudgedSamples, j: int, events: list[ProgressEvent]) -> None:
+        """As `_decide`, with the face unknown: a pose is new or one already captured."""
+        cfg = self.config
+        g = judged.gravity[j]
+        t = float(judged.t[j])
+        seen = self._same_pose(g)
+        if cfg.mode is SegmenterMode.TRIGGERED:
+            declared = self._declared
+            if declared is None:
+                self._set_state(PoseState.STILL, None, t, events)
+                return
+            self._declared = None
+            code: RefusalCode | None = None
+            if declared in self.captured_faces:
+                code, reason = RefusalCode.ALREADY_CAPTURED, f"face {declared} is already captured"
+            elif seen is not None:
+                code = RefusalCode.WRONG_FACE
+                reason = (
+                    f"declared face {declared} but gravity says face {seen} is down "
+                    "(the pose it was captured in)"
+                )
+            if code is not None:
+                events.append(
+                    FaceRefused(self.device_id, t, declared, code, reason, seen, math.nan)
+                )
+                self._set_state(PoseState.STILL, None, t, events)
+                return
+            self._start_hold(declared, judged, j, math.nan, events)
+            return
+        if seen is not None:
+            self.current_face = seen
+            self._set_state(PoseState.CAPTURED, seen, t, events, 1.0)
+            return
+        self._provisional += 1
+        self._start_hold(-self._provisional, judged, j, math.nan, events)
+
+    def relabel(self, mounting: FloatArray, labels: dict[int, int]) -> None:
+        """The mounting is known: provisional labels become the faces in `labels`."""
+        self.mounting = mounting
+
+        def name(label: int | None) -> int | None:
+            return labels.get(label, label) if label is not None else None
+
+        self.captured_faces = {labels.get(f, f) for f in self.captured_faces}
+        self.captured_gravity = {labels.get(f, f): g for f, g in self.captured_gravity.items()}
+        self._last_face = name(self._last_face)
+        self.current_face = name(self.current_face)
+        self._state_face = name(self._state_face)
+        if self.hold is not None and self.hold.face < 0:
+            self.hold.face, self.hold.angle_deg = self.fixture.down_face(
+                self.hold.reference, mounting
+            )

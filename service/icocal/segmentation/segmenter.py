@@ -13,6 +13,7 @@ coverage reservoir (mag_buffer.py, coverage.py).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Iterable, Mapping
 from types import MappingProxyType
@@ -46,6 +47,13 @@ __all__ = ["MAG_BATCH", "FaceSegmenter"]
 FloatArray = NDArray[np.float64]
 
 
+def _angle(accel: FloatArray, mounting: FloatArray, normal: FloatArray) -> float:
+    """Degrees between the measured down direction (fixture frame) and a face normal."""
+    down = -(mounting @ accel)
+    c = float(down @ normal) / float(np.linalg.norm(down))
+    return math.degrees(math.acos(min(1.0, max(-1.0, c))))
+
+
 class FaceSegmenter:
     """Streaming pose segmentation and face capture for one device."""
 
@@ -55,13 +63,20 @@ class FaceSegmenter:
         *,
         fixture: Icosahedron | None = None,
         mounting: FloatArray | None = None,
+        mounting_unknown: bool = False,
     ) -> None:
+        """mounting maps the sensor frame into the fixture frame (None: identity).
+
+        mounting_unknown: the mounting is to be found during the session (see
+        `set_mounting`); until then holds are told apart by their gravity directions
+        in the sensor's frame, and auto-mode captures carry provisional negative labels.
+        """
         self.config = config if config is not None else SegmenterConfig()
         fixture = fixture if fixture is not None else Icosahedron()
         if self.config.face_numbering is not None:
             fixture = fixture.with_numbering(self.config.face_numbering)
         self.fixture = fixture
-        self.mounting = check_mounting(mounting)
+        self.mounting: FloatArray | None = None if mounting_unknown else check_mounting(mounting)
         self._neighbours = {f: fixture.neighbours(f) for f in range(1, FACE_COUNT + 1)}
         self._device_id: str | None = None
         self._rate = 0.0
@@ -98,6 +113,10 @@ class FaceSegmenter:
         return MappingProxyType(dict(self._captures))
 
     @property
+    def mounting_known(self) -> bool:
+        return self.mounting is not None
+
+    @property
     def coverage(self) -> MagCoverage:
         return self._mag.coverage()
 
@@ -127,7 +146,7 @@ class FaceSegmenter:
         uncaptured face whose normal is nearest.
         """
         todo = set(range(1, FACE_COUNT + 1)) - self._pose.captured_faces
-        if not todo:
+        if not todo or self.mounting is None:
             return None
         here = self._pose.current_face
         if here is None:
@@ -152,6 +171,34 @@ class FaceSegmenter:
         if not isinstance(face, int) or not 1 <= face <= FACE_COUNT:
             raise SegmentationError(f"face number must be an integer 1..{FACE_COUNT}, got {face!r}")
         return self._pose.declare(face)
+
+    def set_mounting(self, mounting: FloatArray) -> dict[int, int]:
+        """The mounting is now known: name the faces of the captures made without it.
+
+        Returns provisional label -> face. A provisional capture that lands on no face
+        (beyond face_match_max_deg), or on a face captured before it, is dropped: its
+        pose counts as uncaptured and is captured again when next held.
+        """
+        m = check_mounting(mounting)
+        labels: dict[int, int] = {}
+        captures: dict[int, FaceCapture] = {}
+        for label, capture in sorted(self._captures.items(), key=lambda c: c[1].t_start):
+            face, residual = self.fixture.down_face(capture.accel.mean, m)
+            if label > 0:  # declared (triggered mode): the operator named it
+                face = label
+                residual = _angle(capture.accel.mean, m, self.fixture.normal(label))
+            elif residual > self.config.face_match_max_deg or face in captures:
+                continue
+            labels[label] = face
+            captures[face] = dataclasses.replace(capture, face=face, angle_deg=residual)
+        dropped = set(self._captures) - set(labels)
+        self._pose.captured_faces -= dropped
+        for label in dropped:
+            self._pose.captured_gravity.pop(label, None)
+        self._captures = captures
+        self.mounting = m
+        self._pose.relabel(m, labels)
+        return labels
 
     def feed_many(self, blocks: Iterable[SampleBlock]) -> list[ProgressEvent]:
         """Feed a backlog of blocks, merging contiguous ones into one pass.

@@ -56,6 +56,12 @@ POSE_EVENT_INTERVAL_S = 0.25  # at most 4 pose events per second per device (SSE
 SEGMENTER_CALL_TIMEOUT_S = 60.0
 
 
+def configured_mountings(settings: Settings, devices: list[str]) -> dict[str, FloatArray | None]:
+    """Each device's configured mounting (`[[hardware.mountings]]`), None to find it."""
+    configured = {m.slot: m.matrix() for m in settings.hardware.mountings}
+    return {dev: configured.get(dev) for dev in devices}
+
+
 def _capture_stats(capture: FaceCapture) -> dict[str, Any]:
     def ch(stats: ChannelStats) -> dict[str, Any]:
         return {
@@ -70,7 +76,7 @@ def _capture_stats(capture: FaceCapture) -> dict[str, Any]:
         "t_start": capture.t_start,
         "t_end": capture.t_end,
         "excluded": capture.excluded,
-        "angle_deg": capture.angle_deg,
+        "angle_deg": capture.angle_deg if math.isfinite(capture.angle_deg) else None,
         "accel": ch(capture.accel),
         "gyro": ch(capture.gyro),
         "mag": ch(capture.mag),
@@ -109,7 +115,7 @@ class SessionCollection:
         session = self.session
         spec = session.spec
         configs = {dev: self._segmenter_config(spec, dev) for dev in session.devices}
-        mountings: dict[str, FloatArray | None] = dict.fromkeys(session.devices)
+        mountings = configured_mountings(self.settings, list(session.devices))
         tracker = SessionTracker(configs, mountings)
         actor: ProcessActor[SessionTracker] = ProcessActor(
             tracker,
@@ -156,6 +162,7 @@ class SessionCollection:
     def _segmenter_config(self, spec: SessionSpec, dev: str) -> SegmenterConfig:
         driver = self.bench.drivers[dev]
         wants_mag = "mag" in spec.sensors
+        numbering = self.settings.fixture.face_numbering
         return SegmenterConfig(
             mode=SegmenterMode.TRIGGERED if spec.mode == "triggered" else SegmenterMode.AUTO,
             hold_s=spec.hold_s,
@@ -163,6 +170,7 @@ class SessionCollection:
             required_faces=spec.faces_required,
             mag_coverage_required=spec.mag_coverage_required if wants_mag else 0.0,
             progress_interval_s=POSE_EVENT_INTERVAL_S,
+            face_numbering=tuple(numbering) if numbering is not None else None,
         )
 
     def _start_operator(self) -> OperatorSession | None:
@@ -205,6 +213,8 @@ class SessionCollection:
                     f"{code}: {why} ({len(run.faces)} faces, {missing} missing, "
                     f"magnetometer coverage {run.coverage:.0%})"
                 )
+                if run.mounting is None and run.mounting_status:
+                    run.reason += f"; mounting not determined: {run.mounting_status}"
                 session.events.append(
                     DeviceEvent(device_id=run.device_id, state=run.state, reason=run.reason)
                 )
@@ -236,6 +246,16 @@ class SessionCollection:
         session = self.session
         run.pose, run.face, run.next_face = view.state, view.face, view.next_face
         run.coverage, run.samples = view.coverage, view.samples
+        run.mounting, run.mounting_status = view.mounting, view.mounting_status
+        if view.failure is not None and run.state is DeviceState.COLLECTING:
+            # Its captures no longer fit one rigid mounting: this device stops here,
+            # the others go on.
+            run.state = DeviceState.FAILED
+            run.reason = view.failure
+            session.events.append(
+                DeviceEvent(device_id=run.device_id, state=run.state, reason=run.reason)
+            )
+            return
         for event in events:
             if isinstance(event, PoseUpdate):
                 run.fraction = event.fraction

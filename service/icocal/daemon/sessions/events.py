@@ -74,7 +74,10 @@ class FaceStatistics(_Message):
     t_start: float
     t_end: float
     excluded: int = Field(ge=0, description="Samples of the hold a bump disturbed")
-    angle_deg: float = Field(description="Between measured down and the face's normal")
+    angle_deg: float | None = Field(
+        description="Between measured down and the face's normal; null when the face was "
+        "declared before the device's mounting was known"
+    )
     accel: ChannelSummary
     gyro: ChannelSummary
     mag: ChannelSummary

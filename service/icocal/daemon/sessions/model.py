@@ -102,6 +102,9 @@ class DeviceRun:
     last_pose_event: float = 0.0
     pending_pose: PoseEvent | None = None  # newest pose not yet sent (rate limit)
     reported_coverage: float = -1.0
+    # Sensor frame -> fixture frame, once known (configured, or found in the session).
+    mounting: tuple[tuple[float, ...], ...] | None = None
+    mounting_status: str = ""
 
 
 @dataclass(frozen=True)

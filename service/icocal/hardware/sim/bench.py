@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -169,6 +169,15 @@ class SimBench:
     def truth(self, dev_id: str) -> GroundTruth:
         self._ref(dev_id)
         return self.chips[dev_id].truth
+
+    def move_in_holder(self, dev_id: str, at_s: float, turn: FloatArray) -> None:
+        """From simulation time at_s on, the board sits turned by `turn` (fixture frame).
+
+        Call it before the chip computes frames past at_s (it computes a little ahead).
+        """
+        chip = self.chips[self._ref(dev_id).device_id]
+        moved = np.asarray(turn, dtype=np.float64) @ chip.truth.mounting
+        chip.truth = replace(chip.truth, moved_at_s=at_s, moved_mounting=moved)
 
     def inject(self, dev_id: str, faults: Faults) -> None:
         self._ref(dev_id)

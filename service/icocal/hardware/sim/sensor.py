@@ -48,7 +48,7 @@ def true_readings(
     """with_accel=False skips the rigid-body acceleration (the magnetometer path needs none)."""
     state = env.motion.evaluate(t)
     extra_accel, extra_field = env.track.evaluate(t)
-    to_world = state.rotation @ truth.mounting  # sensor -> world
+    to_world = state.rotation @ truth.mounting_at(t)  # sensor -> world
     force = extra_accel
     if with_accel:
         force = force + state.point_acceleration(truth.offset_m)

@@ -40,6 +40,18 @@ class GroundTruth:
     temp_tau_s: float
     accel_b_per_c: FloatArray  # (3,) change of accel_b per degC above temp_start_c
     asa: tuple[int, int, int]  # fuse-ROM sensitivity adjustment bytes
+    # A board that slips in its holder: from moved_at_s (simulation seconds) on, its
+    # mounting is moved_mounting. None: it stays put, as it should.
+    moved_at_s: float | None = None
+    moved_mounting: FloatArray | None = None
+
+    def mounting_at(self, t: FloatArray) -> FloatArray:
+        """The mounting at each time t: (3, 3), or (N, 3, 3) once the board has moved."""
+        if self.moved_at_s is None or self.moved_mounting is None:
+            return self.mounting
+        after = (np.asarray(t) >= self.moved_at_s)[:, None, None]
+        out: FloatArray = np.where(after, self.moved_mounting, self.mounting)
+        return out
 
     @property
     def gyro_bias(self) -> FloatArray:
@@ -73,8 +85,8 @@ class TruthSpread:
     temp_rise_c: float = 3.0
     accel_b_per_c: float = 0.0  # 0: fit truth independent of temperature
     # "spread": a small tilt of mounting_deg (1-sigma) about a random axis, a board
-    # glued in roughly square; "random": any orientation at all (uniform on SO(3)),
-    # for tests that must not rely on the sensor being near the fixture's axes.
+    # glued in roughly square; "random": any orientation at all (uniform on SO(3)), as
+    # boards in a real fixture's holders sit (the daemon's default simulation).
     mounting: Literal["spread", "random"] = "spread"
 
     def __post_init__(self) -> None:
