@@ -157,6 +157,19 @@ class FixtureSettings(_Section):
         return value
 
 
+class LocationSettings(_Section):
+    """Where the simulated bench stands: its gravity and Earth field are those of this place.
+
+    The daemon in simulation mode is told the same place as its `[calibration]` location,
+    as a real bench is told its own, and computes its references from it.
+    """
+
+    # Munich, Germany: a mid-latitude site (field ~49 uT, inclination ~64 deg).
+    latitude_deg: float = Field(default=48.14, ge=-90.0, le=90.0)
+    longitude_deg: float = Field(default=11.58, ge=-180.0, le=180.0)
+    height_m: float = Field(default=520.0, ge=-1000.0, le=10000.0)
+
+
 class SimulationSettings(_Section):
     devices: int = Field(default=0, ge=0, le=64)  # 0 = real hardware
     speed: float = Field(default=1.0, gt=0.0)
@@ -164,6 +177,7 @@ class SimulationSettings(_Section):
     # How the simulated boards sit in the fixture: "random" (any orientation, as real
     # boards in holders do) or "aligned" (within a few degrees of the fixture's axes).
     mounting: Literal["random", "aligned"] = "random"
+    location: LocationSettings = Field(default_factory=LocationSettings)
     operator: OperatorSettings = Field(default_factory=OperatorSettings)
 
 
@@ -195,7 +209,10 @@ class CalibrationSettings(_Section):
     Gravity: `gravity_ms2` if given, else WGS84 normal gravity at `latitude_deg` and
     `height_m`, else standard gravity 9.80665 m/s^2. Earth field: `field_ut` if
     given, else the World Magnetic Model at latitude, longitude and height for the
-    session's date. The simulated bench supplies both itself.
+    session's date. Without either, a session with the magnetometer needs
+    `"mag_reference": "estimated"` in its request. In simulation mode the location is
+    `simulation.location` (the simulated world's), and the latitude, longitude and
+    height here are not used.
     """
 
     accel_model: ModelKind = "full"

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from icocal.calibration import CalibrationError, SensorModel, fit
-from icocal.calibration.reference import earth_field_magnitude_ut, normal_gravity
+from icocal.calibration.reference import earth_field, earth_field_magnitude_ut, normal_gravity
 from icocal.calibration.synthetic import add_scattered_outliers, random_directions, simulate
 from icocal.calibration.verdict import Thresholds, judge
 from icocal.units import STANDARD_GRAVITY
@@ -37,6 +37,27 @@ def test_earth_field_magnitude_from_wmm() -> None:
     with pytest.raises(CalibrationError) as info:
         earth_field_magnitude_ut(45.0, 10.0, 0.0, dt.date(1999, 1, 1))
     assert info.value.code == "reference_unavailable"
+
+
+def test_the_field_for_a_date_and_past_the_models_validity(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    # Munich (WMM2025 at 2026.0: F ~ 48.8 uT, inclination ~64 deg, declination ~4 deg E).
+    field = earth_field(48.14, 11.58, 520.0, dt.date(2026, 1, 1))
+    assert (field.model, field.outside_validity) == ("WMM_2025", None)
+    assert field.total_ut == pytest.approx(48.8, abs=0.3)
+    inclination = np.degrees(np.arctan2(field.down_ut, field.horizontal_ut))
+    assert inclination == pytest.approx(64.3, abs=0.5)
+    assert field.east_ut > 0 and field.north_ut > 0
+    # The date matters: the secular variation moves the field by tens of nT a year.
+    later = earth_field(48.14, 11.58, 520.0, dt.date(2029, 12, 1))
+    assert later.total_ut != field.total_ut
+    # Past the newest model's span: still an answer, from the newest model, with a warning.
+    with caplog.at_level("WARNING", logger="icocal.calibration.reference"):
+        past = earth_field(48.14, 11.58, 520.0, dt.date(2031, 6, 1))
+    assert past.model == "WMM_2025" and past.outside_validity is not None
+    assert "past WMM_2025's validity" in caplog.text
+    assert abs(past.total_ut - field.total_ut) < 1.0
 
 
 def _accel_fit(K: np.ndarray, b: np.ndarray, outliers: float = 0.0):  # type: ignore[no-untyped-def]

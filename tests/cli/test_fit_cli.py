@@ -219,7 +219,7 @@ def test_help_and_version_still_cover_every_command() -> None:
     helped = subprocess.run(
         [sys.executable, "-m", "icocal", "--help"], capture_output=True, text=True, check=True
     )
-    for command in ("fit", "scan", "serve", "token"):
+    for command in ("fit", "reference", "scan", "serve", "token"):
         assert f"    {command} " in helped.stdout
     version = subprocess.run(
         [sys.executable, "-m", "icocal", "--version"], capture_output=True, text=True, check=True

@@ -39,6 +39,10 @@ class InvalidSessionProblemError(InvalidError):
     code, title = "invalid-session", "Invalid session request"
 
 
+class NoFieldReferenceProblemError(InvalidError):
+    code, title = "no-field-reference", "No magnetometer reference"
+
+
 _MAPPING: dict[type[daemon.DaemonError], type[ProblemError]] = {
     daemon.UnknownDeviceError: UnknownDeviceProblemError,
     daemon.SessionNotFoundError: SessionNotFoundProblemError,
@@ -46,6 +50,7 @@ _MAPPING: dict[type[daemon.DaemonError], type[ProblemError]] = {
     daemon.DeviceUnavailableError: DeviceUnavailableProblemError,
     daemon.SessionStateError: SessionStateProblemError,
     daemon.InvalidSessionRequestError: InvalidSessionProblemError,
+    daemon.NoFieldReferenceError: NoFieldReferenceProblemError,
 }
 
 

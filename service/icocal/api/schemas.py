@@ -87,6 +87,12 @@ class SessionCreate(_Body):
         le=MAX_TIMEOUT_S,
         description="Wall-clock limit on collection, seconds",
     )
+    mag_reference: Literal["reference", "estimated"] = Field(
+        default="reference",
+        description="reference: fit the magnetometer to the bench's field magnitude "
+        "(422 no-field-reference without one); estimated: the fit finds the magnitude "
+        "itself and its verdict carries scale_unreferenced",
+    )
 
     @field_validator("sensors")
     @classmethod

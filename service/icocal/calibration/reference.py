@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import datetime as dt
 import importlib
+import logging
 import math
+from dataclasses import dataclass
 from typing import Any
 
 from pygeomag import GeoMag, decimal_year_from_date
 
 from icocal.calibration.errors import InvalidArgumentError, ReferenceUnavailableError
+
+log = logging.getLogger(__name__)
 
 # WGS84 constants, NIMA TR8350.2 (3rd ed., 2000), tables 3.1-3.3 and eq. 4-1.
 WGS84_A = 6378137.0  # semi-major axis, m
@@ -48,20 +52,56 @@ _WMM_MODULES = (
 )
 
 
-def _coefficients_for(year: float) -> Any:
+@dataclass(frozen=True, slots=True)
+class EarthField:
+    """The main geomagnetic field at a place and date, from the World Magnetic Model.
+
+    north, east and down are the field's components in uT (WMM's X, Y, Z); total is
+    its intensity F. outside_validity names the model used past its five-year span.
+    """
+
+    north_ut: float
+    east_ut: float
+    down_ut: float
+    model: str
+    outside_validity: str | None = None
+
+    @property
+    def total_ut(self) -> float:
+        return math.sqrt(self.north_ut**2 + self.east_ut**2 + self.down_ut**2)
+
+    @property
+    def horizontal_ut(self) -> float:
+        return math.hypot(self.north_ut, self.east_ut)
+
+
+def _coefficients_for(year: float) -> tuple[Any, str, str | None]:
+    """The WMM coefficients for a decimal year, their name, and a warning past validity.
+
+    Past the newest model's span the newest model is used all the same: the secular
+    variation keeps it usable for a while (a few hundred nT per year of drift), and a
+    bench must not stop calibrating because a package update is late.
+    """
     for first, last, module, name in _WMM_MODULES:
         if first <= year < last:
-            return getattr(importlib.import_module(module), name)
+            return getattr(importlib.import_module(module), name), name, None
+    first, last, module, name = _WMM_MODULES[0]
+    if year >= last:
+        warning = (
+            f"{year:.2f} is past {name}'s validity ({first:.0f}-{last:.0f}); using it all the "
+            "same: update pygeomag for a newer World Magnetic Model"
+        )
+        return getattr(importlib.import_module(module), name), name, warning
     raise ReferenceUnavailableError(
         f"no World Magnetic Model covers {year:.2f} (pygeomag ships 2015.0-2030.0); "
         "give the field magnitude in uT instead"
     )
 
 
-def earth_field_magnitude_ut(
+def earth_field(
     latitude_deg: float, longitude_deg: float, height_m: float, date: dt.date
-) -> float:
-    """Total intensity of the main geomagnetic field in uT from the World Magnetic Model."""
+) -> EarthField:
+    """The main geomagnetic field (WMM) at latitude, longitude, height and date."""
     if not (math.isfinite(latitude_deg) and -90.0 <= latitude_deg <= 90.0):
         raise InvalidArgumentError(f"latitude must be within -90..90 degrees, got {latitude_deg}")
     if not (math.isfinite(longitude_deg) and -180.0 <= longitude_deg <= 180.0):
@@ -72,15 +112,29 @@ def earth_field_magnitude_ut(
     if not (math.isfinite(height_m) and -1000.0 <= height_m <= 850000.0):
         raise InvalidArgumentError(f"height must be within -1 km..850 km, got {height_m} m")
     year = float(decimal_year_from_date(date))
+    coefficients, name, warning = _coefficients_for(year)
+    if warning is not None:
+        log.warning("%s", warning)
     try:
-        result = GeoMag(coefficients_data=_coefficients_for(year)).calculate(
-            glat=latitude_deg, glon=longitude_deg, alt=height_m / 1000.0, time=year
+        result = GeoMag(coefficients_data=coefficients).calculate(
+            glat=latitude_deg,
+            glon=longitude_deg,
+            alt=height_m / 1000.0,
+            time=year,
+            allow_date_outside_lifespan=warning is not None,
         )
-    except ReferenceUnavailableError:
-        raise
     except Exception as exc:
         raise ReferenceUnavailableError(f"World Magnetic Model evaluation failed: {exc}") from exc
-    total_nt = float(result.f)
-    if not (math.isfinite(total_nt) and total_nt > 0):
-        raise ReferenceUnavailableError(f"World Magnetic Model returned {total_nt} nT")
-    return total_nt / 1000.0
+    field = EarthField(
+        float(result.x) / 1e3, float(result.y) / 1e3, float(result.z) / 1e3, name, warning
+    )
+    if not (math.isfinite(field.total_ut) and field.total_ut > 0):
+        raise ReferenceUnavailableError(f"World Magnetic Model returned {field.total_ut} uT")
+    return field
+
+
+def earth_field_magnitude_ut(
+    latitude_deg: float, longitude_deg: float, height_m: float, date: dt.date
+) -> float:
+    """Total intensity of the main geomagnetic field in uT from the World Magnetic Model."""
+    return earth_field(latitude_deg, longitude_deg, height_m, date).total_ut

@@ -23,6 +23,7 @@ from icocal.errors import IcocalError
 # Sub-command name -> module, in the order `icocal --help` lists them.
 COMMAND_MODULES: dict[str, str] = {
     "fit": "icocal.cli.fit",
+    "reference": "icocal.cli.reference",
     "scan": "icocal.cli.scan",
     "serve": "icocal.cli.serve",
     "token": "icocal.cli.token",

@@ -13,10 +13,12 @@ import logging
 import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Protocol, cast
 
 import numpy as np
 
+from icocal.calibration.reference import earth_field, normal_gravity
 from icocal.daemon.pacing import PacedClock
 from icocal.hardware import DeviceInfo, DriverConfig, HardwareError, I2CBus, Mpu9255, scan
 from icocal.hardware.bus import SystemTimebase, Timebase, open_bus
@@ -116,6 +118,15 @@ def _initialise(drivers: Iterator[Mpu9255]) -> dict[str, Mpu9255]:
     return ready
 
 
+def simulated_world(settings: Settings) -> tuple[float, tuple[float, float, float]]:
+    """Gravity (m/s^2) and the Earth field (uT, world frame: x north, y west, z up) at
+    `simulation.location` today: normal gravity and the World Magnetic Model there."""
+    loc = settings.simulation.location
+    field = earth_field(loc.latitude_deg, loc.longitude_deg, loc.height_m, datetime.now(UTC).date())
+    gravity = normal_gravity(loc.latitude_deg, loc.height_m)
+    return gravity, (field.north_ut, -field.east_ut, -field.down_ut)
+
+
 def open_simulated(settings: Settings) -> HardwareBench:
     from icocal.hardware.sim import SimBench  # noqa: PLC0415  # see the imports above
     from icocal.hardware.sim.clock import SimClock  # noqa: PLC0415
@@ -128,8 +139,14 @@ def open_simulated(settings: Settings) -> HardwareBench:
     from icocal.hardware.sim.truth import TruthSpread  # noqa: PLC0415
 
     spread = TruthSpread(mounting="random" if sim_settings.mounting == "random" else "spread")
+    gravity, field = simulated_world(settings)
     sim = SimBench.create(
-        sim_settings.devices, seed=sim_settings.seed, clock=cast(SimClock, clock), spread=spread
+        sim_settings.devices,
+        seed=sim_settings.seed,
+        clock=cast(SimClock, clock),
+        spread=spread,
+        gravity_ms2=gravity,
+        field_ut=field,
     )
     config = DriverConfig(rate_hz=settings.hardware.sample_rate_hz)
     found = {info.id: info for info in scan(sim.buses, config=config, timebase=clock)}

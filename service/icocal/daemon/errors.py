@@ -53,3 +53,9 @@ class SessionStateError(DaemonError):
 
 class InvalidSessionRequestError(DaemonError):
     code = "invalid-session"
+
+
+class NoFieldReferenceError(DaemonError):
+    """A session with the magnetometer on a bench that has no Earth-field reference."""
+
+    code = "no-field-reference"

@@ -132,21 +132,35 @@ def infrastructure_runtime(settings: Settings) -> Sequence[Resource]:
 
 
 def resolve_references(settings: Settings, bench: HardwareBench) -> References:
+    """The fits' references from the settings alone, as on a real bench.
+
+    In simulation mode the bench's place is `simulation.location`, the simulated
+    world's: the daemon is told where it stands, never the simulator's values.
+    """
     cal = settings.calibration
+    latitude, longitude, height = cal.latitude_deg, cal.longitude_deg, cal.height_m
     if bench.sim is not None:
-        return References(bench.gravity_ms2 or STANDARD_GRAVITY, bench.mag_reference_ut)
+        loc = settings.simulation.location
+        latitude, longitude, height = loc.latitude_deg, loc.longitude_deg, loc.height_m
     if cal.gravity_ms2 is not None:
         gravity = cal.gravity_ms2
-    elif cal.latitude_deg is not None:
-        gravity = normal_gravity(cal.latitude_deg, cal.height_m)
+    elif latitude is not None:
+        gravity = normal_gravity(latitude, height)
     else:
         gravity = STANDARD_GRAVITY
-    field = cal.field_ut
-    if field is None and cal.latitude_deg is not None and cal.longitude_deg is not None:
-        field = earth_field_magnitude_ut(
-            cal.latitude_deg, cal.longitude_deg, cal.height_m, datetime.now(UTC).date()
+    location = None
+    if cal.field_ut is None and latitude is not None and longitude is not None:
+        location = (latitude, longitude, height)
+        # Evaluated now so that a model past its validity is reported at start-up.
+        earth_field_magnitude_ut(latitude, longitude, height, datetime.now(UTC).date())
+    references = References(gravity, cal.field_ut, location)
+    if not references.has_field:
+        log.warning(
+            "the magnetometer has no field reference: set calibration.field_ut, or "
+            "calibration.latitude_deg and calibration.longitude_deg; until then a session "
+            'with the magnetometer must ask for "mag_reference": "estimated"'
         )
-    return References(gravity, field)
+    return references
 
 
 @asynccontextmanager

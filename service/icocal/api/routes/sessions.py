@@ -42,6 +42,7 @@ async def create_session(
         faces_required=body.faces_required,
         mag_coverage_required=body.mag_coverage_required,
         timeout_s=body.timeout_s,
+        mag_reference=body.mag_reference,
     )
     session = await sessions.create(request)
     response.headers["Location"] = f"/v1/sessions/{session.session_id}"

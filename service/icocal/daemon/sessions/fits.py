@@ -11,11 +11,17 @@ import collections
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import UTC, datetime
+from datetime import UTC, date, datetime
 
 import numpy as np
 
 from icocal import __version__
+from icocal.calibration.reference import earth_field_magnitude_ut
+from icocal.calibration.unreferenced import (
+    PLACEHOLDER_FIELD_UT,
+    SCALE_UNREFERENCED,
+    unreferenced_scale,
+)
 from icocal.daemon.fitjob import FitJob, SensorOutcome
 from icocal.daemon.sessions.events import DeviceEvent, result_event
 from icocal.daemon.sessions.model import (
@@ -34,10 +40,26 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class References:
-    """Magnitudes the fits aim for: local gravity (m/s^2) and the Earth field (uT)."""
+    """Magnitudes the fits aim for: local gravity (m/s^2) and the Earth field (uT).
+
+    The field is the configured magnitude, else the World Magnetic Model at `location`
+    (latitude deg, longitude deg, height m) for the session's date, else unknown.
+    """
 
     gravity_ms2: float
     field_ut: float | None
+    location: tuple[float, float, float] | None = None
+
+    @property
+    def has_field(self) -> bool:
+        return self.field_ut is not None or self.location is not None
+
+    def field_on(self, day: date) -> float | None:
+        if self.field_ut is not None:
+            return self.field_ut
+        if self.location is None:
+            return None
+        return earth_field_magnitude_ut(*self.location, day)
 
 
 class SessionFits:
@@ -69,7 +91,10 @@ class SessionFits:
         calibration = self.settings.calibration
         caps = inputs.captures
         accel_ref = self.references.gravity_ms2
-        mag_ref = self.references.field_ut
+        if spec.mag_reference == "estimated":
+            mag_ref: float | None = PLACEHOLDER_FIELD_UT  # rescaled in _store_results
+        else:
+            mag_ref = self.references.field_on(self.session.created_at.date())
         return FitJob(
             device_id=dev,
             sensors=spec.sensors,
@@ -141,6 +166,13 @@ class SessionFits:
             fitted = outcome.K is not None and outcome.b is not None
             K = outcome.K if outcome.K is not None else np.eye(3)
             b = outcome.b if outcome.b is not None else np.zeros(3)
+            reasons = outcome.reasons
+            if outcome.sensor == "mag" and self.session.spec.mag_reference == "estimated":
+                reasons = (*reasons, SCALE_UNREFERENCED)
+                if fitted:
+                    K, reference = unreferenced_scale(K, PLACEHOLDER_FIELD_UT)
+                else:
+                    reference = None
             quality = outcome.quality
             record = CalibrationRecord(
                 idempotency_key=f"{session.session_id}/{run.device_id}/{outcome.sensor}",
@@ -150,7 +182,7 @@ class SessionFits:
                 K=as_matrix3(K),
                 b=as_vector3(b),
                 accepted=outcome.accepted,
-                reasons=outcome.reasons,
+                reasons=reasons,
                 quality=quality,
                 provenance=Provenance(
                     software_version=__version__,
@@ -177,7 +209,7 @@ class SessionFits:
                     [list(map(float, row)) for row in K] if fitted else None,
                     [float(v) for v in b] if fitted else None,
                     outcome.accepted,
-                    outcome.reasons,
+                    reasons,
                     quality,
                     outcome.error,
                     calibration_id,

@@ -30,6 +30,7 @@ from icocal.daemon.errors import (
     DeviceBusyError,
     DeviceUnavailableError,
     InvalidSessionRequestError,
+    NoFieldReferenceError,
     SessionNotFoundError,
     SessionStateError,
     UnknownDeviceError,
@@ -81,6 +82,7 @@ class SessionRequest:
     faces_required: int | None = None
     mag_coverage_required: float | None = None
     timeout_s: float | None = None
+    mag_reference: Literal["reference", "estimated"] = "reference"
 
 
 class SessionManager:
@@ -198,10 +200,24 @@ class SessionManager:
                 else defaults.mag_coverage_required
             ),
             timeout_s=request.timeout_s if request.timeout_s is not None else defaults.timeout_s,
+            mag_reference=request.mag_reference,
         )
 
     async def create(self, request: SessionRequest) -> CalibrationSession:
         spec = self.spec(request)
+        if (
+            "mag" in spec.sensors
+            and spec.mag_reference == "reference"
+            and not self.references.has_field
+        ):
+            # Said now, not after the operator has turned all 20 faces.
+            raise NoFieldReferenceError(
+                "this bench has no Earth-field reference for the magnetometer: set "
+                "calibration.field_ut (uT), or calibration.latitude_deg and "
+                "calibration.longitude_deg (and calibration.height_m) for the World "
+                'Magnetic Model; or ask for "mag_reference": "estimated" to have the '
+                "fit find the field's magnitude itself (heading only, no absolute scale)"
+            )
         known = sorted(self.bench.drivers)
         for dev in spec.serials:
             if dev not in self.bench.drivers:
@@ -345,6 +361,7 @@ class SessionManager:
             "faces_required": spec.faces_required,
             "mag_coverage_required": spec.mag_coverage_required,
             "timeout_s": spec.timeout_s,
+            "mag_reference": spec.mag_reference,
             "software_version": __version__,
             "simulated": self.bench.simulated,
         }

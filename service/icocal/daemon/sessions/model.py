@@ -66,6 +66,9 @@ class SessionSpec:
     faces_required: int
     mag_coverage_required: float
     timeout_s: float | None
+    # "reference": the magnetometer is fitted to the bench's field magnitude;
+    # "estimated": the fit finds the magnitude itself (scale_unreferenced).
+    mag_reference: Literal["reference", "estimated"] = "reference"
 
 
 @dataclass(frozen=True)
