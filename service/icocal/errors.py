@@ -38,7 +38,8 @@ The whole tree, in one place (httpx writes its hierarchy out the same way)::
     │   ├── DeviceUnavailableError
     │   ├── SessionNotFoundError
     │   ├── SessionStateError
-    │   └── InvalidSessionRequestError
+    │   ├── InvalidSessionRequestError
+    │   └── NoFieldReferenceError              mag requested, no Earth-field reference
     ├── WorkerError                            icocal.daemon.workers: the worker machinery
     │   ├── WorkerCrashedError
     │   ├── JobTimeoutError
@@ -53,7 +54,7 @@ The whole tree, in one place (httpx writes its hierarchy out the same way)::
     │   │   ├── DeviceBusyProblemError, DeviceUnavailableProblemError
     │   │   └── SessionStateProblemError
     │   ├── InvalidError                       422
-    │   │   └── InvalidSessionProblemError
+    │   │   └── InvalidSessionProblemError, NoFieldReferenceProblemError
     │   ├── UnauthorisedError                  401
     │   ├── ForbiddenError                     403
     │   └── UnavailableError                   503

@@ -58,6 +58,11 @@ def test_a_board_that_moves_in_its_holder_fails_with_its_code_and_the_others_com
         read_events(client, session_id)
         session = client.get(f"/v1/sessions/{session_id}").json()
         truth = {t["device_id"]: t for t in client.get("/v1/simulation/devices").json()}
+        documents = {
+            d["device_id"]: client.get(f"/v1/units/{d['serial']}/calibration").json()
+            for d in session["devices"]
+            if d["device_id"] != moved
+        }
     by_id = {d["device_id"]: d for d in session["devices"]}
     assert by_id[moved]["state"] == "failed"
     assert by_id[moved]["reason"].startswith("mounting_moved: "), by_id[moved]["reason"]
@@ -72,6 +77,9 @@ def test_a_board_that_moves_in_its_holder_fails_with_its_code_and_the_others_com
         assert accel["accepted"], accel["reasons"]
         np.testing.assert_allclose(accel["b"], truth[dev]["accel"]["b"], atol=ACCEL_B_TOL)
         found = np.array(device["mounting"]["rotation"])
+        # Recorded with the unit's calibration: its provenance names the mounting.
+        for entry in documents[dev]["sensors"].values():
+            np.testing.assert_allclose(entry["provenance"]["mounting"], found, rtol=0, atol=1e-12)
         rel = found @ np.array(truth[dev]["mounting"]).T
         s = GROUP[int(np.argmax(np.einsum("kij,ij->k", GROUP, rel)))]
         assert rotation_angle_deg(s.T @ rel) < MOUNTING_TOL_DEG

@@ -74,6 +74,8 @@ def store(c: sa.Connection, record: CalibrationRecord, now: datetime) -> int:
         "calibrated_at": record.calibrated_at,
         "stored_at": now,
     }
+    if p.mounting is not None:  # revision 0003's column; absent, a default NULL
+        values["mounting"] = [list(row) for row in p.mounting]
     new_id = insert_or_ignore(
         c, calibrations, values, ["idempotency_key"], returning=calibrations.c.calibration_id
     )
@@ -120,6 +122,7 @@ def to_stored(row: sa.Row[Any]) -> StoredCalibration:
             temp_min_c=row.temp_min_c,
             temp_max_c=row.temp_max_c,
             reference_magnitude=row.reference_magnitude,
+            mounting=row.mounting,
         ),
         calibrated_at=row.calibrated_at,
         session_id=row.session_id,

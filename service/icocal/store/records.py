@@ -206,6 +206,8 @@ class Provenance:
     temp_min_c: float | None = None
     temp_max_c: float | None = None
     reference_magnitude: float | None = None  # g in m/s^2 or |m| in uT; None for the gyro
+    # Sensor frame -> fixture frame as the session found or was told it (3x3, row-major).
+    mounting: tuple[tuple[float, float, float], ...] | None = None
 
     def __post_init__(self) -> None:
         for name in ("software_version", "bench_id", "fixture_id", "device_fingerprint"):
@@ -223,6 +225,13 @@ class Provenance:
         object.__setattr__(self, "temp_min_c", tmin)
         object.__setattr__(self, "temp_max_c", tmax)
         object.__setattr__(self, "reference_magnitude", ref)
+        if self.mounting is not None:
+            rows = tuple(tuple(float(v) for v in row) for row in self.mounting)
+            if len(rows) != 3 or any(len(r) != 3 for r in rows):
+                raise InvalidRecordError("provenance.mounting must be a 3x3 matrix")
+            if not all(math.isfinite(v) for r in rows for v in r):
+                raise InvalidRecordError("provenance.mounting must hold finite numbers")
+            object.__setattr__(self, "mounting", rows)
 
 
 @dataclass(frozen=True)

@@ -129,6 +129,8 @@ calibrations = sa.Table(
     sa.Column("temp_min_c", sa.Double, nullable=True),
     sa.Column("temp_max_c", sa.Double, nullable=True),
     sa.Column("reference_magnitude", sa.Double, nullable=True),
+    # Revision 0003: the sensor's mounting in the fixture (3x3, sensor -> fixture frame).
+    sa.Column("mounting", sa.JSON, nullable=True),
     sa.Column("calibrated_at", UtcDateTime, nullable=False),
     sa.Column("stored_at", UtcDateTime, nullable=False),
     sa.Index(None, "session_id"),

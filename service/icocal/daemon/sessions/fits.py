@@ -62,6 +62,12 @@ class References:
         return earth_field_magnitude_ut(*self.location, day)
 
 
+def _rows(m: np.ndarray | None) -> tuple[tuple[float, float, float], ...] | None:
+    if m is None:
+        return None
+    return tuple((float(r[0]), float(r[1]), float(r[2])) for r in m)
+
+
 class SessionFits:
     """Fits one session's collected devices in the worker pool and stores the results."""
 
@@ -193,6 +199,7 @@ class SessionFits:
                     temp_min_c=inputs.temp_min_c,
                     temp_max_c=inputs.temp_max_c,
                     reference_magnitude=reference,
+                    mounting=_rows(inputs.mounting),
                 ),
                 calibrated_at=datetime.now(UTC),
                 session_id=session.session_id,
