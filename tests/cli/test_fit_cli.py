@@ -220,7 +220,8 @@ def test_help_and_version_still_cover_every_command() -> None:
         [sys.executable, "-m", "icocal", "--help"], capture_output=True, text=True, check=True
     )
     for command in ("fit", "reference", "scan", "serve", "token"):
-        assert f"    {command} " in helped.stdout
+        # A long name gets its help on the next line.
+        assert f"    {command} " in helped.stdout or f"    {command}\n" in helped.stdout
     version = subprocess.run(
         [sys.executable, "-m", "icocal", "--version"], capture_output=True, text=True, check=True
     )

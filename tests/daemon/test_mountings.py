@@ -177,7 +177,10 @@ def test_a_first_declaration_of_a_face_already_held_is_refused_from_gravity_alon
         run.until(script.holds[0].t0 + 0.1)
         run.tracker.declare(dev, declared)
         run.until(script.holds[0].t1)
-    assert run.faces(dev) == []  # one face alone: still waiting for the mounting
+    # The declaration names the face, so the capture goes out at once, though one face
+    # alone does not give the mounting yet.
+    assert run.faces(dev) == [7]
+    assert run.tracker.view(dev).mounting is None
     refused = [e for e in run.events[dev] if isinstance(e, FaceRefused)]
     assert [(e.face, e.code, e.measured_face) for e in refused] == [(9, RefusalCode.WRONG_FACE, 7)]
     assert math.isnan(refused[0].angle_deg)
