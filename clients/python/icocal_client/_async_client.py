@@ -6,7 +6,7 @@ import asyncio
 import time
 from collections.abc import AsyncIterator, Mapping, Sequence
 from types import TracebackType
-from typing import TypeVar
+from typing import Literal, TypeVar
 
 import httpx
 
@@ -101,6 +101,7 @@ class AsyncClient:
         faces_required: int | None = None,
         mag_coverage_required: float | None = None,
         timeout_s: float | None = None,
+        mag_reference: Literal["reference", "estimated"] | None = None,
     ) -> m.Session:
         request = m.SessionCreate(
             devices=_api.assignments(devices),
@@ -110,6 +111,7 @@ class AsyncClient:
             faces_required=faces_required,
             mag_coverage_required=mag_coverage_required,
             timeout_s=timeout_s,
+            mag_reference=mag_reference,
         )
         return await self._send(_api.create_session(request))
 

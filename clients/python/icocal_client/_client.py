@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from types import TracebackType
-from typing import TypeVar
+from typing import Literal, TypeVar
 
 import httpx
 
@@ -103,6 +103,7 @@ class Client:
         faces_required: int | None = None,
         mag_coverage_required: float | None = None,
         timeout_s: float | None = None,
+        mag_reference: Literal["reference", "estimated"] | None = None,
     ) -> m.Session:
         """Start calibrating `devices` (device id -> serial); None takes the daemon's default."""
         request = m.SessionCreate(
@@ -113,6 +114,7 @@ class Client:
             faces_required=faces_required,
             mag_coverage_required=mag_coverage_required,
             timeout_s=timeout_s,
+            mag_reference=mag_reference,
         )
         return self._send(_api.create_session(request))
 

@@ -57,7 +57,7 @@ class FaceStatistics(_Payload):
     t_start: float
     t_end: float
     excluded: int
-    angle_deg: float
+    angle_deg: float | None  # null: declared before the device's mounting was known
     accel: ChannelSummary
     gyro: ChannelSummary
     mag: ChannelSummary

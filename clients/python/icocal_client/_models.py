@@ -93,6 +93,8 @@ class SessionCreate(_Request):
     faces_required: int | None = None
     mag_coverage_required: float | None = None
     timeout_s: float | None = None
+    # "estimated": fit the magnetometer without a field reference (scale_unreferenced).
+    mag_reference: Literal["reference", "estimated"] | None = None
 
 
 class CaptureRequest(_Request):
@@ -131,6 +133,13 @@ class SensorResult(_Response):
     calibration_id: int | None
 
 
+class Mounting(_Response):
+    """A device's sensor-to-fixture rotation once the session has found it."""
+
+    rotation: list[list[float]] | None
+    status: str
+
+
 class SessionDevice(_Response):
     device_id: str
     serial: str
@@ -142,6 +151,7 @@ class SessionDevice(_Response):
     faces: dict[str, dict[str, Any]]
     mag_coverage: float
     samples: int
+    mounting: Mounting
     results: list[SensorResult]
 
     @property
