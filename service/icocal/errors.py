@@ -42,7 +42,8 @@ The whole tree, in one place (httpx writes its hierarchy out the same way)::
     │   ├── DeviceUnavailableError
     │   ├── SessionNotFoundError
     │   ├── SessionStateError
-    │   └── InvalidSessionRequestError
+    │   ├── InvalidSessionRequestError
+    │   └── NoFieldReferenceError              mag requested, no Earth-field reference
     ├── WorkerError                            icocal.daemon.workers: the worker machinery
     │   ├── WorkerCrashedError
     │   ├── JobTimeoutError
@@ -60,7 +61,7 @@ The whole tree, in one place (httpx writes its hierarchy out the same way)::
     │   │   ├── LatestCalibrationFailedProblemError, CalibrationFailedProblemError
     │   │   └── CalibrationRetiredProblemError
     │   ├── InvalidError                       422
-    │   │   ├── InvalidSessionProblemError
+    │   │   ├── InvalidSessionProblemError, NoFieldReferenceProblemError
     │   │   └── InvalidSerialProblemError, InvalidCursorProblemError
     │   ├── UnauthorisedError                  401
     │   ├── ForbiddenError                     403

@@ -29,7 +29,7 @@ def _inspect(db_url: str) -> tuple[set[str], set[str]]:
 
 def test_empty_database_migrates_to_head_matching_the_schema_module(db_url: str) -> None:
     with Registry.open(db_url) as registry:
-        assert registry.schema_revision() == head_revision() == "0003"
+        assert registry.schema_revision() == head_revision() == "0004"
     engine = create_engine(parse_url(db_url))
     try:
         with engine.connect() as connection:
@@ -114,7 +114,7 @@ def test_upgrade_from_revision_2_lists_old_sessions_by_serial(db_url: str) -> No
     finally:
         engine.dispose()
     with Registry.open(db_url) as registry:
-        assert registry.schema_revision() == "0003"
+        assert registry.schema_revision() == "0004"
         page = registry.session_page(serial="OLD-1")
         assert [s.session_id for s in page.sessions] == ["old-session"]
         assert page.sessions[0].serials == ("OLD-1",)

@@ -6,7 +6,7 @@ import time
 from collections.abc import Iterator, Mapping, Sequence
 from datetime import datetime
 from types import TracebackType
-from typing import TypeVar
+from typing import Literal, TypeVar
 
 import httpx
 
@@ -104,6 +104,7 @@ class Client:
         faces_required: int | None = None,
         mag_coverage_required: float | None = None,
         timeout_s: float | None = None,
+        mag_reference: Literal["reference", "estimated"] | None = None,
     ) -> m.Session:
         """Start calibrating `devices` (device id -> serial); None takes the daemon's default."""
         request = m.SessionCreate(
@@ -114,6 +115,7 @@ class Client:
             faces_required=faces_required,
             mag_coverage_required=mag_coverage_required,
             timeout_s=timeout_s,
+            mag_reference=mag_reference,
         )
         return self._send(_api.create_session(request))
 

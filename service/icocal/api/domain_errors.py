@@ -71,6 +71,10 @@ class InvalidSessionProblemError(InvalidError):
     code, title = "invalid-session", "Invalid session request"
 
 
+class NoFieldReferenceProblemError(InvalidError):
+    code, title = "no-field-reference", "No magnetometer reference"
+
+
 _MAPPING: dict[type[daemon.DaemonError], type[ProblemError]] = {
     daemon.UnknownDeviceError: UnknownDeviceProblemError,
     daemon.SessionNotFoundError: SessionNotFoundProblemError,
@@ -78,6 +82,7 @@ _MAPPING: dict[type[daemon.DaemonError], type[ProblemError]] = {
     daemon.DeviceUnavailableError: DeviceUnavailableProblemError,
     daemon.SessionStateError: SessionStateProblemError,
     daemon.InvalidSessionRequestError: InvalidSessionProblemError,
+    daemon.NoFieldReferenceError: NoFieldReferenceProblemError,
 }
 
 

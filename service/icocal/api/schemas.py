@@ -91,6 +91,12 @@ class SessionCreate(_Body):
         le=MAX_TIMEOUT_S,
         description="Wall-clock limit on collection, seconds",
     )
+    mag_reference: Literal["reference", "estimated"] = Field(
+        default="reference",
+        description="reference: fit the magnetometer to the bench's field magnitude "
+        "(422 no-field-reference without one); estimated: the fit finds the magnitude "
+        "itself and its verdict carries scale_unreferenced",
+    )
 
     @field_validator("sensors")
     @classmethod
@@ -151,6 +157,13 @@ class SensorResultOut(BaseModel):
     calibration_id: int | None
 
 
+class MountingOut(BaseModel):
+    rotation: list[list[float]] | None = Field(
+        description="Sensor frame to fixture frame (row-major 3x3), once determined"
+    )
+    status: str = Field(description="configured, determined, or what is still needed")
+
+
 class SessionDeviceOut(BaseModel):
     device_id: str
     serial: str
@@ -167,6 +180,7 @@ class SessionDeviceOut(BaseModel):
         "0 not. Null where not known (a session replayed from the registry)."
     )
     samples: int
+    mounting: MountingOut
     results: list[SensorResultOut]
 
 

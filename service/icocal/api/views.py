@@ -7,6 +7,7 @@ from icocal.api.schemas import (
     CalibrationOut,
     DeviceCounters,
     DeviceOut,
+    MountingOut,
     PoseOut,
     RetirementOut,
     SensorResultOut,
@@ -57,6 +58,10 @@ def _device_run_out(run: DeviceRun) -> SessionDeviceOut:
         mag_coverage=run.coverage,
         mag_cells=run.mag_cells or None,
         samples=run.samples,
+        mounting=MountingOut(
+            rotation=[list(row) for row in run.mounting] if run.mounting else None,
+            status=run.mounting_status,
+        ),
         results=[
             SensorResultOut(
                 sensor=r.sensor,

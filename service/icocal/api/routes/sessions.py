@@ -60,6 +60,7 @@ async def create_session(
         timeout_s=body.timeout_s,
         rebind=rebind,
         requested_by=None if principal is ANONYMOUS else principal.name,
+        mag_reference=body.mag_reference,
     )
     session = await sessions.create(request)
     response.headers["Location"] = f"/v1/sessions/{session.session_id}"

@@ -66,6 +66,9 @@ class SessionSpec:
     faces_required: int
     mag_coverage_required: float
     timeout_s: float | None
+    # "reference": the magnetometer is fitted to the bench's field magnitude;
+    # "estimated": the fit finds the magnitude itself (scale_unreferenced).
+    mag_reference: Literal["reference", "estimated"] = "reference"
 
 
 @dataclass(frozen=True)
@@ -103,6 +106,9 @@ class DeviceRun:
     last_pose_event: float = 0.0
     pending_pose: PoseEvent | None = None  # newest pose not yet sent (rate limit)
     reported_coverage: float = -1.0
+    # Sensor frame -> fixture frame, once known (configured, or found in the session).
+    mounting: tuple[tuple[float, ...], ...] | None = None
+    mounting_status: str = ""
 
 
 @dataclass(frozen=True)
