@@ -10,8 +10,10 @@ import pytest
 
 from icocal.cli import CliError
 from icocal.cli import scan as scan_cli
+from icocal.daemon.bench import open_simulated
 from icocal.hardware import scan
-from icocal.hardware.sim import SimBench
+from icocal.hardware.sim import SimBench, SimMux, SimulatedBus
+from icocal.settings import Settings
 
 
 def test_scan_finds_devices_on_several_buses() -> None:
@@ -73,3 +75,68 @@ def test_scan_command_table_and_errors(capsys: pytest.CaptureFixture[str]) -> No
         _run([])
     with pytest.raises(CliError, match="/dev/i2c-250 does not exist"):
         _run(["--bus", "250"])
+
+
+def _bus_with_a_stranger(mux_addresses: list[int] | None) -> tuple[list[str], SimulatedBus]:
+    """Four MPUs behind a mux at 0x70, and another device at 0x76, scanned once.
+
+    The stranger is a second mux whose channel mask is 0x05: anything written to
+    0x76 (a BMP280 there would take it as a register pointer) shows in its mask
+    and in the bus's per-address bit count.
+    """
+    bench = SimBench.stepped(4, use_mux=True, seed=2)
+    bus = bench.sim_buses["i2c-1"]
+    stranger = SimMux(0x76, mask=0x05)
+    bus.muxes[0x76] = stranger
+    bus.bits.clear()
+    if mux_addresses is None:
+        found = scan(bench.buses, timebase=bench.clock)
+    else:
+        found = scan(bench.buses, timebase=bench.clock, mux_addresses=mux_addresses)
+    bus.muxes.pop(0x76)
+    return [d.id for d in found], bus
+
+
+def test_scan_writes_only_to_the_listed_mux_addresses() -> None:
+    ids, bus = _bus_with_a_stranger([0x70])
+    assert len(ids) == 4 and all("/mux70." in i for i in ids)
+    # exact traffic: the MPUs and the listed mux, nothing at 0x71-0x77 (nor 0x0c)
+    assert set(bus.bits) == {0x68, 0x69, 0x70}
+    assert 0x76 not in bus.bits
+    assert bus.muxes[0x70].mask == 0x00  # every channel left off after the scan
+
+
+def test_the_stranger_would_be_written_without_the_list() -> None:
+    """The same bench scanned over the whole TCA9548A range: 0x76 is written (and lost)."""
+    stranger = SimMux(0x76, mask=0x05)
+    bench = SimBench.stepped(4, use_mux=True, seed=2)
+    bus = bench.sim_buses["i2c-1"]
+    bus.muxes[0x76] = stranger
+    scan(bench.buses, timebase=bench.clock)
+    assert stranger.mask == 0x00 and bus.bits[0x76] > 0
+
+
+def test_an_empty_list_probes_no_mux_at_all() -> None:
+    ids, bus = _bus_with_a_stranger([])
+    assert ids == []  # every MPU is behind the unprobed mux
+    assert set(bus.bits) == {0x68, 0x69}
+
+
+def test_scan_rejects_a_mux_address_outside_the_7_bit_range() -> None:
+    bench = SimBench.stepped(1)
+    with pytest.raises(ValueError, match="0x78"):
+        scan(bench.buses, timebase=bench.clock, mux_addresses=[0x70, 0x78])
+
+
+def test_the_daemon_probes_the_configured_mux_addresses_only() -> None:
+    settings = Settings.model_validate(
+        {"simulation": {"devices": 2}, "hardware": {"mux_addresses": [0x72]}}
+    )
+    hardware = open_simulated(settings)
+    try:
+        assert hardware.sim is not None
+        bus = hardware.sim.sim_buses["i2c-1"]
+        assert set(bus.bits) == {0x68, 0x69, 0x72}  # before this setting: 0x70-0x77 all written
+        assert sorted(hardware.drivers) == ["i2c-1/0x68", "i2c-1/0x69"]
+    finally:
+        hardware.close()

@@ -127,7 +127,15 @@ def open_simulated(settings: Settings) -> HardwareBench:
     # only lists the simulator's own clocks.
     sim = SimBench.create(sim_settings.devices, seed=sim_settings.seed, clock=cast(SimClock, clock))
     config = DriverConfig(rate_hz=settings.hardware.sample_rate_hz)
-    found = {info.id: info for info in scan(sim.buses, config=config, timebase=clock)}
+    found = {
+        info.id: info
+        for info in scan(
+            sim.buses,
+            config=config,
+            timebase=clock,
+            mux_addresses=settings.hardware.mux_addresses,
+        )
+    }
     drivers = _initialise(
         sim.make_driver(dev_id, config)
         for dev_id, info in found.items()
@@ -154,7 +162,15 @@ def open_real(settings: Settings) -> HardwareBench:
             raise HardwareError(f"cannot open {path}: {exc.strerror or exc}") from exc
     timebase = SystemTimebase()
     config = DriverConfig(rate_hz=settings.hardware.sample_rate_hz)
-    found = {info.id: info for info in scan(buses, config=config, timebase=timebase)}
+    found = {
+        info.id: info
+        for info in scan(
+            buses,
+            config=config,
+            timebase=timebase,
+            mux_addresses=settings.hardware.mux_addresses,
+        )
+    }
     drivers = []
     for info in found.values():
         if info.status == "unknown-chip":

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
 
 from icocal.hardware import registers as reg
@@ -11,7 +11,7 @@ from icocal.hardware.bus import I2CBus, Timebase
 from icocal.hardware.config import DriverConfig
 from icocal.hardware.errors import HardwareError, UnknownChipError
 from icocal.hardware.mpu9255 import Mpu9255
-from icocal.hardware.mux import MUX_ADDRESSES, MUX_CHANNELS, MuxPath
+from icocal.hardware.mux import MUX_ADDRESSES, MUX_CHANNELS, VALID_MUX_ADDRESSES, MuxPath
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,10 +44,18 @@ def _answers(bus: I2CBus, address: int) -> bool:
     return True
 
 
-def find_muxes(bus: I2CBus) -> list[int]:
-    """Mux addresses that accept a channel mask and read it back; all channels left off."""
+def find_muxes(bus: I2CBus, addresses: Sequence[int] = MUX_ADDRESSES) -> list[int]:
+    """Those of `addresses` that accept a channel mask and read it back; channels left off.
+
+    Probing writes a byte to each address, so only addresses known to hold a mux
+    may be given: another device there (a BMP280 at 0x76, say) would take the
+    write as a register pointer.
+    """
+    bad = [f"0x{a:02x}" for a in addresses if a not in VALID_MUX_ADDRESSES]
+    if bad:
+        raise ValueError(f"mux addresses outside 0x08-0x77: {', '.join(bad)}")
     found = []
-    for address in MUX_ADDRESSES:
+    for address in dict.fromkeys(addresses):  # each once, in the order given
         try:
             bus.write_byte(address, 0x00)
             if bus.read_byte(address) == 0x00:
@@ -99,11 +107,17 @@ def scan(
     *,
     config: DriverConfig | None = None,
     timebase: Timebase | None = None,
+    mux_addresses: Sequence[int] = MUX_ADDRESSES,
 ) -> list[DeviceInfo]:
-    """Every MPU at 0x68/0x69 on each bus and on each channel of each mux found there."""
+    """Every MPU at 0x68/0x69 on each bus and on each channel of each mux found there.
+
+    Only `mux_addresses` are probed for muxes (the daemon passes its
+    `hardware.mux_addresses`; empty probes none); the default is the TCA9548A range.
+    """
     found: list[DeviceInfo] = []
     for bus_name, bus in buses.items():
-        muxes = find_muxes(bus)  # leaves every channel off, so upstream devices are alone
+        # leaves every channel off, so upstream devices are alone
+        muxes = find_muxes(bus, mux_addresses)
         upstream = [a for a in reg.MPU_ADDRESSES if _answers(bus, a)]
         for address in upstream:
             found.append(probe(bus, bus_name, address, config=config, timebase=timebase))

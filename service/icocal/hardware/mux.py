@@ -12,7 +12,10 @@ from dataclasses import dataclass
 
 from icocal.hardware.bus import I2CBus
 
-MUX_ADDRESSES = tuple(range(0x70, 0x78))  # A2..A0 select 0x70-0x77
+MUX_ADDRESSES = tuple(range(0x70, 0x78))  # TCA9548A: A2..A0 select 0x70-0x77
+# Any 7-bit address outside the ranges the I2C specification reserves (NXP UM10204
+# rev 7, 3.1.12) may be given as a mux address; `hardware.mux_addresses` uses the same.
+VALID_MUX_ADDRESSES = range(0x08, 0x78)
 MUX_CHANNELS = 8
 
 
@@ -24,8 +27,8 @@ class MuxPath:
     channel: int
 
     def __post_init__(self) -> None:
-        if self.address not in MUX_ADDRESSES:
-            raise ValueError(f"mux address must be 0x70-0x77, got 0x{self.address:02x}")
+        if self.address not in VALID_MUX_ADDRESSES:
+            raise ValueError(f"mux address must be 0x08-0x77, got 0x{self.address:02x}")
         if not 0 <= self.channel < MUX_CHANNELS:
             raise ValueError(f"mux channel must be 0..7, got {self.channel}")
 
