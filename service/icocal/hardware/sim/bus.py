@@ -108,7 +108,10 @@ class SimulatedBus:
         chip.service_master(now)
         return chip
 
-    def _bypassed(self) -> SimMpu9255:
+    def _bypassed(self, bits: int = 0) -> SimMpu9255:
+        """The one chip whose AK8963 answers at 0x0C (bypass mode), else NACK or contention."""
+        self.transactions += 1
+        self.bits[reg.AK8963_ADDRESS] += bits
         chips = [c for c in self._all_chips() if c.bypass_on and c.ak is not None]
         if not chips:
             raise _nack()
@@ -144,10 +147,8 @@ class SimulatedBus:
     @_timed
     def read_byte_data(self, i2c_addr: int, register: int, force: bool | None = None) -> int:
         if i2c_addr == reg.AK8963_ADDRESS:
-            self.bits[i2c_addr] += READ_OVERHEAD_BITS + 9
-            ak = self._bypassed().ak
-            assert ak is not None
-            return ak.read(register)
+            chip = self._bypassed(READ_OVERHEAD_BITS + 9)
+            return chip.bypass_read(register, 1, self._clock.now())[0]
         return self._start(i2c_addr, READ_OVERHEAD_BITS + 9).read(register)
 
     @_timed
@@ -155,10 +156,8 @@ class SimulatedBus:
         self, i2c_addr: int, register: int, value: int, force: bool | None = None
     ) -> None:
         if i2c_addr == reg.AK8963_ADDRESS:
-            self.bits[i2c_addr] += WRITE_BYTE_DATA_BITS
-            ak = self._bypassed().ak
-            assert ak is not None
-            ak.write(register, value, self._clock.now())
+            chip = self._bypassed(WRITE_BYTE_DATA_BITS)
+            chip.bypass_write(register, bytes([value & 0xFF]), self._clock.now())
             return
         self._start(i2c_addr, WRITE_BYTE_DATA_BITS).write(register, value, self._clock.now())
 
@@ -168,6 +167,9 @@ class SimulatedBus:
     ) -> list[int]:
         if length > SMBUS_BLOCK_MAX:  # the same limit smbus2 enforces
             raise ValueError("Desired block length over 32 bytes")
+        if i2c_addr == reg.AK8963_ADDRESS:
+            chip = self._bypassed(READ_OVERHEAD_BITS + 9 * length)
+            return list(chip.bypass_read(register, length, self._clock.now()))
         fifo = length if register == reg.FIFO_R_W else 0
         chip = self._start(i2c_addr, READ_OVERHEAD_BITS + 9 * length, fifo)
         return list(chip.read_burst(register, length))
@@ -183,6 +185,9 @@ class SimulatedBus:
             raise OSError(errno.EOPNOTSUPP, "a register address must be written first")
         address = writes[0].addr
         payload = bytes(writes[0])
+        if address == reg.AK8963_ADDRESS:
+            self._ak_rdwr(payload, reads[0] if reads else None)
+            return
         if not reads:
             chip = self._start(address, 11 + 9 * len(payload))
             for offset, value in enumerate(payload[1:]):
@@ -192,6 +197,16 @@ class SimulatedBus:
         fifo = read.len if payload[0] == reg.FIFO_R_W else 0
         chip = self._start(address, READ_OVERHEAD_BITS + 9 * read.len, fifo)
         data = chip.read_burst(payload[0], read.len)
+        ctypes.memmove(read.buf, data, read.len)
+
+    def _ak_rdwr(self, payload: bytes, read: i2c_msg | None) -> None:
+        """`i2c_rdwr` at 0x0C: a register write with auto-increment, or a pointer and a read."""
+        if read is None:
+            chip = self._bypassed(11 + 9 * len(payload))
+            chip.bypass_write(payload[0], payload[1:], self._clock.now())
+            return
+        chip = self._bypassed(READ_OVERHEAD_BITS + 9 * read.len)
+        data = chip.bypass_read(payload[0], read.len, self._clock.now())
         ctypes.memmove(read.buf, data, read.len)
 
     def close(self) -> None:

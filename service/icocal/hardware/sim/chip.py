@@ -21,8 +21,17 @@ from icocal.hardware.config import (
     TEMP_LSB_PER_DEGC,
     TEMP_OFFSET_DEGC,
 )
-from icocal.hardware.sim.ak8963 import AK_IMAGE_REGISTERS, SimAk8963
+from icocal.hardware.sim import dlpf
+from icocal.hardware.sim.ak8963 import AK_IMAGE_REGISTERS, Sample, SimAk8963
 from icocal.hardware.sim.faults import Faults
+from icocal.hardware.sim.master import (
+    EXT_SENS_BYTES,
+    I2C_MST_STATUS_SLV_NACK,
+    Slave,
+    enabled_slaves,
+    master_delay,
+    swap_words,
+)
 from icocal.hardware.sim.sensor import Environment, apply_errors, true_readings
 from icocal.hardware.sim.truth import GroundTruth
 from icocal.units import STANDARD_GRAVITY
@@ -37,6 +46,14 @@ FRAME_LOOKAHEAD = 128
 TruthRow = tuple[float, FloatArray, FloatArray, FloatArray, bool]
 # t, accel, gyro, mag (nan where the frame has no measurement), fresh
 TruthArrays = tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]
+# The sensor data registers ACCEL_XOUT_H .. GYRO_ZOUT_L (RM-000008 4.17-4.21) and what fills them.
+DATA_REGISTERS = range(reg.ACCEL_XOUT_H, reg.GYRO_XOUT_H + 6)
+DATA_SOURCES = reg.FIFO_EN_ACCEL | reg.FIFO_EN_TEMP | reg.FIFO_EN_GYRO_XYZ
+EXT_SENS_REGISTERS = range(reg.EXT_SENS_DATA_00, reg.EXT_SENS_DATA_00 + EXT_SENS_BYTES)
+INT_STATUS_RAW_DATA_RDY = 0x01  # RM-000008 4.19
+INT_PIN_CFG_ANYRD_2CLEAR = 0x10  # RM-000008 4.16: any read clears INT_STATUS
+INT_PIN_CFG_BYPASS_EN = 0x02
+AK_SAMPLE_CACHE = 16  # measurements kept for register-by-register readers
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,12 +122,15 @@ class SimMpu9255:
         self._last_byte = 0
         self._anchor(now)
         self._slv4_due = math.inf
+        self._ak_samples: dict[tuple[object, ...], Sample] = {}
         if self.ak is not None:
             self.ak.power_on()
 
     def _anchor(self, now: float) -> None:
         self._tick_t0 = now
         self._ticks = 0
+        self._data_tick = 0  # tick the data registers show (0: none since the anchor)
+        self._ext_tick = 0  # tick the slave reads into EXT_SENS_DATA were last evaluated at
 
     @property
     def awake(self) -> bool:
@@ -119,8 +139,9 @@ class SimMpu9255:
 
     @property
     def rate_hz(self) -> float:
-        internal = 8000.0 if self.regs[reg.CONFIG] & 0x07 in (0, 7) else 1000.0
-        nominal = internal / (1 + self.regs[reg.SMPLRT_DIV])
+        nominal = dlpf.sample_rate_hz(
+            self.regs[reg.CONFIG], self.regs[reg.GYRO_CONFIG], self.regs[reg.SMPLRT_DIV]
+        )
         return nominal * (1.0 + self.truth.rate_error_ppm * 1e-6)
 
     @property
@@ -129,7 +150,8 @@ class SimMpu9255:
 
     @property
     def bypass_on(self) -> bool:
-        return bool(self.regs[reg.INT_PIN_CFG] & 0x02) and not self.master_on
+        """RM-000008 4.16: BYPASS_EN joins the aux bus to the host bus only with the master off."""
+        return bool(self.regs[reg.INT_PIN_CFG] & INT_PIN_CFG_BYPASS_EN) and not self.master_on
 
     def _slv0(self) -> tuple[int, int] | None:
         if not (self.master_on and self.regs[reg.I2C_SLV0_CTRL] & reg.I2C_SLV_EN):
@@ -163,6 +185,9 @@ class SimMpu9255:
             return
         first = self._ticks + 1
         self._ticks = due
+        self.regs[reg.INT_STATUS] |= INT_STATUS_RAW_DATA_RDY
+        if self.master_on:
+            self._run_writing_slaves(first, due, rate)
         if not self._fifo_on():
             self._advance_ak(self._tick_t0 + due / rate)
             return
@@ -204,7 +229,7 @@ class SimMpu9255:
             self._tick_t0,
             rate,
             self.env.version(),
-            (ak.cntl1, ak.mode_since) if ak is not None else None,
+            (ak.cntl1, ak.mode_since, ak.base, ak.interface_off) if ak is not None else None,
             (id(f), tuple(f.mag_overflow)),
         )
 
@@ -224,7 +249,7 @@ class SimMpu9255:
         if cache is None or cache.key != key or lo < cache.lo or hi > cache.hi:
             top = max(hi, lo + FRAME_LOOKAHEAD)
             t = self._tick_t0 + np.arange(lo, top) / rate
-            frames, truth = self._frames(t)
+            frames, truth = self._frames(t, self.regs[reg.FIFO_EN], self._slv0())
             cache = self._cache = _FrameBatch(key, lo, top, frames, truth)
         a, b = lo - cache.lo, hi - cache.lo
         rows: list[TruthRow] | None = None
@@ -262,13 +287,27 @@ class SimMpu9255:
                 self._pending.extend(truths)
 
     # --- frame generation ----------------------------------------------------
-    def _frames(self, t: FloatArray) -> tuple[NDArray[np.uint8], TruthArrays | None]:
-        """(n, frame_size) FIFO bytes for ticks at times t, and their truth if recorded."""
+    def _frames(
+        self, t: FloatArray, en: int, slv0: tuple[int, int] | None
+    ) -> tuple[NDArray[np.uint8], TruthArrays | None]:
+        """(n, frame size) bytes of the sources in `en` (FIFO_EN bits) for ticks at times t.
+
+        Also the truth of each tick if recorded. The FIFO and the data registers
+        both come from here, so they agree on scale, byte order and noise law.
+        """
         n = t.shape[0]
-        en = self.regs[reg.FIFO_EN]
         true = true_readings(self.env, self.truth, t)
         temp = self.truth.temperature(t)
         noise = self._rng.standard_normal((n, 9)) if self._noise else None
+        if noise is not None:  # the DLPF bandwidth sets how much white noise gets through
+            accel_factor, gyro_factor = (
+                dlpf.accel_noise_factor(self.regs),
+                dlpf.gyro_noise_factor(self.regs),
+            )
+            if accel_factor != 1.0:
+                noise[:, 0:3] *= accel_factor
+            if gyro_factor != 1.0:
+                noise[:, 3:6] *= gyro_factor
         accel, gyro, _ = apply_errors(self.truth, true, temp, noise, self._kinv)
         cols: list[NDArray[np.uint8]] = []
 
@@ -290,7 +329,6 @@ class SimMpu9255:
             for bit, axis in ((0x40, 0), (0x20, 1), (0x10, 2)):
                 if en & bit:
                     cols.append(be(gyro_counts[:, axis : axis + 1]))
-        slv0 = self._slv0()
         mag_true = np.full((n, 3), np.nan)
         fresh = np.zeros(n, bool)
         if en & reg.FIFO_EN_SLV0 and slv0 is not None:
@@ -310,37 +348,172 @@ class SimMpu9255:
         n = t.shape[0]
         image = np.zeros((n, AK_IMAGE_REGISTERS), np.uint8)
         image[:, reg.AK_WIA] = reg.AK_WIA_VALUE
-        ak = self.ak
+        ak = self._ak_reachable(self.regs[reg.I2C_SLV0_ADDR] & 0x7F)
         truth_out = np.full((n, 3), np.nan)
         if ak is None:
-            return image, truth_out, np.zeros(n, bool)
+            return np.zeros_like(image), truth_out, np.zeros(n, bool)
         image[:, reg.AK_CNTL1] = ak.cntl1
         m = ak.measurement_index(t)
         prev = np.concatenate([[ak.last_m], m[:-1]])
         fresh = m > prev
         ak.last_m = int(m[-1])
-        if not ak.continuous or not (m > 0).any():
+        if not (m > 0).any():
             return image, truth_out, fresh
         uniq, inverse = np.unique(m, return_inverse=True)
-        t_meas = ak.measurement_time(uniq)
-        true = true_readings(self.env, self.truth, t_meas, with_accel=False)
-        noise = self._rng.standard_normal((uniq.shape[0], 9)) if self._noise else None
-        _, _, mag = apply_errors(
-            self.truth, true, self.truth.temperature(t_meas), noise, self._kinv
-        )
-        chip_ut = mag @ _MAG_CHIP_FROM_ACCEL.T
-        counts = _int16(chip_ut * ak.counts_per_ut(), ak.full_scale(ak.bits16))[inverse]
-        over = ak.overflowing(chip_ut)[inverse]
-        for a, b in self.faults.mag_overflow:
-            over |= ((t_meas >= a) & (t_meas < b))[inverse]
+        counts_u, over_u, true_mag = self._ak_counts(ak.measurement_time(uniq))
+        counts, over = counts_u[inverse], over_u[inverse]
         valid = m > 0
         image[:, reg.AK_ST1] = (fresh & valid) * reg.AK_ST1_DRDY | ((m - prev) > 1) * reg.AK_ST1_DOR
         image[:, reg.AK_HXL : reg.AK_HXL + 6] = (
             np.where(valid[:, None], counts, 0).astype("<i2").view(np.uint8).reshape(n, 6)
         )
         image[:, reg.AK_ST2] = (reg.AK_ST2_BITM if ak.bits16 else 0) | over * reg.AK_ST2_HOFL
-        truth_out = np.where(valid[:, None], true.mag[inverse], np.nan)
+        truth_out = np.where(valid[:, None], true_mag[inverse], np.nan)
         return image, truth_out, fresh & valid
+
+    def _ak_counts(
+        self, t_meas: FloatArray
+    ) -> tuple[NDArray[np.int64], NDArray[np.bool_], FloatArray]:
+        """HX/HY/HZ counts, HOFL and the true field of AK8963 measurements finished at t_meas."""
+        ak = self.ak
+        assert ak is not None
+        true = true_readings(self.env, self.truth, t_meas, with_accel=False)
+        noise = self._rng.standard_normal((t_meas.shape[0], 9)) if self._noise else None
+        _, _, mag = apply_errors(
+            self.truth, true, self.truth.temperature(t_meas), noise, self._kinv
+        )
+        chip_ut = mag @ _MAG_CHIP_FROM_ACCEL.T
+        counts = _int16(chip_ut * ak.counts_per_ut(), ak.full_scale(ak.bits16))
+        over = ak.overflowing(chip_ut)
+        for a, b in self.faults.mag_overflow:
+            over |= (t_meas >= a) & (t_meas < b)
+        return counts, over, true.mag
+
+    def _ak_sample(self, m: int) -> Sample:
+        """Measurement m as the AK8963's data registers hold it, the same on every read."""
+        ak = self.ak
+        assert ak is not None
+        f = self.faults
+        key = (
+            m,
+            ak.base,
+            ak.mode_since,
+            ak.cntl1,
+            self.env.version(),
+            id(f),
+            tuple(f.mag_overflow),
+        )
+        hit = self._ak_samples.get(key)
+        if hit is not None:
+            return hit
+        counts, over, _ = self._ak_counts(ak.measurement_time(np.array([m], np.int64)))
+        c = counts[0]
+        sample: Sample = ((int(c[0]), int(c[1]), int(c[2])), bool(over[0]))
+        if len(self._ak_samples) >= AK_SAMPLE_CACHE:
+            self._ak_samples.clear()
+        self._ak_samples[key] = sample
+        return sample
+
+    # --- the internal master's slaves 0-3 and the sensor data registers ----------
+    def _ak_reachable(self, address: int) -> SimAk8963 | None:
+        ak = self.ak
+        if ak is None or address != reg.AK8963_ADDRESS or ak.interface_off:
+            return None
+        return ak
+
+    def _tick_time(self, tick: int) -> float:
+        return self._tick_t0 + tick / self.rate_hz
+
+    def _run_writing_slaves(self, first: int, due: int, rate: float) -> None:
+        """Writing slaves send I2C_SLVx_DO on their first tick among first..due.
+
+        A slave that writes every tick writes the same byte again and again; the
+        AK8963 model ignores a rewrite of the running mode, so applying it once
+        per brought-up-to-date span is the same as applying it on every tick.
+        """
+        for slave in enabled_slaves(self.regs):
+            if slave.reads:
+                continue
+            step = master_delay(self.regs) if slave.delayed else 1
+            tick = -(-first // step) * step
+            if tick > due:
+                continue
+            ak = self._ak_reachable(slave.address)
+            if ak is None:
+                self.regs[reg.I2C_MST_STATUS] |= I2C_MST_STATUS_SLV_NACK[slave.index]
+                continue
+            ak.write(
+                slave.register, self.regs[slave.write_value_register], self._tick_t0 + tick / rate
+            )
+
+    def _slave_read(self, slave: Slave, tick: int) -> bytes | None:
+        ak = self._ak_reachable(slave.address)
+        if ak is None:
+            return None
+        now = self._tick_time(tick)
+        data = bytes(
+            ak.read_register(slave.register + i, now, self._ak_sample) for i in range(slave.length)
+        )
+        return swap_words(data, slave.register, slave.groups_start_odd) if slave.byte_swap else data
+
+    def _update_ext_sens(self) -> None:
+        """EXT_SENS_DATA as the reading slaves left it at the newest sample tick.
+
+        Slaves fill the 24 bytes in slave order (RM-000008 4.22). Only the newest
+        slave tick is evaluated, after replaying the one before it so that the
+        AK8963 sees the reads that ended its previous measurement (its DRDY and
+        DOR bits then come out as with a read on every tick).
+        """
+        k = self._ticks
+        if not self.master_on or k <= self._ext_tick:
+            return
+        offset = 0
+        for slave in enabled_slaves(self.regs):
+            if not slave.reads:
+                continue
+            length = min(slave.length, EXT_SENS_BYTES - offset)
+            if length <= 0:
+                break
+            step = master_delay(self.regs) if slave.delayed else 1
+            tick = (k // step) * step
+            if tick >= 1 and tick > self._ext_tick:
+                if tick - step >= 1 and tick - step > self._ext_tick:
+                    self._slave_read(slave, tick - step)
+                data = self._slave_read(slave, tick)
+                if data is None:
+                    self.regs[reg.I2C_MST_STATUS] |= I2C_MST_STATUS_SLV_NACK[slave.index]
+                else:
+                    start = reg.EXT_SENS_DATA_00 + offset
+                    self.regs[start : start + length] = data[:length]
+            offset += length
+        self._ext_tick = k
+
+    def _update_data_registers(self) -> None:
+        """ACCEL/TEMP/GYRO_OUT hold the newest sample tick (RM-000008 4.17-4.21)."""
+        if not self.awake or self._ticks < 1 or self._ticks == self._data_tick:
+            return
+        t = np.array([self._tick_time(self._ticks)])
+        frame, _ = self._frames(t, DATA_SOURCES, None)
+        self.regs[DATA_REGISTERS.start : DATA_REGISTERS.stop] = frame[0].tobytes()
+        self._data_tick = self._ticks
+
+    # --- the AK8963 on the host bus (bypass mode) ---------------------------------
+    def bypass_read(self, register: int, length: int, now: float) -> bytes:
+        """A read at 0x0C: the AK8963's register pointer advances byte by byte."""
+        ak = self._bypass_ak()
+        return bytes(ak.read_register(register + i, now, self._ak_sample) for i in range(length))
+
+    def bypass_write(self, register: int, values: bytes, now: float) -> None:
+        ak = self._bypass_ak()
+        self._epoch += 1  # the AK8963 may change mode
+        for i, value in enumerate(values):
+            ak.write(register + i, value, now)
+
+    def _bypass_ak(self) -> SimAk8963:
+        ak = self.ak
+        if ak is None or ak.interface_off:
+            raise OSError(errno.EREMOTEIO, "Remote I/O error")
+        return ak
 
     # --- register access ---------------------------------------------------
     def fail_maybe(self, now: float, fifo_bytes: int = 0) -> None:
@@ -365,8 +538,17 @@ class SimMpu9255:
 
     def read_burst(self, register: int, length: int) -> bytes:
         if register == reg.FIFO_R_W:
-            return self._pop_fifo(length)
-        return bytes(self._read_one(min(register + i, 127)) for i in range(length))
+            out = self._pop_fifo(length)
+        else:
+            end = register + length
+            if register < DATA_REGISTERS.stop and end > DATA_REGISTERS.start:
+                self._update_data_registers()
+            if register < EXT_SENS_REGISTERS.stop and end > EXT_SENS_REGISTERS.start:
+                self._update_ext_sens()
+            out = bytes(self._read_one(min(register + i, 127)) for i in range(length))
+        if self.regs[reg.INT_PIN_CFG] & INT_PIN_CFG_ANYRD_2CLEAR:
+            self.regs[reg.INT_STATUS] = 0
+        return out
 
     def read(self, register: int) -> int:
         return self.read_burst(register, 1)[0]
@@ -420,6 +602,11 @@ class SimMpu9255:
         elif register in (reg.SMPLRT_DIV, reg.CONFIG):
             self.regs[register] = value
             self._anchor(now)
+        elif register == reg.GYRO_CONFIG:
+            rate_changes = (value ^ self.regs[register]) & 0x03  # FCHOICE_B picks 32 kHz
+            self.regs[register] = value
+            if rate_changes:
+                self._anchor(now)
         elif register == reg.I2C_SLV4_CTRL:
             self.regs[register] = value
             if value & reg.I2C_SLV_EN:
