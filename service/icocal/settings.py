@@ -104,8 +104,17 @@ class OperatorSettings(_Section):
 class SimulationSettings(_Section):
     devices: int = Field(default=0, ge=0, le=64)  # 0 = real hardware
     speed: float = Field(default=1.0, gt=0.0)
+    # The chips run on the wall clock, unpaced, and every transfer takes its 400 kHz
+    # bus time: FIFOs overflow when acquisition falls behind, as on hardware.
+    realtime: bool = False
     seed: int = 0
     operator: OperatorSettings = Field(default_factory=OperatorSettings)
+
+    @model_validator(mode="after")
+    def _realtime_runs_at_speed_one(self) -> SimulationSettings:
+        if self.realtime and self.speed != 1.0:
+            raise ValueError(f"simulation.realtime runs at speed 1, got speed {self.speed}")
+        return self
 
 
 # The segmenter judges stillness over 0.2 s windows (SegmenterConfig.window_s): a

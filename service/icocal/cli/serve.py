@@ -24,6 +24,12 @@ def register(subparsers: Any) -> None:
     parser.add_argument(
         "--speed", metavar="X", type=float, help="simulated time runs X times faster"
     )
+    parser.add_argument(
+        "--realtime",
+        action="store_const",
+        const=True,
+        help="simulated chips on the wall clock, unpaced, transfers at 400 kHz bus time",
+    )
     parser.add_argument("--host", metavar="H", help="address to listen on (default 127.0.0.1)")
     parser.add_argument("--port", metavar="P", type=int, help="TCP port (default 8155)")
     parser.add_argument(
@@ -43,6 +49,7 @@ def cli_overrides(args: argparse.Namespace) -> dict[str, Any]:
         ("server", "port", args.port),
         ("simulation", "devices", args.simulate),
         ("simulation", "speed", args.speed),
+        ("simulation", "realtime", args.realtime),
     ):
         if value is not None:
             overrides.setdefault(section, {})[key] = value

@@ -117,15 +117,30 @@ def _initialise(drivers: Iterator[Mpu9255]) -> dict[str, Mpu9255]:
 
 
 def open_simulated(settings: Settings) -> HardwareBench:
-    from icocal.hardware.sim import SimBench  # noqa: PLC0415  # see the imports above
-    from icocal.hardware.sim.clock import SimClock  # noqa: PLC0415
+    # See the imports above: only this function loads the simulator.
+    from icocal.hardware.sim import SimBench  # noqa: PLC0415
+    from icocal.hardware.sim.bus import FAST_MODE_HZ  # noqa: PLC0415
+    from icocal.hardware.sim.clock import RealTimeClock, SimClock  # noqa: PLC0415
     from icocal.hardware.sim.virtual_operator import VirtualOperator  # noqa: PLC0415
 
     sim_settings = settings.simulation
-    clock = PacedClock(sim_settings.speed)
-    # PacedClock satisfies the simulator's clock protocol (now/sleep); the union type
-    # only lists the simulator's own clocks.
-    sim = SimBench.create(sim_settings.devices, seed=sim_settings.seed, clock=cast(SimClock, clock))
+    paced: PacedClock | None = None
+    if sim_settings.realtime:
+        # The wall clock, and transfers that take their bus time: nothing waits for
+        # acquisition, so falling behind overflows a FIFO as on hardware.
+        sim = SimBench.create(
+            sim_settings.devices, seed=sim_settings.seed, clock=RealTimeClock(),
+            bus_hz=FAST_MODE_HZ,
+        )  # fmt: skip
+        clock: Timebase = sim.clock
+    else:
+        paced = PacedClock(sim_settings.speed)
+        clock = paced
+        # PacedClock satisfies the simulator's clock protocol (now/sleep); the union
+        # type only lists the simulator's own clocks.
+        sim = SimBench.create(
+            sim_settings.devices, seed=sim_settings.seed, clock=cast(SimClock, paced)
+        )
     config = DriverConfig(rate_hz=settings.hardware.sample_rate_hz)
     found = {
         info.id: info
@@ -149,7 +164,7 @@ def open_simulated(settings: Settings) -> HardwareBench:
         transition_s=op.transition_s,
         perturbations=op.perturbations,
     )
-    return HardwareBench(drivers, found, clock, sim=sim, operator=operator, paced_clock=clock)
+    return HardwareBench(drivers, found, clock, sim=sim, operator=operator, paced_clock=paced)
 
 
 def open_real(settings: Settings) -> HardwareBench:

@@ -85,10 +85,12 @@ class SimBench:
         field_ut: tuple[float, float, float] = DEFAULT_FIELD_UT,
         start_face: int = 1,
         record_truth: bool = False,
+        bus_hz: float | None = None,
     ) -> SimBench:
         """N devices, two per bus (i2c-1, i2c-2, ...), or up to 16 behind one mux per bus.
 
         who_am_i picks the chip variant per device (by id or by position; default 0x73).
+        bus_hz makes each simulated transfer take its wire time at that SCL rate.
         """
         if n_devices < 1:
             raise ValueError(f"a bench needs at least one device, got {n_devices}")
@@ -111,7 +113,9 @@ class SimBench:
         per_bus = MAX_DEVICES_PER_MUX if use_mux else 2
         for i in range(n_devices):
             bus_name = f"i2c-{1 + i // per_bus}"
-            bus = buses.setdefault(bus_name, SimulatedBus(bus_name, sim_clock))
+            if bus_name not in buses:
+                buses[bus_name] = SimulatedBus(bus_name, sim_clock, bus_hz=bus_hz)
+            bus = buses[bus_name]
             slot = i % per_bus
             address = reg.MPU_ADDRESSES[slot % 2]
             path = MuxPath(0x70, slot // 2) if use_mux else None

@@ -10,6 +10,7 @@ from __future__ import annotations
 import ctypes
 import errno
 import functools
+import threading
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -28,6 +29,7 @@ I2C_M_RD = 0x0001
 READ_OVERHEAD_BITS = 29  # S, addr+W, reg, Sr, addr+R, P
 WRITE_BYTE_DATA_BITS = 29  # S, addr+W, reg, data, P
 SHORT_BITS = 20  # S, addr, one byte, P
+FAST_MODE_HZ = 400_000.0  # fast-mode I2C, the MPU-9255's fastest (DS 7.2)
 
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -37,11 +39,14 @@ def _timed(method: F) -> F:
     """Add the CPU time of a bus call to `sim_time_s`: the simulator's own cost.
 
     Thread CPU time rather than wall time, so that other processes on the machine
-    do not count as simulator cost.
+    do not count as simulator cost. On a bus with `bus_hz` set, the call also
+    lasts as long as its bits take on the wire (`_hold_the_wire`).
     """
 
     @functools.wraps(method)
     def wrapper(self: SimulatedBus, *args: Any, **kwargs: Any) -> Any:
+        if self.bus_hz is not None:
+            return self._hold_the_wire(method, *args, **kwargs)
         start = time.thread_time()
         try:
             return method(self, *args, **kwargs)
@@ -65,14 +70,43 @@ class SimMux:
 
 
 class SimulatedBus:
-    def __init__(self, name: str, clock: Timebase) -> None:
+    def __init__(self, name: str, clock: Timebase, *, bus_hz: float | None = None) -> None:
+        """bus_hz: make every transfer last its bit count at this SCL rate (None: instant)."""
+        if bus_hz is not None and bus_hz <= 0:
+            raise ValueError(f"bus_hz must be > 0, got {bus_hz}")
         self.name = name
         self._clock = clock
+        self.bus_hz = bus_hz
         self.devices: dict[int, SimMpu9255] = {}
         self.muxes: dict[int, SimMux] = {}
         self.bits: defaultdict[int, int] = defaultdict(int)
         self.transactions = 0
         self.sim_time_s = 0.0  # time spent emulating (the kernel ioctl's place on hardware)
+        self.wire_wait_s = 0.0  # time spent waiting for the wire (bus_hz only)
+        self._wire = threading.Lock()  # one transfer at a time, as on one adapter
+
+    def _hold_the_wire(self, method: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        """Run a transfer so that it takes at least its bits' time at `bus_hz`.
+
+        On hardware a thread blocked in the I2C ioctl waits without the
+        interpreter lock; `time.sleep` waits the same way, so other bus threads
+        and the event loop run meanwhile. The simulator's own work counts
+        towards the transfer's time (it stands where the kernel's would be), so
+        the wait is what remains of the wire time after it.
+        """
+        assert self.bus_hz is not None
+        with self._wire:
+            start, start_cpu = time.perf_counter(), time.thread_time()
+            bits_before = sum(self.bits.values())
+            try:
+                return method(self, *args, **kwargs)
+            finally:
+                self.sim_time_s += time.thread_time() - start_cpu
+                wire_s = (sum(self.bits.values()) - bits_before) / self.bus_hz
+                remaining = start + wire_s - time.perf_counter()
+                if remaining > 0:
+                    time.sleep(remaining)
+                    self.wire_wait_s += remaining
 
     # --- wiring ------------------------------------------------------------
     def attach(

@@ -1,0 +1,320 @@
+"""The daemon on a real clock: FIFO overflows and samples from its own /metrics.
+
+    .venv/bin/python benchmarks/realtime_benchmark.py                 # 16 devices, 60 s
+    .venv/bin/python benchmarks/realtime_benchmark.py --seconds 20    # shorter
+    .venv/bin/python benchmarks/realtime_benchmark.py --soak 3600     # 8 devices, 1 hour
+
+Real-time run (issue 14, part 2): `icocal serve --simulate 16 --realtime` (16 devices
+on 8 buses, 500 Hz, chips on the wall clock, every transfer taking its 400 kHz bus
+time) while a session collects on all devices and the API is offered 200 GET/s.
+Measured over the window: samples read (icocal_samples_total) against 500 Hz x
+devices x seconds, FIFO overflows (icocal_fifo_overflows_total), the daemon's CPU
+time, request latency. The named baseline, in the same run: the same daemon with
+paced simulated time (`--speed 1`, no --realtime), where a FIFO cannot overflow by
+construction and the sample rate shows how much the pacing slowed time instead.
+
+Targets: 0 overflows and >= 99 % of the expected samples. On a shared machine the
+figures depend on the load of other jobs: the table prints the load average.
+
+Soak (--soak S): 8 devices --realtime, back-to-back sessions (hold 1 s) for S
+seconds with 50 GET/s, resident memory of the daemon and its worker processes
+sampled every 30 s; targets: growth under 5 %, 0 errors, every session completed
+and its calibrations stored (fetched back per unit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import os
+import platform
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import httpx
+import numpy as np
+from api_benchmark import free_port, offer_load
+
+from icocal import __version__
+
+RATE_HZ = 500.0  # the daemon's default sample rate
+REALTIME_DEVICES = 16  # two per bus: 8 buses
+SOAK_DEVICES = 8
+API_RATE = 200.0  # requests/s during the real-time window (issue 14)
+SOAK_API_RATE = 50.0
+TARGET_SAMPLE_SHARE = 0.99
+SOAK_MEMORY_GROWTH = 0.05
+CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+
+
+@dataclass
+class Daemon:
+    url: str
+    process: subprocess.Popen[bytes]
+
+    def metrics(self) -> tuple[float, float]:
+        """(samples, FIFO overflows) summed over all devices."""
+        text = httpx.get(f"{self.url}/metrics", timeout=30).text
+
+        def total(name: str) -> float:
+            return sum(float(v) for v in re.findall(rf"^{name}\{{[^}}]*\}} (\S+)$", text, re.M))
+
+        return total("icocal_samples_total"), total("icocal_fifo_overflows_total")
+
+    def _family(self) -> list[int]:
+        pids = [self.process.pid]
+        for stat in Path("/proc").glob("[0-9]*/stat"):
+            with contextlib.suppress(OSError, IndexError, ValueError):
+                fields = stat.read_text().rsplit(")", 1)[1].split()
+                if int(fields[1]) == self.process.pid:
+                    pids.append(int(stat.parent.name))
+        return pids
+
+    def cpu_s(self) -> float:
+        fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime + stime
+
+    def rss_mib(self) -> float:
+        """Resident memory of the daemon and its worker processes."""
+        total = 0
+        for pid in self._family():
+            with contextlib.suppress(OSError):
+                for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                    if line.startswith("VmRSS:"):
+                        total += int(line.split()[1])
+        return total / 1024.0
+
+
+@contextlib.contextmanager
+def daemon(state_dir: Path, devices: int, *, realtime: bool) -> Iterator[Daemon]:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ICOCAL_")}
+    env["ICOCAL_STATE_DIR"] = str(state_dir)
+    port = free_port()
+    command = [sys.executable, "-m", "icocal", "serve", "--simulate", str(devices)]
+    command += ["--realtime"] if realtime else ["--speed", "1"]
+    command += ["--port", str(port), "--log-level", "warning"]
+    process = subprocess.Popen(command, env=env)
+    url = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 120
+        while True:
+            if process.poll() is not None:
+                raise RuntimeError(f"daemon exited with {process.returncode}")
+            with contextlib.suppress(httpx.HTTPError):
+                if httpx.get(f"{url}/v1/health", timeout=1).status_code == 200:
+                    break
+            if time.monotonic() > deadline:
+                raise RuntimeError("daemon did not come up within 120 s")
+            time.sleep(0.2)
+        yield Daemon(url, process)
+    finally:
+        process.send_signal(signal.SIGTERM)
+        try:
+            process.wait(60)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+def start_session(url: str, tag: str, hold_s: float | None = None) -> tuple[str, dict[str, str]]:
+    devices = [d["id"] for d in httpx.get(f"{url}/v1/devices", timeout=30).json()]
+    serials = {d: f"{tag}-{i}" for i, d in enumerate(devices)}
+    body: dict[str, object] = {
+        "devices": [{"device_id": d, "serial": s} for d, s in serials.items()]
+    }
+    if hold_s is not None:
+        body["hold_s"] = hold_s
+    response = httpx.post(f"{url}/v1/sessions", json=body, timeout=60)
+    response.raise_for_status()
+    return str(response.json()["id"]), serials
+
+
+def session_state(url: str, session_id: str) -> str:
+    return str(httpx.get(f"{url}/v1/sessions/{session_id}", timeout=30).json()["state"])
+
+
+def wait_collecting(url: str, session_id: str) -> None:
+    deadline = time.monotonic() + 60
+    while session_state(url, session_id) != "collecting":
+        if time.monotonic() > deadline:
+            raise RuntimeError("session did not start collecting")
+        time.sleep(0.1)
+
+
+@dataclass(frozen=True)
+class Window:
+    mode: str
+    seconds: float
+    samples: float
+    overflows: float
+    cpu_share: float  # of one core
+    requests: int
+    errors: int
+    p99_ms: float
+    load: float
+
+    @property
+    def share(self) -> float:
+        return self.samples / (REALTIME_DEVICES * RATE_HZ * self.seconds)
+
+
+def measure(seconds: float, *, realtime: bool) -> Window:
+    mode = "realtime" if realtime else "paced (baseline)"
+    with (
+        tempfile.TemporaryDirectory(prefix="icocal-rt-") as tmp,
+        daemon(Path(tmp), REALTIME_DEVICES, realtime=realtime) as d,
+    ):
+        time.sleep(3.0)  # past start-up: the first drains after initialisation
+        session_id, _ = start_session(d.url, "RT")
+        wait_collecting(d.url, session_id)
+        samples0, overflows0 = d.metrics()
+        cpu0, t0 = d.cpu_s(), time.monotonic()
+        latencies, errors = asyncio.run(offer_load(d.url, ["/v1/devices"], API_RATE, seconds))
+        samples1, overflows1 = d.metrics()
+        elapsed = time.monotonic() - t0
+        cpu = d.cpu_s() - cpu0
+        still = session_state(d.url, session_id)
+        if still != "collecting":
+            print(f"note: the session was {still!r} at the end of the {mode} window")
+    return Window(
+        mode,
+        elapsed,
+        samples1 - samples0,
+        overflows1 - overflows0,
+        cpu / elapsed,
+        len(latencies),
+        errors,
+        float(np.percentile(np.array(latencies) * 1000.0, 99)) if latencies else float("nan"),
+        os.getloadavg()[0],
+    )
+
+
+def print_windows(windows: list[Window]) -> None:
+    print(
+        f"\n{REALTIME_DEVICES} devices on {REALTIME_DEVICES // 2} buses at {RATE_HZ:g} Hz, "
+        f"a session collecting, {API_RATE:g} GET /v1/devices per s offered"
+    )
+    head = (
+        f"{'mode':<18}{'s':>6}{'samples':>10}{'of expected':>12}{'FIFO ovf':>9}"
+        f"{'CPU':>7}{'req':>7}{'err':>5}{'p99 ms':>8}{'load 1m':>9}"
+    )
+    print(head)
+    print("-" * len(head))
+    for w in windows:
+        print(
+            f"{w.mode:<18}{w.seconds:>6.1f}{w.samples:>10.0f}{w.share:>11.1%} {w.overflows:>9.0f}"
+            f"{w.cpu_share:>6.0%} {w.requests:>7}{w.errors:>5}{w.p99_ms:>8.1f}{w.load:>9.1f}"
+        )
+    by = {w.mode: w for w in windows}
+    rt, base = by.get("realtime"), by.get("paced (baseline)")
+    if rt is not None and base is not None:
+        ratio = (rt.samples / rt.seconds) / (base.samples / base.seconds)
+        print(f"\nsample rate realtime / paced: {ratio:.3f}")
+    if rt is not None:
+        ok = rt.overflows == 0 and rt.share >= TARGET_SAMPLE_SHARE
+        print(
+            f"target 0 overflows and >= {TARGET_SAMPLE_SHARE:.0%} of samples: "
+            f"{'met' if ok else 'MISSED'} ({rt.overflows:.0f} overflows, {rt.share:.1%})"
+        )
+
+
+def soak(seconds: float) -> int:
+    with (
+        tempfile.TemporaryDirectory(prefix="icocal-soak-") as tmp,
+        daemon(Path(tmp), SOAK_DEVICES, realtime=True) as d,
+    ):
+        stop = threading.Event()
+        load_result: list[tuple[list[float], int]] = []
+
+        def background_load() -> None:
+            while not stop.is_set():
+                load_result.append(
+                    asyncio.run(
+                        offer_load(d.url, ["/v1/devices", "/v1/health"], SOAK_API_RATE, 30.0)
+                    )
+                )
+
+        memory: list[tuple[float, float]] = []
+        loader = threading.Thread(target=background_load, daemon=True)
+        start = time.monotonic()
+        loader.start()
+        states: list[str] = []
+        serials: list[str] = []
+        next_sample = start
+        overflows0 = d.metrics()[1]
+        n = 0
+        while time.monotonic() - start < seconds:
+            session_id, assigned = start_session(d.url, f"SOAK{n:04d}", hold_s=1.0)
+            n += 1
+            while (state := session_state(d.url, session_id)) not in (
+                "completed", "failed", "cancelled", "interrupted",
+            ):  # fmt: skip
+                if time.monotonic() >= next_sample:
+                    memory.append((time.monotonic() - start, d.rss_mib()))
+                    next_sample += 30.0
+                time.sleep(0.5)
+            states.append(state)
+            serials.extend(assigned.values())
+        stop.set()
+        loader.join()
+        overflows = d.metrics()[1] - overflows0
+        missing = [
+            s
+            for s in serials
+            if httpx.get(f"{d.url}/v1/units/{s}/calibration", timeout=30).status_code != 200
+        ]
+    requests = sum(len(lat) for lat, _ in load_result)
+    errors = sum(e for _, e in load_result)
+    warm = [m for t, m in memory if t >= 300.0] or [m for _, m in memory]
+    growth = (warm[-1] - warm[0]) / warm[0] if warm else float("nan")
+    print(f"\nsoak: {SOAK_DEVICES} devices --realtime, {seconds:.0f} s, {SOAK_API_RATE:g} GET/s")
+    print(f"{'sessions':<34}{len(states)}")
+    print(f"{'completed':<34}{states.count('completed')}")
+    print(f"{'units without a stored calibration':<34}{len(missing)}")
+    print(f"{'API requests / errors':<34}{requests} / {errors}")
+    print(f"{'FIFO overflows':<34}{overflows:.0f}")
+    print(f"{'RSS MiB (after 5 min, end)':<34}{warm[0]:.1f}, {warm[-1]:.1f}" if warm else "")
+    print(f"{'RSS growth':<34}{growth:.1%}")
+    print(
+        f"{'RSS samples (t s, MiB)':<34}" + ", ".join(f"{t:.0f}:{m:.0f}" for t, m in memory[::10])
+    )
+    ok = growth < SOAK_MEMORY_GROWTH and errors == 0 and not missing
+    ok = ok and states.count("completed") == len(states)
+    print(f"targets (growth < 5 %, 0 errors, every session stored): {'met' if ok else 'MISSED'}")
+    if states:
+        print(f"{'mean session length':<34}{seconds / len(states):.0f} s")
+    return 0
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="measured window")
+    parser.add_argument("--soak", type=float, metavar="S", help="run the soak for S seconds")
+    parser.add_argument("--no-baseline", action="store_true", help="skip the paced run")
+    args = parser.parse_args()
+    print(
+        f"icocal {__version__}, {platform.node()}, {platform.machine()}, "
+        f"{os.cpu_count()} CPUs, Python {platform.python_version()}, "
+        f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, load average {os.getloadavg()[0]:.1f}"
+    )
+    if args.soak is not None:
+        return soak(args.soak)
+    windows = [measure(args.seconds, realtime=True)]
+    if not args.no_baseline:
+        windows.append(measure(args.seconds, realtime=False))
+    print_windows(windows)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
