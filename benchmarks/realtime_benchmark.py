@@ -52,6 +52,7 @@ REALTIME_DEVICES = 16  # two per bus: 8 buses
 SOAK_DEVICES = 8
 API_RATE = 200.0  # requests/s during the real-time window (issue 14)
 SOAK_API_RATE = 50.0
+SOAK_SESSION_TIMEOUT_S = 300.0  # a session that cannot finish ends and counts as not stored
 TARGET_SAMPLE_SHARE = 0.99
 SOAK_MEMORY_GROWTH = 0.05
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
@@ -126,7 +127,9 @@ def daemon(state_dir: Path, devices: int, *, realtime: bool) -> Iterator[Daemon]
             process.wait()
 
 
-def start_session(url: str, tag: str, hold_s: float | None = None) -> tuple[str, dict[str, str]]:
+def start_session(
+    url: str, tag: str, hold_s: float | None = None, timeout_s: float | None = None
+) -> tuple[str, dict[str, str]]:
     devices = [d["id"] for d in httpx.get(f"{url}/v1/devices", timeout=30).json()]
     serials = {d: f"{tag}-{i}" for i, d in enumerate(devices)}
     body: dict[str, object] = {
@@ -134,7 +137,14 @@ def start_session(url: str, tag: str, hold_s: float | None = None) -> tuple[str,
     }
     if hold_s is not None:
         body["hold_s"] = hold_s
-    response = httpx.post(f"{url}/v1/sessions", json=body, timeout=60)
+    if timeout_s is not None:
+        body["timeout_s"] = timeout_s
+    deadline = time.monotonic() + 60
+    while (response := httpx.post(f"{url}/v1/sessions", json=body, timeout=60)).status_code == 409:
+        # the previous session's devices are released just after it ends
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"devices stayed busy: {response.text}")
+        time.sleep(0.5)
     response.raise_for_status()
     return str(response.json()["id"]), serials
 
@@ -254,7 +264,9 @@ def soak(seconds: float) -> int:
         overflows0 = d.metrics()[1]
         n = 0
         while time.monotonic() - start < seconds:
-            session_id, assigned = start_session(d.url, f"SOAK{n:04d}", hold_s=1.0)
+            session_id, assigned = start_session(
+                d.url, f"SOAK{n:04d}", hold_s=1.0, timeout_s=SOAK_SESSION_TIMEOUT_S
+            )
             n += 1
             while (state := session_state(d.url, session_id)) not in (
                 "completed", "failed", "cancelled", "interrupted",
@@ -264,6 +276,7 @@ def soak(seconds: float) -> int:
                     next_sample += 30.0
                 time.sleep(0.5)
             states.append(state)
+            print(f"{time.monotonic() - start:7.0f} s  session {n}: {state}", flush=True)
             serials.extend(assigned.values())
         stop.set()
         loader.join()
