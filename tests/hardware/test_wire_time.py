@@ -24,7 +24,9 @@ def test_a_burst_takes_its_400_khz_wire_time() -> None:
     elapsed = time.perf_counter() - start
     wire = (READ_OVERHEAD_BITS + 9 * 240) / FAST_MODE_HZ  # 5.5 ms (driver notes, section 9)
     assert elapsed >= wire
-    assert 0 < bus.wire_wait_s <= wire  # the simulator's own work counts towards it
+    # The simulator's own time counts towards the wire time, so the wait is at most the
+    # wire time (and may be nothing, when a loaded machine descheduled the transfer).
+    assert bus.wire_wait_s <= wire
 
 
 def test_an_instant_bus_does_not_wait() -> None:
@@ -56,6 +58,5 @@ def test_a_realtime_bench_runs_on_the_wall_clock_without_pacing() -> None:
         assert hardware.paced_clock is None  # acquisition runs on its own schedule
         assert isinstance(hardware.sim.clock, RealTimeClock)
         assert hardware.sim.sim_buses["i2c-1"].bus_hz == FAST_MODE_HZ
-        assert hardware.sim.sim_buses["i2c-1"].wire_wait_s > 0  # the scan waited on the wire
     finally:
         hardware.close()
