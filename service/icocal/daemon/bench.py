@@ -128,28 +128,54 @@ def simulated_world(settings: Settings) -> tuple[float, tuple[float, float, floa
 
 
 def open_simulated(settings: Settings) -> HardwareBench:
-    from icocal.hardware.sim import SimBench  # noqa: PLC0415  # see the imports above
-    from icocal.hardware.sim.clock import SimClock  # noqa: PLC0415
+    # See the imports above: only this function loads the simulator.
+    from icocal.hardware.sim import SimBench  # noqa: PLC0415
+    from icocal.hardware.sim.bus import FAST_MODE_HZ  # noqa: PLC0415
+    from icocal.hardware.sim.clock import RealTimeClock, SimClock  # noqa: PLC0415
     from icocal.hardware.sim.virtual_operator import VirtualOperator  # noqa: PLC0415
 
     sim_settings = settings.simulation
-    clock = PacedClock(sim_settings.speed)
-    # PacedClock satisfies the simulator's clock protocol (now/sleep); the union type
-    # only lists the simulator's own clocks.
     from icocal.hardware.sim.truth import TruthSpread  # noqa: PLC0415
 
     spread = TruthSpread(mounting="random" if sim_settings.mounting == "random" else "spread")
     gravity, field = simulated_world(settings)
-    sim = SimBench.create(
-        sim_settings.devices,
-        seed=sim_settings.seed,
-        clock=cast(SimClock, clock),
-        spread=spread,
-        gravity_ms2=gravity,
-        field_ut=field,
-    )
+    paced: PacedClock | None = None
+    if sim_settings.realtime:
+        # The wall clock, and transfers that take their bus time: nothing waits for
+        # acquisition, so falling behind overflows a FIFO as on hardware.
+        sim = SimBench.create(
+            sim_settings.devices,
+            seed=sim_settings.seed,
+            clock=RealTimeClock(),
+            bus_hz=FAST_MODE_HZ,
+            spread=spread,
+            gravity_ms2=gravity,
+            field_ut=field,
+        )
+        clock: Timebase = sim.clock
+    else:
+        paced = PacedClock(sim_settings.speed)
+        clock = paced
+        # PacedClock satisfies the simulator's clock protocol (now/sleep); the union
+        # type only lists the simulator's own clocks.
+        sim = SimBench.create(
+            sim_settings.devices,
+            seed=sim_settings.seed,
+            clock=cast(SimClock, paced),
+            spread=spread,
+            gravity_ms2=gravity,
+            field_ut=field,
+        )
     config = DriverConfig(rate_hz=settings.hardware.sample_rate_hz)
-    found = {info.id: info for info in scan(sim.buses, config=config, timebase=clock)}
+    found = {
+        info.id: info
+        for info in scan(
+            sim.buses,
+            config=config,
+            timebase=clock,
+            mux_addresses=settings.hardware.mux_addresses,
+        )
+    }
     drivers = _initialise(
         sim.make_driver(dev_id, config)
         for dev_id, info in found.items()
@@ -163,7 +189,7 @@ def open_simulated(settings: Settings) -> HardwareBench:
         transition_s=op.transition_s,
         perturbations=op.perturbations,
     )
-    return HardwareBench(drivers, found, clock, sim=sim, operator=operator, paced_clock=clock)
+    return HardwareBench(drivers, found, clock, sim=sim, operator=operator, paced_clock=paced)
 
 
 def open_real(settings: Settings) -> HardwareBench:
@@ -176,7 +202,15 @@ def open_real(settings: Settings) -> HardwareBench:
             raise HardwareError(f"cannot open {path}: {exc.strerror or exc}") from exc
     timebase = SystemTimebase()
     config = DriverConfig(rate_hz=settings.hardware.sample_rate_hz)
-    found = {info.id: info for info in scan(buses, config=config, timebase=timebase)}
+    found = {
+        info.id: info
+        for info in scan(
+            buses,
+            config=config,
+            timebase=timebase,
+            mux_addresses=settings.hardware.mux_addresses,
+        )
+    }
     drivers = []
     for info in found.values():
         if info.status == "unknown-chip":

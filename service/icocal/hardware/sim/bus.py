@@ -10,6 +10,7 @@ from __future__ import annotations
 import ctypes
 import errno
 import functools
+import threading
 import time
 from collections import defaultdict
 from collections.abc import Callable
@@ -28,6 +29,7 @@ I2C_M_RD = 0x0001
 READ_OVERHEAD_BITS = 29  # S, addr+W, reg, Sr, addr+R, P
 WRITE_BYTE_DATA_BITS = 29  # S, addr+W, reg, data, P
 SHORT_BITS = 20  # S, addr, one byte, P
+FAST_MODE_HZ = 400_000.0  # fast-mode I2C, the MPU-9255's fastest (DS 7.2)
 
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -37,11 +39,14 @@ def _timed(method: F) -> F:
     """Add the CPU time of a bus call to `sim_time_s`: the simulator's own cost.
 
     Thread CPU time rather than wall time, so that other processes on the machine
-    do not count as simulator cost.
+    do not count as simulator cost. On a bus with `bus_hz` set, the call also
+    lasts as long as its bits take on the wire (`_hold_the_wire`).
     """
 
     @functools.wraps(method)
     def wrapper(self: SimulatedBus, *args: Any, **kwargs: Any) -> Any:
+        if self.bus_hz is not None:
+            return self._hold_the_wire(method, *args, **kwargs)
         start = time.thread_time()
         try:
             return method(self, *args, **kwargs)
@@ -65,14 +70,43 @@ class SimMux:
 
 
 class SimulatedBus:
-    def __init__(self, name: str, clock: Timebase) -> None:
+    def __init__(self, name: str, clock: Timebase, *, bus_hz: float | None = None) -> None:
+        """bus_hz: make every transfer last its bit count at this SCL rate (None: instant)."""
+        if bus_hz is not None and bus_hz <= 0:
+            raise ValueError(f"bus_hz must be > 0, got {bus_hz}")
         self.name = name
         self._clock = clock
+        self.bus_hz = bus_hz
         self.devices: dict[int, SimMpu9255] = {}
         self.muxes: dict[int, SimMux] = {}
         self.bits: defaultdict[int, int] = defaultdict(int)
         self.transactions = 0
         self.sim_time_s = 0.0  # time spent emulating (the kernel ioctl's place on hardware)
+        self.wire_wait_s = 0.0  # time spent waiting for the wire (bus_hz only)
+        self._wire = threading.Lock()  # one transfer at a time, as on one adapter
+
+    def _hold_the_wire(self, method: Callable[..., Any], *args: Any, **kwargs: Any) -> Any:
+        """Run a transfer so that it takes at least its bits' time at `bus_hz`.
+
+        On hardware a thread blocked in the I2C ioctl waits without the
+        interpreter lock; `time.sleep` waits the same way, so other bus threads
+        and the event loop run meanwhile. The simulator's own work counts
+        towards the transfer's time (it stands where the kernel's would be), so
+        the wait is what remains of the wire time after it.
+        """
+        assert self.bus_hz is not None
+        with self._wire:
+            start, start_cpu = time.perf_counter(), time.thread_time()
+            bits_before = sum(self.bits.values())
+            try:
+                return method(self, *args, **kwargs)
+            finally:
+                self.sim_time_s += time.thread_time() - start_cpu
+                wire_s = (sum(self.bits.values()) - bits_before) / self.bus_hz
+                remaining = start + wire_s - time.perf_counter()
+                if remaining > 0:
+                    time.sleep(remaining)
+                    self.wire_wait_s += remaining
 
     # --- wiring ------------------------------------------------------------
     def attach(
@@ -108,7 +142,10 @@ class SimulatedBus:
         chip.service_master(now)
         return chip
 
-    def _bypassed(self) -> SimMpu9255:
+    def _bypassed(self, bits: int = 0) -> SimMpu9255:
+        """The one chip whose AK8963 answers at 0x0C (bypass mode), else NACK or contention."""
+        self.transactions += 1
+        self.bits[reg.AK8963_ADDRESS] += bits
         chips = [c for c in self._all_chips() if c.bypass_on and c.ak is not None]
         if not chips:
             raise _nack()
@@ -144,10 +181,8 @@ class SimulatedBus:
     @_timed
     def read_byte_data(self, i2c_addr: int, register: int, force: bool | None = None) -> int:
         if i2c_addr == reg.AK8963_ADDRESS:
-            self.bits[i2c_addr] += READ_OVERHEAD_BITS + 9
-            ak = self._bypassed().ak
-            assert ak is not None
-            return ak.read(register)
+            chip = self._bypassed(READ_OVERHEAD_BITS + 9)
+            return chip.bypass_read(register, 1, self._clock.now())[0]
         return self._start(i2c_addr, READ_OVERHEAD_BITS + 9).read(register)
 
     @_timed
@@ -155,10 +190,8 @@ class SimulatedBus:
         self, i2c_addr: int, register: int, value: int, force: bool | None = None
     ) -> None:
         if i2c_addr == reg.AK8963_ADDRESS:
-            self.bits[i2c_addr] += WRITE_BYTE_DATA_BITS
-            ak = self._bypassed().ak
-            assert ak is not None
-            ak.write(register, value, self._clock.now())
+            chip = self._bypassed(WRITE_BYTE_DATA_BITS)
+            chip.bypass_write(register, bytes([value & 0xFF]), self._clock.now())
             return
         self._start(i2c_addr, WRITE_BYTE_DATA_BITS).write(register, value, self._clock.now())
 
@@ -168,6 +201,9 @@ class SimulatedBus:
     ) -> list[int]:
         if length > SMBUS_BLOCK_MAX:  # the same limit smbus2 enforces
             raise ValueError("Desired block length over 32 bytes")
+        if i2c_addr == reg.AK8963_ADDRESS:
+            chip = self._bypassed(READ_OVERHEAD_BITS + 9 * length)
+            return list(chip.bypass_read(register, length, self._clock.now()))
         fifo = length if register == reg.FIFO_R_W else 0
         chip = self._start(i2c_addr, READ_OVERHEAD_BITS + 9 * length, fifo)
         return list(chip.read_burst(register, length))
@@ -183,6 +219,9 @@ class SimulatedBus:
             raise OSError(errno.EOPNOTSUPP, "a register address must be written first")
         address = writes[0].addr
         payload = bytes(writes[0])
+        if address == reg.AK8963_ADDRESS:
+            self._ak_rdwr(payload, reads[0] if reads else None)
+            return
         if not reads:
             chip = self._start(address, 11 + 9 * len(payload))
             for offset, value in enumerate(payload[1:]):
@@ -192,6 +231,16 @@ class SimulatedBus:
         fifo = read.len if payload[0] == reg.FIFO_R_W else 0
         chip = self._start(address, READ_OVERHEAD_BITS + 9 * read.len, fifo)
         data = chip.read_burst(payload[0], read.len)
+        ctypes.memmove(read.buf, data, read.len)
+
+    def _ak_rdwr(self, payload: bytes, read: i2c_msg | None) -> None:
+        """`i2c_rdwr` at 0x0C: a register write with auto-increment, or a pointer and a read."""
+        if read is None:
+            chip = self._bypassed(11 + 9 * len(payload))
+            chip.bypass_write(payload[0], payload[1:], self._clock.now())
+            return
+        chip = self._bypassed(READ_OVERHEAD_BITS + 9 * read.len)
+        data = chip.bypass_read(payload[0], read.len, self._clock.now())
         ctypes.memmove(read.buf, data, read.len)
 
     def close(self) -> None:
