@@ -45,6 +45,8 @@ The whole tree, in one place (httpx writes its hierarchy out the same way)::
     │   ├── RemoteError
     │   ├── WorkerClosedError
     │   └── ChildDiedError                     internal: pools and actors turn it into the above
+    ├── PublishError                           icocal.daemon.publish: the MQTT publisher
+    │   └── BrokerSetupError                   the connection cannot be set up (TLS CA file)
     ├── ProblemError                           icocal.api.problems: one RFC 9457 problem type
     │   ├── NotFoundError                      404 (below: icocal.api.domain_errors)
     │   │   ├── UnknownDeviceProblemError, SessionNotFoundProblemError

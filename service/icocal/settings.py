@@ -14,10 +14,20 @@ import re
 import socket
 import tomllib
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar, Literal
+from urllib.parse import urlsplit
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    SecretStr,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 from pydantic_settings import (
     BaseSettings,
     PydanticBaseSettingsSource,
@@ -157,6 +167,100 @@ class WorkerSettings(_Section):
     snapshot_every: int = Field(default=50, ge=1)
 
 
+# MQTT topic names may not hold the wildcards + and # or NUL (MQTT 3.1.1, 4.7.1 and
+# 1.5.3); a "/" inside one value would add topic levels a subscriber does not expect.
+_TOPIC_FORBIDDEN = frozenset("+#\x00")
+# IANA-registered ports for MQTT and MQTT over TLS.
+MQTT_PORT, MQTTS_PORT = 1883, 8883
+
+
+@dataclass(frozen=True)
+class BrokerAddress:
+    host: str
+    port: int
+    tls: bool
+
+
+def topic_problem(name: str, value: str, *, levels: bool) -> str | None:
+    """Why `value` cannot be used in a topic (None when it can)."""
+    bad = sorted(_TOPIC_FORBIDDEN & set(value)) + (["/"] if "/" in value and not levels else [])
+    if bad:
+        shown = ", ".join(repr(c) for c in bad)
+        return f"{name} {value!r} holds {shown}, not allowed in MQTT topics"
+    if levels and (value.startswith("/") or value.endswith("/") or "//" in value):
+        return f"{name} {value!r} has an empty topic level"
+    if value.startswith("$"):
+        # Topics starting with $ are the broker's own ($SYS, MQTT 3.1.1, 4.7.2).
+        return f"{name} {value!r} starts with '$', which brokers reserve for themselves"
+    return None
+
+
+class MqttSettings(_Section):
+    """Publishing to a plant's MQTT broker (docs/mqtt.md); off while `url` is empty."""
+
+    url: str = ""  # mqtt://host:1883 or mqtts://host:8883
+    username: str | None = None
+    password: SecretStr | None = None
+    # CA bundle (PEM) that signs the broker's certificate for mqtts://; unset: system CAs.
+    ca_file: Path | None = None
+    topic_prefix: str = "icocal"
+    # Empty: "icocal-<bench_id>". The broker drops an older connection with the same id.
+    client_id: str = ""
+    keepalive_s: int = Field(default=60, ge=5, le=3600)
+    # Reconnects wait reconnect_min_s, doubling each failed attempt up to reconnect_max_s.
+    reconnect_min_s: int = Field(default=1, ge=1, le=3600)
+    reconnect_max_s: int = Field(default=60, ge=1, le=3600)
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.url)
+
+    @field_validator("url")
+    @classmethod
+    def _check_url(cls, value: str) -> str:
+        if value:
+            _broker_address(value)
+        return value
+
+    @field_validator("topic_prefix")
+    @classmethod
+    def _check_prefix(cls, value: str) -> str:
+        problem = topic_problem("topic_prefix", value, levels=True) if value else "empty"
+        if problem is not None:
+            raise ValueError(problem if value else "topic_prefix must not be empty")
+        return value
+
+    @model_validator(mode="after")
+    def _check_backoff(self) -> MqttSettings:
+        if self.reconnect_max_s < self.reconnect_min_s:
+            raise ValueError("reconnect_max_s must be at least reconnect_min_s")
+        if self.ca_file is not None and not self.url.startswith("mqtts://"):
+            raise ValueError("ca_file is only used with an mqtts:// url")
+        return self
+
+    @property
+    def broker(self) -> BrokerAddress:
+        return _broker_address(self.url)
+
+
+def _broker_address(url: str) -> BrokerAddress:
+    parts = urlsplit(url)
+    if parts.scheme not in ("mqtt", "mqtts"):
+        raise ValueError(f"url {url!r} must start with mqtt:// or mqtts://")
+    if parts.username or parts.password:
+        raise ValueError("put the broker's username and password in their own keys, not the url")
+    if parts.path not in ("", "/") or parts.query or parts.fragment:
+        raise ValueError(f"url {url!r} must be only mqtt[s]://host[:port]")
+    try:
+        port = parts.port
+    except ValueError:
+        raise ValueError(f"url {url!r} has a port outside 1-65535") from None
+    if not parts.hostname:
+        raise ValueError(f"url {url!r} names no host")
+    tls = parts.scheme == "mqtts"
+    return BrokerAddress(parts.hostname, port or (MQTTS_PORT if tls else MQTT_PORT), tls)
+
+
 class TokenEntry(_Section):
     name: str
     sha256: str
@@ -241,6 +345,7 @@ class Settings(BaseSettings):
     workers: WorkerSettings = Field(default_factory=WorkerSettings)
     calibration: CalibrationSettings = Field(default_factory=CalibrationSettings)
     auth: AuthSettings = Field(default_factory=AuthSettings)
+    mqtt: MqttSettings = Field(default_factory=MqttSettings)
 
     # Set by load_settings; a class attribute because pydantic-settings builds
     # the sources inside __init__ and has no per-call TOML path.
@@ -250,6 +355,15 @@ class Settings(BaseSettings):
     def _resolve_store_url(self) -> Settings:
         if not self.store.url:
             self.store.url = f"sqlite:///{self.state_dir / 'registry.sqlite3'}"
+        return self
+
+    @model_validator(mode="after")
+    def _check_bench_id_in_topics(self) -> Settings:
+        # The bench id is one level of every MQTT topic the daemon publishes.
+        if self.mqtt.enabled:
+            problem = topic_problem("bench_id", self.bench_id, levels=False)
+            if problem is not None:
+                raise ValueError(problem)
         return self
 
     @property

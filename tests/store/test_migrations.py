@@ -28,7 +28,7 @@ def _inspect(db_url: str) -> tuple[set[str], set[str]]:
 
 def test_empty_database_migrates_to_head_matching_the_schema_module(db_url: str) -> None:
     with Registry.open(db_url) as registry:
-        assert registry.schema_revision() == head_revision() == "0002"
+        assert registry.schema_revision() == head_revision() == "0003m"
     engine = create_engine(parse_url(db_url))
     try:
         with engine.connect() as connection:
@@ -56,8 +56,8 @@ def test_upgrade_from_revision_1_keeps_the_data(db_url: str) -> None:
     finally:
         engine.dispose()
 
-    with Registry.open(db_url) as registry:  # upgrades 0001 -> 0002
-        assert registry.schema_revision() == "0002"
+    with Registry.open(db_url) as registry:  # upgrades 0001 -> head
+        assert registry.schema_revision() == head_revision()
         assert [c.calibration_id for c in registry.history("SN-1")] == ids
         assert [c.record for c in registry.history("SN-1")] == records
         assert registry.latest_accepted_all("SN-1")["accel"].record == records[-1]

@@ -31,10 +31,20 @@ class _Request(BaseModel):
 
 
 # --------------------------------------------------------------------------- system
+class MqttHealth(_Response):
+    state: str
+    broker: str
+    error: str | None = None
+    since: datetime
+    outbox: int
+    sent: int
+
+
 class Health(_Response):
     status: str
     uptime_s: float
     resources: list[str]
+    mqtt: MqttHealth | None = None  # null when the daemon publishes to no broker
 
 
 class SimulationInfo(_Response):

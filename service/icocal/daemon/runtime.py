@@ -1,6 +1,7 @@
 """What the daemon runs on, built here and nowhere else: the resources, opened in order
-and released in reverse: registry (migrations), unit document cache, worker processes,
-hardware (buses and probing), acquisition, sessions.
+and released in reverse: registry (migrations), unit document cache, the MQTT publisher
+(when [mqtt] names a broker), worker processes, hardware (buses and probing),
+acquisition, sessions.
 
 `Runtime.running()` opens them (the HTTP layer's lifespan only enters it); a resource
 is published in `Runtime.resources` under its name once open, and unpublished before
@@ -30,9 +31,11 @@ from icocal.daemon.bench import HardwareBench, open_bench
 from icocal.daemon.fitjob import run_fit_job
 from icocal.daemon.metrics import Metrics
 from icocal.daemon.notify import READY, STOPPING, notify
+from icocal.daemon.publish import Publisher
 from icocal.daemon.sessions.lifecycle import Fit, References, SessionManager
 from icocal.daemon.unit_cache import UnitDocumentCache
 from icocal.daemon.workers import WorkerPool
+from icocal.exports import unit_document
 from icocal.hardware import Mpu9255
 from icocal.samples import SampleBlock
 from icocal.settings import Settings
@@ -57,8 +60,8 @@ class Resource:
     open: Callable[[Runtime], AbstractAsyncContextManager[Any]]
 
 
-# Builds the resource list for a runtime: registry, unit cache, workers, hardware,
-# acquisition, sessions (daemon_runtime), in the order they open.
+# Builds the resource list for a runtime: registry, unit cache, MQTT publisher,
+# workers, hardware, acquisition, sessions (daemon_runtime), in the order they open.
 RuntimeFactory = Callable[[Settings], Sequence[Resource]]
 
 
@@ -215,10 +218,25 @@ async def open_unit_cache(runtime: Runtime) -> AsyncIterator[UnitDocumentCache]:
 
 
 @asynccontextmanager
+async def open_publisher(runtime: Runtime) -> AsyncIterator[Publisher]:
+    registry = runtime.resource("registry", Registry)
+
+    def current_document(serial: str) -> dict[str, Any] | None:
+        # What GET /v1/units/{serial}/calibration answers (api/routes/units.py); a
+        # test compares the published bytes with the fetched ones.
+        latest = registry.latest_accepted_all(serial)
+        return unit_document(serial, latest) if latest else None
+
+    async with Publisher(runtime.settings, registry, current_document) as publisher:
+        yield publisher
+
+
+@asynccontextmanager
 async def open_sessions(
     runtime: Runtime, *, fit: Fit = run_fit_job
 ) -> AsyncIterator[SessionManager]:
     bench = runtime.resource("hardware", HardwareBench)
+    publisher = runtime.resources.get("mqtt")
     manager = SessionManager(
         runtime.settings,
         registry=runtime.resource("registry", Registry),
@@ -227,6 +245,7 @@ async def open_sessions(
         workers=runtime.resource("workers", WorkerPool),
         references=resolve_references(runtime.settings, bench),
         on_stored=runtime.resource("unit_cache", UnitDocumentCache).invalidate,
+        on_event=publisher.session_event if isinstance(publisher, Publisher) else None,
         fit=fit,
     )
     await manager.start()
@@ -249,9 +268,13 @@ async def _report_sessions(metrics: Metrics, manager: SessionManager) -> None:
 
 def daemon_runtime(settings: Settings, *, fit: Fit = run_fit_job) -> Sequence[Resource]:
     """Everything `icocal serve` runs, in acquisition order; `fit` fits each device."""
+    # The publisher opens before the sessions and closes after them, so a session's
+    # last events are queued before it stops.
+    publishing = [Resource("mqtt", open_publisher)] if settings.mqtt.enabled else []
     return [
         Resource("registry", open_registry),
         Resource("unit_cache", open_unit_cache),
+        *publishing,
         Resource("workers", open_worker_pool),
         Resource("hardware", open_hardware),
         Resource("acquisition", open_acquisition),

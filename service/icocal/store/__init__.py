@@ -26,6 +26,7 @@ from icocal.store.errors import (
     UnsupportedDatabaseError,
 )
 from icocal.store.migrate import downgrade, head_revision, migrate
+from icocal.store.outbox import Outbox, OutgoingMessage, QueuedMessage
 from icocal.store.records import (
     SESSION_STATES,
     Bench,
@@ -55,7 +56,10 @@ __all__ = [
     "InvalidRecordError",
     "InvalidTransitionError",
     "NotFoundError",
+    "Outbox",
+    "OutgoingMessage",
     "Provenance",
+    "QueuedMessage",
     "RawArchiveInfo",
     "RawArchiveTooLargeError",
     "Registry",

@@ -32,6 +32,7 @@ from icocal.store.backend import (
 )
 from icocal.store.errors import RegistryError
 from icocal.store.migrate import current_revision, head_revision, upgrade_engine
+from icocal.store.outbox import Outbox
 from icocal.store.records import (
     Bench,
     CalibrationRecord,
@@ -68,6 +69,8 @@ class Registry:
         self.startup = startup
         self.raw_archive_cap_bytes = raw_archive_cap_bytes
         self._closed = False
+        # Messages for the plant's MQTT broker (daemon/publish/), in the same database.
+        self.outbox = Outbox(self._read, self._write, clock)
 
     @classmethod
     def open(

@@ -155,3 +155,18 @@ raw_archives = sa.Table(
     sa.Column("created_at", UtcDateTime, nullable=False),
     sa.Index(None, "session_id"),
 )
+
+# Revision 0003m: messages for the plant's MQTT broker, kept until the broker has
+# acknowledged them (daemon/publish/). Each bench drains only its own rows, oldest first.
+mqtt_outbox = sa.Table(
+    "mqtt_outbox",
+    metadata,
+    sa.Column("message_id", sa.Integer, primary_key=True, autoincrement=True),
+    sa.Column("bench_id", sa.String(ID_LEN), nullable=False),
+    sa.Column("topic", sa.Text, nullable=False),
+    sa.Column("payload", sa.LargeBinary, nullable=False),
+    sa.Column("qos", sa.SmallInteger, nullable=False),
+    sa.Column("retain", sa.Boolean, nullable=False),
+    sa.Column("created_at", UtcDateTime, nullable=False),
+    sa.Index(None, "bench_id", "message_id"),
+)

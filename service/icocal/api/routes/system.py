@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from datetime import datetime
 from typing import Literal
 
 from fastapi import APIRouter, Response
@@ -13,15 +14,28 @@ from icocal import __version__
 from icocal.api.deps import AppStateDep, MetricsDep, SettingsDep
 from icocal.api.problems import UnavailableError, problem_responses
 from icocal.api.versioning import API_VERSION
+from icocal.daemon.publish import Publisher
 
 router = APIRouter(tags=["system"])
 metrics_router = APIRouter(tags=["system"])
+
+
+class MqttHealth(BaseModel):
+    """The plant broker connection; the daemon serves on whatever its state."""
+
+    state: Literal["connecting", "connected", "refused", "closed"]
+    broker: str = Field(description="mqtt[s]://host:port")
+    error: str | None = Field(description="Why it is not connected, e.g. refused credentials")
+    since: datetime = Field(description="When the state last changed")
+    outbox: int = Field(ge=0, description="Messages waiting for the broker's acknowledgement")
+    sent: int = Field(ge=0, description="Messages the broker acknowledged since the start")
 
 
 class Health(BaseModel):
     status: Literal["ok"]
     uptime_s: float = Field(ge=0)
     resources: list[str] = Field(description="What the lifespan has acquired, in order")
+    mqtt: MqttHealth | None = Field(default=None, description="null without [mqtt] settings")
 
 
 class SimulationInfo(BaseModel):
@@ -43,10 +57,23 @@ class Info(BaseModel):
 async def get_health(state: AppStateDep) -> Health:
     if not state.ready:
         raise UnavailableError("The daemon is starting or stopping.", retry_after_s=2)
+    publisher = state.resources.get("mqtt")
+    mqtt = None
+    if isinstance(publisher, Publisher):
+        status = publisher.status()
+        mqtt = MqttHealth(
+            state=status.state.value,
+            broker=status.broker,
+            error=status.error,
+            since=status.since,
+            outbox=status.outbox,
+            sent=status.sent,
+        )
     return Health(
         status="ok",
         uptime_s=time.monotonic() - state.started_at,
         resources=list(state.resources),
+        mqtt=mqtt,
     )
 
 

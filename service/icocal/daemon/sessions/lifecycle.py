@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import functools
 import logging
 import uuid
 from collections.abc import Callable
@@ -44,6 +45,7 @@ from icocal.daemon.sessions.model import (
     DeviceRun,
     DeviceState,
     EventLog,
+    SessionEvent,
     SessionSpec,
     SessionState,
 )
@@ -96,6 +98,7 @@ class SessionManager:
         workers: WorkerPool,
         references: References,
         on_stored: Callable[[str], None] | None = None,
+        on_event: Callable[[str, SessionEvent], None] | None = None,
         fit: Fit = run_fit_job,
     ) -> None:
         self.settings = settings
@@ -111,6 +114,8 @@ class SessionManager:
         self.fit = fit
         # Told the unit serial after each stored calibration (e.g. to drop a cached export).
         self.on_stored = on_stored
+        # Told (session id, event) for every event of a session this daemon runs.
+        self.on_event = on_event
         # (sensor, seconds) of finished fits, drained by the metrics reporter.
         self.fit_seconds: collections.deque[tuple[str, float]] = collections.deque(maxlen=10_000)
 
@@ -229,7 +234,11 @@ class SessionManager:
                 )
                 await asyncio.to_thread(self.registry.ensure_unit, serial)
                 runs[dev] = DeviceRun(dev, serial, fingerprint, stored.device_id)
-            session = CalibrationSession(session_id, spec, runs)
+            listener = self.on_event
+            events = EventLog(
+                on_append=None if listener is None else functools.partial(listener, session_id)
+            )
+            session = CalibrationSession(session_id, spec, runs, events=events)
             await asyncio.to_thread(
                 self.registry.create_session,
                 self.settings.bench_id,

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import asyncio
 import enum
+import logging
 import time
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any, Literal
@@ -13,6 +14,8 @@ from typing import TYPE_CHECKING, Any, Literal
 from icocal.daemon.acquisition import BlockQueue
 from icocal.quality import Quality
 from icocal.vocabulary import Sensor
+
+log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:  # the events module imports this module's states at run time
     from icocal.daemon.sessions.events import PoseEvent, SessionEventData
@@ -126,8 +129,15 @@ class EventLog:
 
     TRANSIENT = frozenset({"pose", "coverage"})
 
-    def __init__(self, limit: int = 20_000, first_id: int = 1) -> None:
+    def __init__(
+        self,
+        limit: int = 20_000,
+        first_id: int = 1,
+        on_append: Callable[[SessionEvent], None] | None = None,
+    ) -> None:
         self._events: list[SessionEvent] = []
+        # Told every event as it is added (the MQTT publisher); never lets one fail.
+        self._on_append = on_append
         self._limit = limit
         self._next_id = first_id
         self._closed = False
@@ -153,6 +163,11 @@ class EventLog:
         if len(self._events) > self._limit:
             self._trim()
         self._wake()
+        if self._on_append is not None:
+            try:
+                self._on_append(event)
+            except Exception:  # a listener's bug must not stop the session
+                log.exception("event listener failed on %s event %d", event.type, event.id)
         return event
 
     def _trim(self) -> None:

@@ -1,0 +1,37 @@
+"""MQTT outbox: messages waiting for the plant's broker to acknowledge them.
+
+Revision ID: 0003m
+Revises: 0002
+Create Date: 2026-12-17
+"""
+
+from __future__ import annotations
+
+import sqlalchemy as sa
+from alembic import op
+
+revision: str = "0003m"
+down_revision: str | None = "0002"
+branch_labels: str | None = None
+depends_on: str | None = None
+
+
+def upgrade() -> None:
+    op.create_table(
+        "mqtt_outbox",
+        sa.Column("message_id", sa.Integer, autoincrement=True, nullable=False),
+        sa.Column("bench_id", sa.String(200), nullable=False),
+        sa.Column("topic", sa.Text, nullable=False),
+        sa.Column("payload", sa.LargeBinary, nullable=False),
+        sa.Column("qos", sa.SmallInteger, nullable=False),
+        sa.Column("retain", sa.Boolean, nullable=False),
+        sa.Column("created_at", sa.DateTime(timezone=True), nullable=False),
+        sa.PrimaryKeyConstraint("message_id", name="pk_mqtt_outbox"),
+    )
+    # A bench reads its own rows oldest first.
+    op.create_index("ix_mqtt_outbox_bench_id_message_id", "mqtt_outbox", ["bench_id", "message_id"])
+
+
+def downgrade() -> None:
+    op.drop_index("ix_mqtt_outbox_bench_id_message_id", table_name="mqtt_outbox")
+    op.drop_table("mqtt_outbox")
