@@ -58,12 +58,14 @@ class BrokerConnection:
         self.error: str | None = None
         self.changed_at = time.time()
         self.connected = asyncio.Event()  # set while CONNECTED; only touched on the loop
-        # mid -> the future of a publish waiting for its acknowledgement. The lock is
-        # held across paho's publish() so an acknowledgement cannot slip in between
-        # paho assigning the mid and the future being filed under it.
+        # mid -> the future of a publish waiting for its acknowledgement. An ack that
+        # arrives before the future is filed waits in _acked_early; mids nobody waits
+        # for (the "online" sent from on_connect) are in _unawaited, so a later publish
+        # that reuses the mid (they wrap at 65535) is not taken as acknowledged.
         self._waiting: dict[int, asyncio.Future[None]] = {}
         self._acked_early: set[int] = set()
-        self._lock = threading.RLock()
+        self._unawaited: set[int] = set()
+        self._lock = threading.Lock()
         self._client = self._build(client_id, will)
 
     @property
@@ -109,15 +111,18 @@ class BrokerConnection:
         """Hand `message` to paho (on the loop's thread); the future resolves once the
         broker has it (QoS 1: its PUBACK), however many reconnects that takes."""
         future: asyncio.Future[None] = self._loop.create_future()
+        # Not under our lock: paho calls on_publish holding its own message lock, so
+        # holding ours around its publish() would invert the two and deadlock.
+        info = self._client.publish(
+            message.topic, message.payload, qos=message.qos, retain=message.retain
+        )
+        # NO_CONN: paho keeps the message queued and sends it once connected.
+        if info.rc not in (MQTTErrorCode.MQTT_ERR_SUCCESS, MQTTErrorCode.MQTT_ERR_NO_CONN):
+            reason = mqtt.error_string(info.rc)
+            future.set_exception(PublishError(f"paho did not queue {message.topic}: {reason}"))
+            return future
         with self._lock:
-            info = self._client.publish(
-                message.topic, message.payload, qos=message.qos, retain=message.retain
-            )
-            # NO_CONN: paho keeps the message queued and sends it once connected.
-            if info.rc not in (MQTTErrorCode.MQTT_ERR_SUCCESS, MQTTErrorCode.MQTT_ERR_NO_CONN):
-                reason = mqtt.error_string(info.rc)
-                future.set_exception(PublishError(f"paho did not queue {message.topic}: {reason}"))
-            elif info.mid in self._acked_early:
+            if info.mid in self._acked_early:  # acknowledged before we got here
                 self._acked_early.discard(info.mid)
                 future.set_result(None)
             else:
@@ -164,7 +169,12 @@ class BrokerConnection:
             return
         self._set_state(BrokerState.CONNECTED, None)
         online = self.online
-        client.publish(online.topic, online.payload, qos=online.qos, retain=online.retain)
+        info = client.publish(online.topic, online.payload, qos=online.qos, retain=online.retain)
+        with self._lock:
+            if info.mid in self._acked_early:
+                self._acked_early.discard(info.mid)
+            else:
+                self._unawaited.add(info.mid)
 
     def _on_connect_fail(self, client: mqtt.Client, userdata: Any) -> None:
         self._set_state(BrokerState.CONNECTING, f"cannot reach the broker {self.broker}")
@@ -185,6 +195,9 @@ class BrokerConnection:
         self, client: mqtt.Client, userdata: Any, mid: int, reason: ReasonCode, properties: Any
     ) -> None:
         with self._lock:
+            if mid in self._unawaited:
+                self._unawaited.discard(mid)
+                return
             future = self._waiting.pop(mid, None)
             if future is None:
                 self._acked_early.add(mid)
