@@ -34,4 +34,16 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     "$VENV/bin/python" -m pip install --quiet -e "$ROOT[dev]" "${extra[@]}"
     echo "$want" > "$stamp"
 fi
+# The MQTT tests start their own Mosquitto brokers (tests/mqtt/broker.py); a fresh
+# Debian or Ubuntu machine (CI's) gets it from the distribution.
+if ! command -v mosquitto >/dev/null 2>&1 && [ ! -x /usr/sbin/mosquitto ]; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then
+        echo "bootstrap: installing mosquitto (the broker the MQTT tests start)" >&2
+        apt-get update -qq >/dev/null
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mosquitto >/dev/null
+    else
+        echo "bootstrap: mosquitto is missing and the MQTT tests need it;" \
+            "install it (sudo apt-get install mosquitto)" >&2
+    fi
+fi
 export PATH="$VENV/bin:$PATH"

@@ -234,7 +234,7 @@ class MqttSettings(_Section):
     def _check_backoff(self) -> MqttSettings:
         if self.reconnect_max_s < self.reconnect_min_s:
             raise ValueError("reconnect_max_s must be at least reconnect_min_s")
-        if self.ca_file is not None and not self.url.startswith("mqtts://"):
+        if self.ca_file is not None and self.url and not self.url.startswith("mqtts://"):
             raise ValueError("ca_file is only used with an mqtts:// url")
         return self
 
