@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import re
 import time
 
 import pytest
@@ -156,7 +157,8 @@ def test_session_events_results_and_unit_exports(client: Client, device_ids: lis
             dev.serial
         )
         header = client.export_calibration(dev.serial, "c")
-        assert "icocal_accel_matrix" in header and header.rstrip().endswith("*/")
+        ident = re.sub(r"[^A-Za-z0-9]", "_", dev.serial)
+        assert f"icocal_{ident}_accel_matrix" in header and header.rstrip().endswith("*/")
         history = client.calibration_history(dev.serial)
         assert [(c.sensor, c.accepted) for c in history] == [("accel", True), ("gyro", True)]
         assert all(c.session_id == session.id for c in history)
@@ -217,7 +219,7 @@ def test_async_client_covers_the_same_api(daemon: Daemon, device_ids: list[str])
             assert session.id in [s.id for s in await ac.sessions()]
             unit = await ac.unit_calibration("AS-0001")
             assert "accel" in unit.sensors
-            assert "ICOCAL_ACCEL_ACCEPTED" in await ac.export_calibration("AS-0001", "c")
+            assert "ICOCAL_AS_0001_ACCEL_ACCEPTED" in await ac.export_calibration("AS-0001", "c")
             assert len(await ac.calibration_history("AS-0001")) == 1
             with pytest.raises(ConflictError):
                 await ac.cancel_session(session.id)

@@ -74,7 +74,7 @@ def test_start_watch_results_fetch_history(
         elif fmt == "yaml":
             assert yaml.safe_load(text)["sensors"]["accel"]["b"] == accel.b
         else:
-            assert "#ifndef ICOCAL_CTL_0001_H" in text and "icocal_gyro_offset" in text
+            assert "#ifndef ICOCAL_CTL_0001_H" in text and "icocal_CTL_0001_gyro_offset" in text
     to_stdout = ctl(daemon.url, "fetch", "CTL-0002")
     assert to_stdout.returncode == 0 and json.loads(to_stdout.stdout)["serial"] == "CTL-0002"
 

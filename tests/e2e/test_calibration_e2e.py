@@ -20,6 +20,7 @@ import pytest
 import yaml
 
 from icocal.daemon.sessions.events import PoseEvent
+from icocal.exports import c_identifier
 from icocal.hardware.sim.truth import TruthSpread
 from tests.e2e.harness import (
     HOLD_S,
@@ -123,6 +124,13 @@ def test_results_are_stored_and_exported_as_json_yaml_and_c(
                 assert entry["session_id"] == run["id"]
                 np.testing.assert_allclose(entry["K"], result["K"], rtol=1e-12, atol=0)
                 np.testing.assert_allclose(entry["b"], result["b"], rtol=1e-12, atol=0)
+                # What the numbers assume: the driver's setup, recorded with the fit.
+                setup = entry["acquisition"]
+                assert setup == entry["provenance"]["acquisition"]
+                assert (setup["sample_rate_hz"], setup["dlpf_bandwidth_hz"]) == (500.0, 92.0)
+                assert (setup["accel_range_g"], setup["gyro_range_dps"]) == (4, 500)
+                assert setup["mag_remap"] == "x = m_y, y = m_x, z = -m_z"
+                assert setup["mag_asa_applied"] is True
 
             as_yaml = client.get(url, params={"format": "yaml"})
             assert as_yaml.status_code == 200
@@ -132,13 +140,14 @@ def test_results_are_stored_and_exported_as_json_yaml_and_c(
             header = client.get(url, params={"format": "c"})
             assert header.status_code == 200
             assert header.headers["content-type"].startswith("text/x-chdr")
+            ident = c_identifier(serial)
             for sensor, entry in doc["sensors"].items():
                 # The header is in offset + matrix form: offset = -b, matrix = K (float32).
-                offset = _c_array(header.text, f"icocal_{sensor}_offset")
-                matrix = _c_array(header.text, f"icocal_{sensor}_matrix")
+                offset = _c_array(header.text, f"icocal_{ident}_{sensor}_offset")
+                matrix = _c_array(header.text, f"icocal_{ident}_{sensor}_matrix")
                 np.testing.assert_allclose(offset, -np.asarray(entry["b"]), rtol=1e-6, atol=1e-9)
                 np.testing.assert_allclose(matrix, np.ravel(entry["K"]), rtol=1e-6, atol=1e-9)
-                assert f"#define ICOCAL_{sensor.upper()}_ACCEPTED 1" in header.text
+                assert f"#define ICOCAL_{ident}_{sensor.upper()}_ACCEPTED 1" in header.text
 
             history = client.get(f"/v1/units/{serial}/calibrations").json()
             assert sorted(h["sensor"] for h in history) == ["accel", "gyro", "mag"]

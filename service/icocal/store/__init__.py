@@ -29,6 +29,7 @@ from icocal.store.migrate import downgrade, head_revision, migrate
 from icocal.store.outbox import Outbox, OutgoingMessage, QueuedMessage
 from icocal.store.records import (
     SESSION_STATES,
+    AcquisitionSetup,
     Bench,
     CalibrationRecord,
     Device,
@@ -48,6 +49,7 @@ from icocal.vocabulary import SENSORS
 __all__ = [
     "SENSORS",
     "SESSION_STATES",
+    "AcquisitionSetup",
     "Bench",
     "CalibrationRecord",
     "Device",

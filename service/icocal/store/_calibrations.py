@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from datetime import datetime
@@ -18,6 +19,7 @@ from icocal.store.errors import (
     UnknownCalibrationError,
 )
 from icocal.store.records import (
+    AcquisitionSetup,
     CalibrationRecord,
     Provenance,
     StoredCalibration,
@@ -74,6 +76,9 @@ def store(c: sa.Connection, record: CalibrationRecord, now: datetime) -> int:
         "calibrated_at": record.calibrated_at,
         "stored_at": now,
     }
+    if p.acquisition is not None:
+        # Left out when unknown (the column's NULL), as records from before 0003m were.
+        values["acquisition"] = dataclasses.asdict(p.acquisition)
     new_id = insert_or_ignore(
         c, calibrations, values, ["idempotency_key"], returning=calibrations.c.calibration_id
     )
@@ -120,6 +125,7 @@ def to_stored(row: sa.Row[Any]) -> StoredCalibration:
             temp_min_c=row.temp_min_c,
             temp_max_c=row.temp_max_c,
             reference_magnitude=row.reference_magnitude,
+            acquisition=AcquisitionSetup.from_json(row.acquisition),
         ),
         calibrated_at=row.calibrated_at,
         session_id=row.session_id,

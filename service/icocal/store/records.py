@@ -195,6 +195,43 @@ class StoredFaceCapture:
 
 
 @dataclass(frozen=True)
+class AcquisitionSetup:
+    """How the driver read the samples a calibration was fitted to: what its numbers assume.
+
+    The parameters apply to samples taken the same way: in these units, this axis frame,
+    with the AK8963's fuse-ROM sensitivity adjustment (ASA) applied or not, and the
+    magnetometer remapped onto the accelerometer's axes as `mag_remap` says.
+    """
+
+    axis_frame: str  # e.g. "accelerometer": every sensor in the MPU-9255 accelerometer axes
+    mag_remap: str | None  # how the AK8963 axes become the frame's, None without a magnetometer
+    mag_asa_applied: bool
+    accel_range_g: int
+    gyro_range_dps: int
+    mag_range_ut: float | None
+    dlpf_bandwidth_hz: float
+    sample_rate_hz: float
+    mag_rate_hz: float | None
+
+    def __post_init__(self) -> None:
+        require_text("acquisition.axis_frame", self.axis_frame)
+        for name in ("accel_range_g", "gyro_range_dps", "dlpf_bandwidth_hz", "sample_rate_hz"):
+            value = _optional_finite(f"acquisition.{name}", getattr(self, name))
+            if value is None or value <= 0:
+                raise InvalidRecordError(f"acquisition.{name} must be positive, got {value!r}")
+
+    @classmethod
+    def from_json(cls, data: Any) -> AcquisitionSetup | None:
+        if data is None:
+            return None
+        if not isinstance(data, dict):
+            raise InvalidRecordError(f"acquisition must be an object, got {data!r}")
+        names = {f.name for f in dataclasses.fields(cls)}
+        # A member a later version adds must not make this version's reads fail.
+        return cls(**{k: v for k, v in data.items() if k in names})
+
+
+@dataclass(frozen=True)
 class Provenance:
     """Where a calibration came from, enough to judge or reproduce it months later."""
 
@@ -206,6 +243,8 @@ class Provenance:
     temp_min_c: float | None = None
     temp_max_c: float | None = None
     reference_magnitude: float | None = None  # g in m/s^2 or |m| in uT; None for the gyro
+    # None for calibrations stored before the setup was recorded (schema 0003m).
+    acquisition: AcquisitionSetup | None = None
 
     def __post_init__(self) -> None:
         for name in ("software_version", "bench_id", "fixture_id", "device_fingerprint"):
@@ -303,6 +342,9 @@ class CalibrationRecord:
         }
         data["quality"] = quality_json(self.quality)
         data["provenance"] = dataclasses.asdict(self.provenance)
+        if self.provenance.acquisition is None:
+            # Records stored before the setup was recorded keep their digests.
+            del data["provenance"]["acquisition"]
         data["calibrated_at"] = self.calibrated_at.isoformat()
         return json.loads(json.dumps(data, sort_keys=True))  # type: ignore[no-any-return]
 

@@ -129,6 +129,8 @@ calibrations = sa.Table(
     sa.Column("temp_min_c", sa.Double, nullable=True),
     sa.Column("temp_max_c", sa.Double, nullable=True),
     sa.Column("reference_magnitude", sa.Double, nullable=True),
+    # Revision 0003m: how the samples were taken (records.AcquisitionSetup); null before.
+    sa.Column("acquisition", sa.JSON, nullable=True),
     sa.Column("calibrated_at", UtcDateTime, nullable=False),
     sa.Column("stored_at", UtcDateTime, nullable=False),
     sa.Index(None, "session_id"),

@@ -161,6 +161,7 @@ class SessionFits:
                     temp_min_c=inputs.temp_min_c,
                     temp_max_c=inputs.temp_max_c,
                     reference_magnitude=reference,
+                    acquisition=run.acquisition,
                 ),
                 calibrated_at=datetime.now(UTC),
                 session_id=session.session_id,

@@ -26,6 +26,7 @@ from typing import Any, Literal
 
 from icocal import __version__
 from icocal.daemon.acquisition import Acquisition
+from icocal.daemon.acquisition_facts import acquisition_setup
 from icocal.daemon.bench import HardwareBench
 from icocal.daemon.errors import (
     DeviceBusyError,
@@ -233,7 +234,13 @@ class SessionManager:
                     self.registry.ensure_device, self.settings.bench_id, dev, fingerprint
                 )
                 await asyncio.to_thread(self.registry.ensure_unit, serial)
-                runs[dev] = DeviceRun(dev, serial, fingerprint, stored.device_id)
+                runs[dev] = DeviceRun(
+                    dev,
+                    serial,
+                    fingerprint,
+                    stored.device_id,
+                    acquisition=acquisition_setup(driver),
+                )
             listener = self.on_event
             events = EventLog(
                 on_append=None if listener is None else functools.partial(listener, session_id)

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 from icocal.daemon.acquisition import BlockQueue
 from icocal.quality import Quality
+from icocal.store import AcquisitionSetup
 from icocal.vocabulary import Sensor
 
 log = logging.getLogger(__name__)
@@ -105,6 +106,7 @@ class DeviceRun:
     last_pose_event: float = 0.0
     pending_pose: PoseEvent | None = None  # newest pose not yet sent (rate limit)
     reported_coverage: float = -1.0
+    acquisition: AcquisitionSetup | None = None  # how the driver reads it (provenance)
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""MQTT outbox: messages waiting for the plant's broker to acknowledge them.
+"""MQTT outbox for the plant broker; calibrations record how their samples were taken.
 
 Revision ID: 0003m
 Revises: 0002
@@ -17,6 +17,9 @@ depends_on: str | None = None
 
 
 def upgrade() -> None:
+    # What the exports state beside the numbers (ranges, DLPF, rate, axis frame, ASA);
+    # null for calibrations stored before.
+    op.add_column("calibrations", sa.Column("acquisition", sa.JSON, nullable=True))
     op.create_table(
         "mqtt_outbox",
         sa.Column("message_id", sa.Integer, autoincrement=True, nullable=False),
@@ -35,3 +38,5 @@ def upgrade() -> None:
 def downgrade() -> None:
     op.drop_index("ix_mqtt_outbox_bench_id_message_id", table_name="mqtt_outbox")
     op.drop_table("mqtt_outbox")
+    with op.batch_alter_table("calibrations") as batch:
+        batch.drop_column("acquisition")
