@@ -55,6 +55,7 @@ class _UnitDue:
     """A unit whose calibration was stored: its document is read when it is queued."""
 
     serial: str
+    topic: str
 
 
 @dataclass(frozen=True)
@@ -125,7 +126,9 @@ class Publisher:
 
     def unit_stored(self, serial: str) -> None:
         """Publish the unit's current calibration document (retained)."""
-        self._hand(_UnitDue(serial))
+        # The topic now, so a serial no topic can hold fails here, in the caller's log,
+        # rather than in the writer over and over.
+        self._hand(_UnitDue(serial, self.topics.unit_calibration(serial)))
 
     def _hand(self, item: OutgoingMessage | _UnitDue) -> None:
         self._handed.append(item)
@@ -170,9 +173,7 @@ class Publisher:
         # The REST answer's bytes exactly; an empty retained payload deletes the
         # retained message (MQTT 3.1.1, 3.3.1.3), so no stale document lingers.
         payload = render(document, "json").encode() if document is not None else b""
-        return OutgoingMessage(
-            self.topics.unit_calibration(item.serial), payload, qos=1, retain=True
-        )
+        return OutgoingMessage(item.topic, payload, qos=1, retain=True)
 
     async def _send(self) -> None:
         outbox = self.registry.outbox
