@@ -31,7 +31,7 @@ from tests.e2e.harness import (
     session_body,
 )
 from tests.mqtt.broker import Mosquitto, Received, free_port, mosquitto, subscriber
-from tests.mqtt.test_publisher import RecordWaiter
+from tests.mqtt.logs import RecordWaiter
 
 BENCH = "e2e-bench"
 BASE = f"icocal/{BENCH}"

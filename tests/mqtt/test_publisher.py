@@ -5,9 +5,8 @@ from __future__ import annotations
 import asyncio
 import json
 import logging
-import threading
 import time
-from collections.abc import AsyncIterator, Callable
+from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 from pathlib import Path
 from typing import Any
@@ -22,16 +21,18 @@ from icocal.exports import render, unit_document
 from icocal.settings import Settings, load_settings
 from icocal.store import Registry
 from tests.mqtt.broker import Mosquitto, Received, mosquitto, subscriber
+from tests.mqtt.logs import RecordWaiter
 from tests.store.factories import BENCH, calibration
 
 BENCH_TOPIC = f"icocal/{BENCH}"
 SESSION = "0123456789abcdef0123456789abcdef"
 
 
-def settings_for(tmp_path: Path, url: str, **mqtt: Any) -> Settings:
+def settings_for(tmp_path: Path, url: str, store_url: str = "", **mqtt: Any) -> Settings:
     return load_settings(
         state_dir=tmp_path / "state",
         bench_id=BENCH,
+        store={"url": store_url},
         mqtt={"url": url, "reconnect_max_s": 1, **mqtt},
     )
 
@@ -57,22 +58,6 @@ def store_unit(registry: Registry, serial: str) -> None:
 
 def ids(messages: list[Received]) -> list[int]:
     return [json.loads(m.payload)["id"] for m in messages if "/sessions/" in m.topic]
-
-
-class RecordWaiter(logging.Handler):
-    """Sets `seen` when a record at `level` or above whose message matches arrives."""
-
-    def __init__(self, level: int, matches: Callable[[str], bool]) -> None:
-        super().__init__(level)
-        self.matches = matches
-        self.seen = threading.Event()
-        self.messages: list[str] = []
-
-    def emit(self, record: logging.LogRecord) -> None:
-        message = record.getMessage()
-        if self.matches(message):
-            self.messages.append(message)
-            self.seen.set()
 
 
 def test_a_stored_calibration_is_retained_for_a_late_subscriber(tmp_path: Path) -> None:
@@ -101,7 +86,7 @@ def test_a_stored_calibration_is_retained_for_a_late_subscriber(tmp_path: Path) 
 
 
 def test_results_wait_in_the_outbox_while_the_broker_is_down_then_go_out_in_order(
-    tmp_path: Path,
+    tmp_path: Path, store_url: str
 ) -> None:
     broker = Mosquitto(tmp_path, persistence=True)
     broker.start()
@@ -110,7 +95,7 @@ def test_results_wait_in_the_outbox_while_the_broker_is_down_then_go_out_in_orde
     # A persistent session: the broker queues what arrives while the plant system is away.
     with subscriber(broker.port, topics, client_id="plant", persistent=True) as plant:
         broker.stop()
-        settings = settings_for(tmp_path, broker.url)
+        settings = settings_for(tmp_path, broker.url, store_url)
 
         async def scenario() -> tuple[int, Any, Any]:
             async with running(settings) as (publisher, registry):
@@ -139,10 +124,10 @@ def test_results_wait_in_the_outbox_while_the_broker_is_down_then_go_out_in_orde
 
 
 def test_a_daemon_stopped_before_the_broker_returns_sends_at_its_next_start(
-    tmp_path: Path,
+    tmp_path: Path, store_url: str
 ) -> None:
     broker = Mosquitto(tmp_path)  # not started yet
-    settings = settings_for(tmp_path, broker.url)
+    settings = settings_for(tmp_path, broker.url, store_url)
 
     async def first_run() -> None:
         async with running(settings) as (publisher, _):
