@@ -156,6 +156,10 @@ class FaceSegmenter:
         here = self._pose.current_face
         if here is None:
             return min(todo)
+        if here not in self._neighbours:
+            # A provisional label (a pose held before the mounting is known): which
+            # face it is, and so its neighbours, is not known yet.
+            return None
         near = [f for f in self._neighbours[here] if f in todo]
         if near:
             return min(near, key=lambda f: (sum(g in todo for g in self._neighbours[f]), f))

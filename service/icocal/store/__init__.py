@@ -30,8 +30,10 @@ from icocal.store.errors import (
     UnsupportedDatabaseError,
 )
 from icocal.store.migrate import downgrade, head_revision, migrate
+from icocal.store.outbox import Outbox, OutgoingMessage, QueuedMessage
 from icocal.store.records import (
     SESSION_STATES,
+    AcquisitionSetup,
     Bench,
     Binding,
     CalibrationRecord,
@@ -58,6 +60,7 @@ from icocal.vocabulary import SENSORS
 __all__ = [
     "SENSORS",
     "SESSION_STATES",
+    "AcquisitionSetup",
     "Bench",
     "Binding",
     "CalibrationRecord",
@@ -72,7 +75,10 @@ __all__ = [
     "InvalidTransitionError",
     "NoCalibrationError",
     "NotFoundError",
+    "Outbox",
+    "OutgoingMessage",
     "Provenance",
+    "QueuedMessage",
     "RawArchiveInfo",
     "RawArchiveTooLargeError",
     "Registry",

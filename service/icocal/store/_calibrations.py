@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 from datetime import datetime
@@ -20,6 +21,7 @@ from icocal.store.errors import (
     UnknownCalibrationError,
 )
 from icocal.store.records import (
+    AcquisitionSetup,
     CalibrationRecord,
     CalibrationSet,
     Provenance,
@@ -81,6 +83,9 @@ def store(c: sa.Connection, record: CalibrationRecord, now: datetime) -> int:
     }
     if p.mounting is not None:  # revision 0003's column; absent, a default NULL
         values["mounting"] = [list(row) for row in p.mounting]
+    if p.acquisition is not None:
+        # Left out when unknown (the column's NULL), as records from before 0005 were.
+        values["acquisition"] = dataclasses.asdict(p.acquisition)
     new_id = insert_or_ignore(
         c, calibrations, values, ["idempotency_key"], returning=calibrations.c.calibration_id
     )
@@ -128,6 +133,7 @@ def to_stored(row: sa.Row[Any]) -> StoredCalibration:
             temp_max_c=row.temp_max_c,
             reference_magnitude=row.reference_magnitude,
             mounting=row.mounting,
+            acquisition=AcquisitionSetup.from_json(row.acquisition),
         ),
         calibrated_at=row.calibrated_at,
         session_id=row.session_id,

@@ -133,6 +133,8 @@ calibrations = sa.Table(
     sa.Column("reference_magnitude", sa.Double, nullable=True),
     # Revision 0003: the sensor's mounting in the fixture (3x3, sensor -> fixture frame).
     sa.Column("mounting", sa.JSON, nullable=True),
+    # Revision 0005: how the samples were taken (records.AcquisitionSetup); null before.
+    sa.Column("acquisition", sa.JSON, nullable=True),
     sa.Column("calibrated_at", UtcDateTime, nullable=False),
     sa.Column("stored_at", UtcDateTime, nullable=False),
     # Revision 0003: an administrator's withdrawal; a retired row is kept but never current.
@@ -196,4 +198,19 @@ unit_bindings = sa.Table(
     sa.Column("bound_by", sa.String(ID_LEN), nullable=True),
     sa.Column("bound_at", UtcDateTime, nullable=False),
     sa.Index(None, "unit_id"),
+)
+
+# Revision 0005: messages for the plant's MQTT broker, kept until the broker has
+# acknowledged them (daemon/publish/). Each bench drains only its own rows, oldest first.
+mqtt_outbox = sa.Table(
+    "mqtt_outbox",
+    metadata,
+    sa.Column("message_id", sa.Integer, primary_key=True, autoincrement=True),
+    sa.Column("bench_id", sa.String(ID_LEN), nullable=False),
+    sa.Column("topic", sa.Text, nullable=False),
+    sa.Column("payload", sa.LargeBinary, nullable=False),
+    sa.Column("qos", sa.SmallInteger, nullable=False),
+    sa.Column("retain", sa.Boolean, nullable=False),
+    sa.Column("created_at", UtcDateTime, nullable=False),
+    sa.Index(None, "bench_id", "message_id"),
 )

@@ -204,6 +204,7 @@ class SessionFits:
                         temp_max_c=inputs.temp_max_c,
                         reference_magnitude=reference,
                         mounting=_rows(inputs.mounting),
+                        acquisition=run.acquisition,
                     ),
                     calibrated_at=datetime.now(UTC),
                     session_id=session.session_id,

@@ -16,6 +16,7 @@ from __future__ import annotations
 import asyncio
 import collections
 import contextlib
+import functools
 import logging
 import uuid
 from collections.abc import Callable
@@ -25,6 +26,7 @@ from typing import Any, Literal
 
 from icocal import __version__
 from icocal.daemon.acquisition import Acquisition
+from icocal.daemon.acquisition_facts import acquisition_setup
 from icocal.daemon.bench import HardwareBench
 from icocal.daemon.errors import (
     DeviceBusyError,
@@ -45,6 +47,7 @@ from icocal.daemon.sessions.model import (
     DeviceRun,
     DeviceState,
     EventLog,
+    SessionEvent,
     SessionSpec,
     SessionState,
 )
@@ -101,6 +104,7 @@ class SessionManager:
         workers: WorkerPool,
         references: References,
         on_stored: Callable[[str], None] | None = None,
+        on_event: Callable[[str, SessionEvent], None] | None = None,
         fit: Fit = run_fit_job,
     ) -> None:
         self.settings = settings
@@ -116,6 +120,8 @@ class SessionManager:
         self.fit = fit
         # Told the unit serial after each stored calibration (e.g. to drop a cached export).
         self.on_stored = on_stored
+        # Told (session id, event) for every event of a session this daemon runs.
+        self.on_event = on_event
         # (sensor, seconds) of finished fits, drained by the metrics reporter.
         self.fit_seconds: collections.deque[tuple[str, float]] = collections.deque(maxlen=10_000)
 
@@ -267,8 +273,18 @@ class SessionManager:
                 stored = await asyncio.to_thread(
                     self.registry.ensure_device, self.settings.bench_id, dev, fingerprint
                 )
-                runs[dev] = DeviceRun(dev, serial, fingerprint, stored.device_id)
-            session = CalibrationSession(session_id, spec, runs)
+                runs[dev] = DeviceRun(
+                    dev,
+                    serial,
+                    fingerprint,
+                    stored.device_id,
+                    acquisition=acquisition_setup(driver),
+                )
+            listener = self.on_event
+            events = EventLog(
+                on_append=None if listener is None else functools.partial(listener, session_id)
+            )
+            session = CalibrationSession(session_id, spec, runs, events=events)
             for dev in spec.serials:
                 self._busy[dev] = session_id
             self.sessions[session_id] = session
