@@ -163,6 +163,7 @@ def test_operation_ids_are_stable_and_routes_live_under_v1() -> None:
     assert operations == {
         "/v1/health": {"system-get_health"},
         "/v1/info": {"system-get_info"},
+        "/v1/auth/whoami": {"system-get_whoami"},
         "/metrics": {"system-get_metrics"},
         "/v1/devices": {"devices-list_devices"},
         "/v1/sessions": {"sessions-create_session", "sessions-list_sessions"},

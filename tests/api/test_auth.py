@@ -101,6 +101,24 @@ def test_each_scope_reaches_its_routes_and_admin_reaches_all(client: httpx.Clien
         assert client.get(path, headers=bearer(TOKENS["root"])).json() == {"name": "root"}
 
 
+def test_whoami_says_what_each_token_may_do(client: httpx.Client) -> None:
+    expected = {
+        "line": (["reader"], True, False),
+        "ops": (["operator"], False, True),
+        "root": (["admin"], True, True),
+    }
+    for name, (scopes, may_read, may_operate) in expected.items():
+        body = client.get("/v1/auth/whoami", headers=bearer(TOKENS[name])).json()
+        assert body == {
+            "name": name,
+            "scopes": scopes,
+            "may_read": may_read,
+            "may_operate": may_operate,
+        }
+    assert client.get("/v1/auth/whoami").status_code == 401
+    assert client.get("/v1/auth/whoami", headers=bearer("nope")).status_code == 401
+
+
 def test_openapi_declares_the_bearer_scheme(client: httpx.Client) -> None:
     document = client.get("/v1/openapi.json").json()
     assert document["components"]["securitySchemes"]["HTTPBearer"]["scheme"] == "bearer"

@@ -98,4 +98,6 @@ OperatorDep = Annotated[Principal, Depends(require("operator"))]
 ReaderDep = Annotated[Principal, Depends(require("reader"))]
 # Sessions and their results are read by whoever runs them and by readers (dashboards).
 SessionReaderDep = Annotated[Principal, Depends(require("operator", "reader"))]
+# Any valid token (admin holds every scope): who is asking, not what for.
+AnyScopeDep = Annotated[Principal, Depends(require("reader", "operator"))]
 AdminDep = Annotated[Principal, Depends(require("admin"))]

@@ -11,6 +11,7 @@ from prometheus_client import CONTENT_TYPE_LATEST
 from pydantic import BaseModel, Field
 
 from icocal import __version__
+from icocal.api.auth import AnyScopeDep
 from icocal.api.deps import AppStateDep, MetricsDep, SettingsDep
 from icocal.api.problems import UnavailableError, problem_responses
 from icocal.api.versioning import API_VERSION
@@ -74,6 +75,27 @@ async def get_health(state: AppStateDep) -> Health:
         uptime_s=time.monotonic() - state.started_at,
         resources=list(state.resources),
         mqtt=mqtt,
+    )
+
+
+class Whoami(BaseModel):
+    """The presented token's name and scopes (anonymous, with every scope, without auth)."""
+
+    name: str
+    scopes: list[Literal["reader", "operator", "admin"]]
+    may_read: bool  # reader or admin: devices, results, exports
+    may_operate: bool  # operator or admin: start, declare and cancel sessions
+
+
+@router.get("/auth/whoami", responses=problem_responses(401, 403))
+async def get_whoami(principal: AnyScopeDep) -> Whoami:
+    """What this token may do: a client (the dashboard) asks instead of probing routes,
+    whose scopes overlap (readers may read sessions, operators start them)."""
+    return Whoami(
+        name=principal.name,
+        scopes=sorted(principal.scopes),
+        may_read=principal.allows("reader"),
+        may_operate=principal.allows("operator"),
     )
 
 

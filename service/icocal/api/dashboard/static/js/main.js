@@ -13,23 +13,11 @@ function route() {
   return { view: "bench" };
 }
 
-// What this token may do: with auth on, ask the daemon (403 = lacks the scope).
+// What this token may do: with auth on, the daemon says (GET /v1/auth/whoami).
 async function capabilities(authEnabled) {
   if (!authEnabled) return { operator: true, reader: true };
-  const allowed = async (path) => {
-    try {
-      await request(path);
-      return true;
-    } catch (err) {
-      if (err instanceof ApiError && err.status === 403) return false;
-      throw err;
-    }
-  };
-  const [operator, reader] = await Promise.all([
-    allowed("/v1/sessions"),
-    allowed("/v1/devices"),
-  ]);
-  return { operator, reader };
+  const who = await request("/v1/auth/whoami");
+  return { operator: who.may_operate, reader: who.may_read };
 }
 
 function TokenForm({ message, onToken }) {
