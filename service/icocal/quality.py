@@ -40,6 +40,16 @@ class FaceGravityError(_Record):
     after_error_pct: float
 
 
+class DirectionResidualRecord(_Record):
+    """One direction cell of a magnetometer fit (icocal.calibration.directions)."""
+
+    cell: int
+    direction: Vector3
+    samples: int
+    mean_error_pct: float
+    rms_error_pct: float
+
+
 class FieldFitQuality(_Record):
     """How well the fitted model explains the samples; units are the sensor's (m/s^2, uT).
 
@@ -73,6 +83,7 @@ class FieldFitQuality(_Record):
     validation_refits: int | None = None  # refits that succeeded
     validation_failed_refits: int | None = None
     faces: tuple[FaceGravityError, ...] | None = None  # accelerometer only
+    directions: tuple[DirectionResidualRecord, ...] | None = None  # magnetometer only
 
 
 class GyroBiasQuality(_Record):

@@ -9,6 +9,7 @@ import pytest
 
 from icocal.calibration import InvalidArgumentError, SensorModel, fit
 from icocal.calibration import synthetic as syn
+from icocal.calibration.directions import direction_residuals
 from icocal.calibration.face_table import face_gravity_table
 from icocal.calibration.validation import calibrated_magnitude_errors, held_out_error
 from icocal.calibration.verdict import Thresholds, judge
@@ -146,3 +147,20 @@ def test_face_table_before_and_after_calibration() -> None:
     assert np.allclose([r.before for r in rows], np.linalg.norm(data.raw, axis=1))
     with pytest.raises(InvalidArgumentError, match="face number"):
         face_gravity_table(numbers[:5], data.raw, result.model, G)
+
+
+def test_residuals_against_direction_show_where_a_calibration_is_off() -> None:
+    rng = np.random.default_rng(61)
+    truth = SensorModel(np.diag([1.0, 1.0, 1.0]), np.array([2.0, -1.0, 0.5]), "full")
+    data = syn.sphere_set(truth, 32.0, 8000, 0.3, rng)
+    inlier = np.ones(8000, dtype=bool)
+    exact = direction_residuals(data.raw, truth, 32.0, inlier)
+    assert len(exact) == 20 and max(abs(r.mean_error_pct) for r in exact) < 0.2  # noise: 0.05 %
+    # A calibration 2 % short along x reads low in the cells around +-x, right elsewhere.
+    short = SensorModel(np.diag([0.98, 1.0, 1.0]), truth.b, "full")
+    rows = direction_residuals(data.raw, short, 32.0, inlier)
+    along_x = [r for r in rows if abs(r.direction[0]) > 0.8]  # (no cell normal is x itself)
+    across = [r for r in rows if abs(r.direction[0]) < 0.2]
+    assert len(along_x) == 4 and len(across) == 6
+    assert all(r.mean_error_pct < -1.2 for r in along_x)
+    assert all(abs(r.mean_error_pct) < 0.3 for r in across)

@@ -43,6 +43,7 @@ def test_a_field_fit_reports_what_the_calibration_core_reports_key_for_key() -> 
         "validation_refits",
         "validation_failed_refits",
         "faces",
+        "directions",
     }
     assert set(data) - set(direct.quality.to_dict()) == added
     assert {k: v for k, v in data.items() if k not in added} == direct.quality.to_dict()

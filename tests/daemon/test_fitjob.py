@@ -111,6 +111,12 @@ def test_results_carry_held_out_error_and_the_per_face_table() -> None:
     assert accel.magnitude_error_rms_pct is not None
     assert accel.magnitude_error_rms_pct < accel.validation_error_rms_pct < 0.05
     assert mag.faces is None and accel.faces is not None
+    # The magnetometer's residuals against direction: 3 000 uniform samples reach
+    # every one of the 20 cells, each within a few tenths of a % of the field.
+    assert accel.directions is None and mag.directions is not None
+    assert [row.cell for row in mag.directions] == list(range(1, 21))
+    assert sum(row.samples for row in mag.directions) == len(fit_job.mag_samples)
+    assert max(abs(row.mean_error_pct) for row in mag.directions) < 0.3
     assert [row.face for row in accel.faces] == [int(n) for n in numbers]
     # Before: the raw means as decoded; after: the calibration applied to them.
     raw_norms = np.linalg.norm(fit_job.face_accel, axis=1)

@@ -204,6 +204,10 @@ def test_the_results_show_each_verdict_the_daemon_stored(run: Observed) -> None:
         # 20 faces, before and after the fit.
         expect(unit.locator("figure.bars rect.after")).to_have_count(20)
         expect(unit.locator("figure.bars rect.before")).to_have_count(20)
+        # The magnetometer's residuals against direction: one bar per cell it reached.
+        mag = next(r for r in device["results"] if r["sensor"] == "mag")
+        cells = len(mag["quality"]["directions"])
+        expect(unit.locator("figure.directions rect")).to_have_count(cells)
     expect(page.locator(".batch-table tbody tr").first).to_be_visible()
     run.watched.screenshot("batch", top_of="#batch-title")
 

@@ -36,11 +36,11 @@ from typing import Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from icocal.calibration.directions import direction_cells
 from icocal.calibration.errors import CalibrationError, InvalidArgumentError
 from icocal.calibration.fit import FitResult, fit
 from icocal.calibration.models import FloatArray, SensorModel
 from icocal.calibration.quality import OUTLIER_WEIGHT
-from icocal.geometry import Icosahedron
 from icocal.vocabulary import FACE_COUNT, FieldSensor, Method, ModelKind
 
 # Up to this many samples every scored one gets its own refit; the 20 face means
@@ -52,7 +52,6 @@ LEAVE_ONE_OUT_LIMIT = 64
 K_FOLDS = 5
 DIRECTION_CELLS = FACE_COUNT
 FOLD_SEED = 0
-_CELL_NORMALS = Icosahedron().normals
 
 
 @dataclass(frozen=True)
@@ -109,7 +108,7 @@ def held_out_error(
         scheme = "leave-one-out"
     else:
         # The calibrated direction of each sample under the full fit picks its cell.
-        cells = np.argmax(full.model.apply(data) @ _CELL_NORMALS.T, axis=1)
+        cells = direction_cells(full.model.apply(data))
         order = np.random.default_rng(FOLD_SEED).permutation(DIRECTION_CELLS)
         groups = [np.flatnonzero(np.isin(cells, part)) for part in np.array_split(order, folds)]
         scheme = "cell-fold"

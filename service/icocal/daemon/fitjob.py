@@ -16,10 +16,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from icocal.calibration import CalibrationError, FitResult, fit
+from icocal.calibration.directions import direction_residuals
 from icocal.calibration.face_table import face_gravity_table
+from icocal.calibration.quality import OUTLIER_WEIGHT
 from icocal.calibration.validation import HeldOutError, held_out_error
 from icocal.calibration.verdict import Thresholds, Verdict, judge
 from icocal.quality import (
+    DirectionResidualRecord,
     FaceGravityError,
     FieldFitQuality,
     FitFailure,
@@ -118,6 +121,13 @@ def _quality(
     if spec.faces is not None:
         table = face_gravity_table(spec.faces, spec.samples, result.model, spec.reference)
         faces = tuple(FaceGravityError.model_validate(dataclasses.asdict(row)) for row in table)
+    directions = None
+    if spec.sensor == "mag":
+        inlier = result.weights >= OUTLIER_WEIGHT
+        rows = direction_residuals(spec.samples, result.model, spec.reference, inlier)
+        directions = tuple(
+            DirectionResidualRecord.model_validate(dataclasses.asdict(row)) for row in rows
+        )
     return FieldFitQuality.model_validate(
         {
             **result.quality.to_dict(),
@@ -127,6 +137,7 @@ def _quality(
             "validation_refits": None if validation is None else validation.refits,
             "validation_failed_refits": None if validation is None else validation.failed_refits,
             "faces": faces,
+            "directions": directions,
         }
     )
 

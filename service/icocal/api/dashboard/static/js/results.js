@@ -68,6 +68,30 @@ function FaceErrorBars({ rows, serial }) {
     </svg></figure>`;
 }
 
+// The magnetometer's residuals against direction: per direction cell of the sphere
+// (the icosahedron's 20, where the calibrated samples point), the mean |B| error in %
+// of the field, with the cell's direction and sample count in its tooltip.
+function DirectionBars({ rows }) {
+  const rowH = 12;
+  const label = 22;
+  const width = 300;
+  const max = Math.max(1e-9, ...rows.map((r) => Math.abs(r.mean_error_pct)));
+  const mid = label + width / 2;
+  const scale = (width / 2 - 2) / max;
+  const dir = (d) => d.map((v) => v.toFixed(2)).join(", ");
+  return html`<figure class="directions">
+    <figcaption>Magnetometer: mean |B| error per direction cell, % of the field (±${fmt(max, 3)} %)</figcaption>
+    <svg viewBox="0 0 ${label + width + 10} ${18 + rows.length * rowH}" role="img" aria-label="magnetometer residuals against direction">
+      <line x1=${mid} x2=${mid} y1="4" y2=${6 + rows.length * rowH} class="axis" />
+      ${rows.map((r, i) => {
+        const w = Math.max(Math.abs(r.mean_error_pct) * scale, 0.5);
+        return html`<text x="0" y=${13 + i * rowH} class="bar-label">${r.cell}</text>
+          <rect x=${r.mean_error_pct < 0 ? mid - w : mid} y=${5 + i * rowH} width=${w} height=${rowH - 3} class="dir" data-cell=${r.cell}>
+          <title>cell ${r.cell} (towards ${dir(r.direction)}): ${fmt(r.mean_error_pct, 3)} % over ${r.samples} samples</title></rect>`;
+      })}
+    </svg></figure>`;
+}
+
 function Matrix({ K, b, unit }) {
   const axes = ["x", "y", "z"];
   if (!K) {
@@ -93,6 +117,8 @@ function SensorResult({ result }) {
     ${q.residual_rms !== undefined && html`<p class="small">RMS magnitude error ${fmt(q.magnitude_error_rms_pct, 3)} %,
       condition ${fmt(q.condition_number, 1)}, outliers ${fmt(100 * q.outlier_fraction, 1)} %, ${q.n_samples} samples</p>`}
     ${q.face_scatter_rms_rad_s !== undefined && html`<p class="small">from ${q.faces} faces, scatter ${fmt(q.face_scatter_rms_rad_s, 6)} rad/s</p>`}
+    ${q.validation_error_rms_pct !== undefined && q.validation_error_rms_pct !== null && html`<p class="small">held out (${q.validation_scheme}): ${fmt(q.validation_error_rms_pct, 3)} %</p>`}
+    ${Array.isArray(q.directions) && q.directions.length > 0 && html`<${DirectionBars} rows=${q.directions} />`}
   </div>`;
 }
 
