@@ -77,6 +77,17 @@ def test_scan_command_table_and_errors(capsys: pytest.CaptureFixture[str]) -> No
         _run(["--bus", "250"])
 
 
+def test_scan_command_takes_mux_addresses_and_names_a_bad_one(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    assert _run(["--simulate", "2", "--mux", "0x70", "--mux", "113", "--json"]) == 0
+    assert len(json.loads(capsys.readouterr().out)) == 2
+    for bad in ("0x78", "seventy"):
+        with pytest.raises(SystemExit):
+            _run(["--simulate", "2", "--mux", bad])
+        assert bad in capsys.readouterr().err
+
+
 def _bus_with_a_stranger(mux_addresses: list[int] | None) -> tuple[list[str], SimulatedBus]:
     """Four MPUs behind a mux at 0x70, and another device at 0x76, scanned once.
 

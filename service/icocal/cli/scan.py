@@ -17,7 +17,17 @@ def register(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "scan",
         help="list the IMUs found on I2C buses (or on a simulated bench)",
-        description="Probe 0x68/0x69 on each bus, also behind TCA9548A/PCA9548A muxes.",
+        description="Probe 0x68/0x69 on each bus, and behind the TCA9548A/PCA9548A muxes "
+        "named with --mux (none by default, as the daemon's hardware.mux_addresses: other "
+        "parts, a BMP280 at 0x76/0x77 say, would take a mux probe as a register write).",
+    )
+    parser.add_argument(
+        "--mux",
+        type=_address,
+        action="append",
+        default=[],
+        metavar="ADDR",
+        help="probe a multiplexer at this 7-bit address, e.g. 0x70 (repeatable)",
     )
     parser.add_argument(
         "--bus", type=int, action="append", metavar="N", help="scan /dev/i2c-N (repeatable)"
@@ -28,6 +38,18 @@ def register(subparsers: Any) -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the simulated bench")
     parser.add_argument("--json", action="store_true", help="print a JSON list")
     parser.set_defaults(run=run)
+
+
+def _address(text: str) -> int:
+    try:
+        value = int(text, 0)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an address: {text!r} (e.g. 0x70)") from None
+    # 0x08-0x77: the addresses the I2C specification does not reserve (NXP UM10204 rev 7,
+    # 3.1.12), as hardware.mux_addresses takes them.
+    if not 0x08 <= value <= 0x77:
+        raise argparse.ArgumentTypeError(f"mux address {text} is outside 0x08-0x77")
+    return value
 
 
 def _buses(args: argparse.Namespace) -> tuple[dict[str, I2CBus], Timebase | None]:
@@ -78,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     from icocal.hardware.discovery import scan  # noqa: PLC0415
 
     buses, timebase = _buses(args)
-    rows = scan(buses, timebase=timebase)
+    rows = scan(buses, timebase=timebase, mux_addresses=args.mux)
     if args.json:
         keys = ("id", "chip", "who_am_i", "fingerprint", "status", "detail")
         print(json.dumps([{k: r.as_json()[k] for k in keys} for r in rows], indent=2))
