@@ -167,6 +167,14 @@ def test_a_failed_recalibration_is_refused_and_the_history_is_intact(
             409,
             "calibration-failed",
         )
+        # An id no session can have (ids never carry surrounding whitespace) is a 404 too.
+        for unknown in ("no-such-session", f" {accepted['id']}", "\r\x00"):
+            missing = _problem(
+                reader.get("/v1/units/LINE-1/calibration", params={"session": unknown}),
+                404,
+                "session-not-found",
+            )
+            assert repr(unknown) in missing["detail"]
         # The other unit of the first session is untouched.
         other = reader.get("/v1/units/LINE-2/calibration").json()
         assert other["session_id"] == accepted["id"]
@@ -257,9 +265,11 @@ def test_bad_input_gets_its_own_problem_and_changes_nothing(
             "calibration-failed",
         )
         _problem(admin.get("/v1/sessions", params={"cursor": "garbage"}), 422, "invalid-cursor")
+        # Lookups of ids that no record can carry find nothing, and the detail says why.
         padded = admin.get("/v1/units/LINE-1/calibration", params={"session": " padded "})
-        _problem(padded, 422, "invalid")
-        _problem(admin.get("/v1/sessions", params={"serial": " LINE-1"}), 422, "invalid")
+        assert "whitespace" in _problem(padded, 404, "session-not-found")["detail"]
+        padded = admin.get("/v1/sessions", params={"serial": " LINE-1"})
+        assert "whitespace" in _problem(padded, 404, "unit-not-found")["detail"]
         _problem(
             admin.get("/v1/sessions", params={"serial": "NO-SUCH-UNIT"}), 404, "unit-not-found"
         )

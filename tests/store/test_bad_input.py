@@ -74,6 +74,8 @@ def test_references_to_unknown_rows_are_named(registry: Registry) -> None:
         registry.store_calibration(calibration("k", bench_id="bench-404"))
     with pytest.raises(UnknownSessionError, match="s-404"):
         registry.store_calibration(calibration("k", session_id="s-404"))
+    with pytest.raises(UnknownSessionError, match="leading or trailing whitespace"):
+        registry.session_calibration("SN-1", " s-1")  # a lookup: 404, not a malformed record
     with pytest.raises(UnknownDeviceError, match="404"):
         registry.store_calibration(calibration("k", device_id=404))
     other = registry.ensure_device(BENCH, "slot-0", "another-chip")

@@ -105,7 +105,11 @@ def ensure_unit(c: sa.Connection, serial: str, now: datetime) -> Unit:
 
 
 def get_unit(c: sa.Connection, serial: str) -> Unit:
-    require_text("serial", serial)
+    try:
+        require_text("serial", serial)
+    except InvalidRecordError as e:
+        # As for sessions: a lookup of a serial no unit can carry finds nothing, and says why.
+        raise UnknownUnitError(f"no unit with serial {serial!r} in the registry: {e}") from e
     row = c.execute(sa.select(units).where(units.c.serial == serial)).one_or_none()
     if row is None:
         raise UnknownUnitError(f"no unit with serial {serial!r} in the registry")
@@ -227,7 +231,14 @@ def list_bindings(c: sa.Connection, serial: str) -> list[Binding]:
 
 
 def get_session(c: sa.Connection, session_id: str) -> Session:
-    require_text("session_id", session_id)
+    try:
+        require_text("session_id", session_id)
+    except InvalidRecordError as e:
+        # A lookup, not a write: an id that could never have been stored names no session,
+        # which is a 404 for whoever asked, with the reason it cannot exist.
+        raise UnknownSessionError(
+            f"no session {session_id!r} in the registry: {e}", session_id
+        ) from e
     row = c.execute(sa.select(sessions).where(sessions.c.session_id == session_id)).one_or_none()
     if row is None:
         raise UnknownSessionError(f"no session {session_id!r} in the registry", session_id)
