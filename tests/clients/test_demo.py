@@ -48,13 +48,21 @@ def test_demo_calibrates_four_units_close_to_truth_and_stops_the_daemon() -> Non
 
 @pytest.mark.slow
 def test_ctrl_c_during_the_demo_still_stops_the_daemon() -> None:
-    demo = subprocess.Popen(
-        [str(BIN / "icocal-ctl"), "demo", "--no-bell"],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env=clean_env(COLUMNS="200", PYTHONUNBUFFERED="1"),
-    )
+    # Started as a shell in a terminal starts it, with SIGINT not ignored. A suite run from
+    # a background job inherits SIGINT ignored, which an exec keeps: Python then installs
+    # no KeyboardInterrupt handler and the Ctrl-C below is lost (the demo runs to its end).
+    # A signal with a handler is reset to the default by exec, hence the handler here.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        demo = subprocess.Popen(
+            [str(BIN / "icocal-ctl"), "demo", "--no-bell"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env=clean_env(COLUMNS="200", PYTHONUNBUFFERED="1"),
+        )
+    finally:
+        signal.signal(signal.SIGINT, previous)
     assert demo.stdout is not None
     deadline = time.monotonic() + 90
     seen = ""
