@@ -175,6 +175,7 @@ def test_operation_ids_are_stable_and_routes_live_under_v1() -> None:
         "/v1/units/{serial}/calibrations": {"units-get_unit_history"},
         "/v1/units/{serial}/bindings": {"units-get_unit_bindings"},
         "/v1/units/{serial}/calibrations/{calibration_id}/retire": {"units-retire_calibration"},
+        "/v1/units/{serial}/refit": {"units-refit_unit"},
         "/v1/simulation/devices": {"simulation-simulated_truth"},
         "/v1/simulation/fixture": {"simulation-simulated_fixture"},
     }

@@ -16,7 +16,7 @@ from icocal.api.dashboard import install_dashboard
 from icocal.api.domain_errors import install_domain_handlers
 from icocal.api.openapi import install_openapi
 from icocal.api.problems import BodyLimitMiddleware, install_problem_handlers, problem_openapi
-from icocal.api.routes import devices, sessions, simulation, system, units
+from icocal.api.routes import devices, refit, sessions, simulation, system, units
 from icocal.api.state import AppState
 from icocal.api.tokens import TokenVerifier
 from icocal.api.versioning import API_PREFIX, API_VERSION, ApiVersionHeader
@@ -63,7 +63,7 @@ def create_app(settings: Settings, *, runtime_factory: RuntimeFactory | None = N
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.server.max_body_bytes)
     app.add_middleware(ApiVersionHeader)  # outermost: every answer carries the version
     app.include_router(system.router, prefix=API_PREFIX)
-    for module in (devices, sessions, units, simulation):
+    for module in (devices, sessions, units, refit, simulation):
         app.include_router(module.router, prefix=API_PREFIX)
     app.include_router(system.metrics_router)
     install_dashboard(app)  # the page at / and its files under /ui/

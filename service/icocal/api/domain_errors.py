@@ -75,6 +75,18 @@ class NoFieldReferenceProblemError(InvalidError):
     code, title = "no-field-reference", "No magnetometer reference"
 
 
+class NoRawArchiveProblemError(ConflictError):
+    code, title = "no-raw-archive", "No archived fit inputs to refit"
+
+
+class RefitNotCurrentProblemError(ConflictError):
+    code, title = "refit-not-current", "A stored refit would replace a newer calibration"
+
+
+class RawArchiveUnusableProblemError(ConflictError):
+    code, title = "raw-archive-unusable", "The archived fit inputs cannot be refitted"
+
+
 _MAPPING: dict[type[daemon.DaemonError], type[ProblemError]] = {
     daemon.UnknownDeviceError: UnknownDeviceProblemError,
     daemon.SessionNotFoundError: SessionNotFoundProblemError,
@@ -83,6 +95,9 @@ _MAPPING: dict[type[daemon.DaemonError], type[ProblemError]] = {
     daemon.SessionStateError: SessionStateProblemError,
     daemon.InvalidSessionRequestError: InvalidSessionProblemError,
     daemon.NoFieldReferenceError: NoFieldReferenceProblemError,
+    daemon.NoRawArchiveError: NoRawArchiveProblemError,
+    daemon.RefitNotCurrentError: RefitNotCurrentProblemError,
+    daemon.RawArchiveFormatError: RawArchiveUnusableProblemError,
 }
 
 
@@ -94,6 +109,7 @@ _NAMED_IDS = (
     "bound_chip",
     "requested_chip",
     "bound_session_id",
+    "current_session_id",
 )
 
 

@@ -24,6 +24,7 @@ from icocal.errors import IcocalError
 COMMAND_MODULES: dict[str, str] = {
     "fit": "icocal.cli.fit",
     "reference": "icocal.cli.reference",
+    "refit": "icocal.cli.refit",
     "scan": "icocal.cli.scan",
     "serve": "icocal.cli.serve",
     "token": "icocal.cli.token",

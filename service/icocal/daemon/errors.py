@@ -59,3 +59,37 @@ class NoFieldReferenceError(DaemonError):
     """A session with the magnetometer on a bench that has no Earth-field reference."""
 
     code = "no-field-reference"
+
+
+class NoRawArchiveError(DaemonError):
+    """A refit asked of a session that stored no fit inputs for the unit (it ran before
+    they were archived, or the unit's calibration was stored outside a session)."""
+
+    code = "no-raw-archive"
+
+    def __init__(self, serial: str, session_id: str | None, why: str) -> None:
+        super().__init__(f"unit {serial!r}: {why}; there is nothing to refit")
+        self.serial = serial
+        self.session_id = session_id
+
+
+class RefitNotCurrentError(DaemonError):
+    """Storing the refit would make an old session the unit's current calibration."""
+
+    code = "refit-not-current"
+
+    def __init__(self, serial: str, session_id: str, current_session_id: str | None) -> None:
+        super().__init__(
+            f"unit {serial!r}: session {session_id} is not its current calibration "
+            f"(session {current_session_id} is); a stored refit would replace the newer "
+            "one, so it is refused (a dry run computes it without storing)"
+        )
+        self.serial = serial
+        self.session_id = session_id
+        self.current_session_id = current_session_id
+
+
+class RawArchiveFormatError(DaemonError):
+    """A raw archive that cannot be turned back into the inputs of a fit."""
+
+    code = "raw-archive-unusable"

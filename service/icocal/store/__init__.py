@@ -31,6 +31,7 @@ from icocal.store.errors import (
 )
 from icocal.store.migrate import downgrade, head_revision, migrate
 from icocal.store.outbox import Outbox, OutgoingMessage, QueuedMessage
+from icocal.store.raw_archive import RawArchiveRequest
 from icocal.store.records import (
     SESSION_STATES,
     AcquisitionSetup,
@@ -80,6 +81,7 @@ __all__ = [
     "Provenance",
     "QueuedMessage",
     "RawArchiveInfo",
+    "RawArchiveRequest",
     "RawArchiveTooLargeError",
     "Registry",
     "RegistryCorruptError",

@@ -86,6 +86,8 @@ def store(c: sa.Connection, record: CalibrationRecord, now: datetime) -> int:
     if p.acquisition is not None:
         # Left out when unknown (the column's NULL), as records from before 0005 were.
         values["acquisition"] = dataclasses.asdict(p.acquisition)
+    if p.source_session_id is not None:  # revision 0006's column; absent, a default NULL
+        values["source_session_id"] = p.source_session_id
     new_id = insert_or_ignore(
         c, calibrations, values, ["idempotency_key"], returning=calibrations.c.calibration_id
     )
@@ -134,6 +136,7 @@ def to_stored(row: sa.Row[Any]) -> StoredCalibration:
             reference_magnitude=row.reference_magnitude,
             mounting=row.mounting,
             acquisition=AcquisitionSetup.from_json(row.acquisition),
+            source_session_id=row.source_session_id,
         ),
         calibrated_at=row.calibrated_at,
         session_id=row.session_id,

@@ -104,6 +104,11 @@ def ensure_unit(c: sa.Connection, serial: str, now: datetime) -> Unit:
     return get_unit(c, serial)
 
 
+def list_unit_serials(c: sa.Connection) -> list[str]:
+    """Every unit's serial, in the order the units were first stored."""
+    return list(c.execute(sa.select(units.c.serial).order_by(units.c.unit_id)).scalars())
+
+
 def get_unit(c: sa.Connection, serial: str) -> Unit:
     try:
         require_text("serial", serial)

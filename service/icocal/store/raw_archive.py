@@ -36,6 +36,17 @@ _NUMERIC_KINDS = "biuf"  # bool, signed, unsigned, float: nothing that needs pic
 
 
 @dataclass(frozen=True)
+class RawArchiveRequest:
+    """Arrays to archive with a write (`Registry.store_calibrations`), and how they were used."""
+
+    session_id: str
+    device_id: int | None
+    label: str
+    arrays: Mapping[str, Any]
+    settings: Mapping[str, Any] | None = None
+
+
+@dataclass(frozen=True)
 class EncodedArchive:
     names: tuple[str, ...]
     data: bytes
@@ -82,11 +93,14 @@ def store(
     label: str,
     encoded: EncodedArchive,
     now: datetime,
+    settings: Mapping[str, Any] | None = None,
 ) -> RawArchiveInfo:
     get_session(c, session_id)
     if device_id is not None:
         get_device(c, device_id)
     require_text("raw archive label", label)
+    if settings is not None and not isinstance(settings, Mapping):
+        raise InvalidRecordError(f"raw archive settings must be a mapping, got {settings!r}")
     archive_id = c.execute(
         sa.insert(raw_archives)
         .values(
@@ -100,6 +114,7 @@ def store(
             sha256=encoded.sha256,
             data=encoded.data,
             created_at=now,
+            settings=None if settings is None else dict(settings),
         )
         .returning(raw_archives.c.archive_id)
     ).scalar_one()
@@ -129,6 +144,7 @@ def _info(row: sa.Row[Any]) -> RawArchiveInfo:
         stored_bytes=row.stored_bytes,
         sha256=row.sha256,
         created_at=row.created_at,
+        settings=row.settings,
     )
 
 
@@ -136,6 +152,22 @@ def list_for_session(c: sa.Connection, session_id: str) -> list[RawArchiveInfo]:
     get_session(c, session_id)
     query = sa.select(*_INFO_COLUMNS).where(raw_archives.c.session_id == session_id)
     return [_info(r) for r in c.execute(query.order_by(raw_archives.c.archive_id))]
+
+
+def find(c: sa.Connection, session_id: str, device_id: int, label: str) -> RawArchiveInfo | None:
+    """The newest archive of one device of a session under `label`, or None."""
+    query = (
+        sa.select(*_INFO_COLUMNS)
+        .where(
+            raw_archives.c.session_id == session_id,
+            raw_archives.c.device_id == device_id,
+            raw_archives.c.label == label,
+        )
+        .order_by(raw_archives.c.archive_id.desc())
+        .limit(1)
+    )
+    row = c.execute(query).one_or_none()
+    return None if row is None else _info(row)
 
 
 def load(c: sa.Connection, archive_id: int) -> dict[str, np.ndarray]:

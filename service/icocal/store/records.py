@@ -320,11 +320,16 @@ class Provenance:
     mounting: tuple[tuple[float, float, float], ...] | None = None
     # None for calibrations stored before the setup was recorded (schema 0005).
     acquisition: AcquisitionSetup | None = None
+    # The session whose archived fit inputs this calibration was re-fitted from (a refit
+    # with newer code, schema 0006); None for a fit made while its session ran.
+    source_session_id: str | None = None
 
     def __post_init__(self) -> None:
         for name in ("software_version", "bench_id", "fixture_id", "device_fingerprint"):
             require_text(f"provenance.{name}", getattr(self, name))
         require_text("provenance.input_digest", self.input_digest, max_len=128)
+        if self.source_session_id is not None:
+            require_text("provenance.source_session_id", self.source_session_id)
         tmin = _optional_finite("provenance.temp_min_c", self.temp_min_c)
         tmax = _optional_finite("provenance.temp_max_c", self.temp_max_c)
         if (tmin is None) != (tmax is None):
@@ -427,6 +432,8 @@ class CalibrationRecord:
         if self.provenance.acquisition is None:
             # Records stored before the setup was recorded keep their digests.
             del data["provenance"]["acquisition"]
+        if self.provenance.source_session_id is None:
+            del data["provenance"]["source_session_id"]  # likewise records from before 0006
         data["calibrated_at"] = self.calibrated_at.isoformat()
         return json.loads(json.dumps(data, sort_keys=True))  # type: ignore[no-any-return]
 
@@ -483,6 +490,8 @@ class RawArchiveInfo:
     stored_bytes: int
     sha256: str
     created_at: datetime
+    # How the arrays were fitted (JSON), for archives of fit inputs; None otherwise.
+    settings: dict[str, Any] | None = None
 
 
 # How a set of calibrations was chosen: the unit's current session, a named session, or

@@ -33,6 +33,7 @@ from icocal.store.backend import (
 from icocal.store.errors import RegistryError
 from icocal.store.migrate import current_revision, head_revision, upgrade_engine
 from icocal.store.outbox import Outbox
+from icocal.store.raw_archive import RawArchiveRequest
 from icocal.store.records import (
     Bench,
     Binding,
@@ -183,6 +184,11 @@ class Registry:
         with self._write() as c:
             return _entities.ensure_unit(c, serial, self._clock())
 
+    def unit_serials(self) -> list[str]:
+        """Every unit's serial, oldest unit first."""
+        with self._read() as c:
+            return _entities.list_unit_serials(c)
+
     def get_unit(self, serial: str) -> Unit:
         with self._read() as c:
             return _entities.get_unit(c, serial)
@@ -286,12 +292,34 @@ class Registry:
         with self._write() as c:
             return _calibrations.store(c, record, self._clock())
 
-    def store_calibrations(self, records: Sequence[CalibrationRecord]) -> list[int]:
+    def store_calibrations(
+        self, records: Sequence[CalibrationRecord], *, archive: RawArchiveRequest | None = None
+    ) -> list[int]:
         """Store several (one unit's results of a session) in one transaction: a reader
-        sees all of them or none, so a unit is never current with half a session."""
+        sees all of them or none, so a unit is never current with half a session.
+
+        `archive`, the inputs those results were fitted from, is stored in the same
+        transaction: calibrations are never stored without the archive asked for. It is
+        compressed first, outside the transaction; over the cap, RawArchiveTooLargeError
+        and nothing is stored.
+        """
+        encoded = None
+        if archive is not None:
+            encoded = raw_archive.encode(archive.arrays, self.raw_archive_cap_bytes)
         with self._write() as c:
             now = self._clock()
-            return [_calibrations.store(c, record, now) for record in records]
+            ids = [_calibrations.store(c, record, now) for record in records]
+            if archive is not None and encoded is not None:
+                raw_archive.store(
+                    c,
+                    session_id=archive.session_id,
+                    device_id=archive.device_id,
+                    label=archive.label,
+                    encoded=encoded,
+                    now=now,
+                    settings=archive.settings,
+                )
+            return ids
 
     def current_calibration(self, serial: str) -> CalibrationSet:
         """The unit's current set: all its latest session stored for it, accepted or not.
@@ -347,8 +375,10 @@ class Registry:
         *,
         device_id: int | None = None,
         label: str = "raw",
+        settings: Mapping[str, Any] | None = None,
     ) -> RawArchiveInfo:
-        """Compress and store arrays; refused whole (RawArchiveTooLargeError) above the cap."""
+        """Compress and store arrays; refused whole (RawArchiveTooLargeError) above the cap.
+        `settings` (JSON) says how the arrays were fitted, for an archive of fit inputs."""
         encoded = raw_archive.encode(arrays, self.raw_archive_cap_bytes)  # outside the txn
         with self._write() as c:
             return raw_archive.store(
@@ -358,7 +388,17 @@ class Registry:
                 label=label,
                 encoded=encoded,
                 now=self._clock(),
+                settings=settings,
             )
+
+    def find_raw_archive(
+        self, session_id: str, device_id: int, label: str
+    ) -> RawArchiveInfo | None:
+        """The newest archive of one device of a session under `label`, None if there is none.
+        UnknownSessionError for an unknown session."""
+        with self._read() as c:
+            _entities.get_session(c, session_id)
+            return raw_archive.find(c, session_id, device_id, label)
 
     def load_raw(self, archive_id: int) -> dict[str, np.ndarray]:
         with self._read() as c:

@@ -135,6 +135,8 @@ calibrations = sa.Table(
     sa.Column("mounting", sa.JSON, nullable=True),
     # Revision 0005: how the samples were taken (records.AcquisitionSetup); null before.
     sa.Column("acquisition", sa.JSON, nullable=True),
+    # Revision 0006: set when re-fitted from the archived inputs of that session.
+    sa.Column("source_session_id", sa.String(ID_LEN), nullable=True),
     sa.Column("calibrated_at", UtcDateTime, nullable=False),
     sa.Column("stored_at", UtcDateTime, nullable=False),
     # Revision 0003: an administrator's withdrawal; a retired row is kept but never current.
@@ -163,6 +165,8 @@ raw_archives = sa.Table(
     sa.Column("sha256", sa.String(64), nullable=False),
     sa.Column("data", sa.LargeBinary, nullable=False),
     sa.Column("created_at", UtcDateTime, nullable=False),
+    # Revision 0006: how the arrays were fitted (the settings a refit re-uses), or null.
+    sa.Column("settings", sa.JSON, nullable=True),
     sa.Index(None, "session_id"),
 )
 

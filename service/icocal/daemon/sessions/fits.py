@@ -16,25 +16,22 @@ from datetime import UTC, date, datetime
 
 import numpy as np
 
-from icocal import __version__
 from icocal.calibration.reference import earth_field_magnitude_ut
-from icocal.calibration.unreferenced import (
-    PLACEHOLDER_FIELD_UT,
-    SCALE_UNREFERENCED,
-    unreferenced_scale,
-)
+from icocal.calibration.unreferenced import PLACEHOLDER_FIELD_UT
+from icocal.daemon.fit_archive import LABEL as ARCHIVE_LABEL
+from icocal.daemon.fit_archive import archive_fit_inputs
+from icocal.daemon.fit_records import DeviceRecordFacts, calibration_records
 from icocal.daemon.fitjob import FitJob, SensorOutcome
 from icocal.daemon.sessions.events import DeviceEvent, result_event
 from icocal.daemon.sessions.model import (
     CalibrationSession,
     DeviceRun,
     DeviceState,
-    SensorResult,
 )
 from icocal.daemon.sessions.tracker import FitInputs
 from icocal.daemon.workers import WorkerError, WorkerPool
 from icocal.settings import Settings
-from icocal.store import CalibrationRecord, Provenance, Registry, as_matrix3, as_vector3
+from icocal.store import RawArchiveRequest, Registry
 
 log = logging.getLogger(__name__)
 
@@ -159,80 +156,38 @@ class SessionFits:
         outcomes: list[SensorOutcome],
     ) -> None:
         session = self.session
-        digest = job.digest()
-        gyro = next((o for o in outcomes if o.sensor == "gyro" and o.b is not None), None)
-        # Stored with every sensor's record: the bias a still gyro reads (calibrated = raw + b).
-        gyro_bias = as_vector3(-gyro.b) if gyro is not None and gyro.b is not None else None
-        records: list[CalibrationRecord] = []
-        results: list[SensorResult] = []
         for outcome in outcomes:
             self.fit_seconds.append((outcome.sensor, outcome.seconds))
-            reference = None
-            if outcome.sensor == "accel":
-                reference = job.accel_reference
-            elif outcome.sensor == "mag":
-                reference = job.mag_reference
-            fitted = outcome.K is not None and outcome.b is not None
-            K = outcome.K if outcome.K is not None else np.eye(3)
-            b = outcome.b if outcome.b is not None else np.zeros(3)
-            reasons = outcome.reasons
-            if outcome.sensor == "mag" and self.session.spec.mag_reference == "estimated":
-                reasons = (*reasons, SCALE_UNREFERENCED)
-                if fitted:
-                    K, reference = unreferenced_scale(K, PLACEHOLDER_FIELD_UT)
-                else:
-                    reference = None
-            quality = outcome.quality
-            records.append(
-                CalibrationRecord(
-                    idempotency_key=f"{session.session_id}/{run.device_id}/{outcome.sensor}",
-                    serial=run.serial,
-                    sensor=outcome.sensor,
-                    model=outcome.model,
-                    K=as_matrix3(K),
-                    b=as_vector3(b),
-                    accepted=outcome.accepted,
-                    reasons=reasons,
-                    quality=quality,
-                    provenance=Provenance(
-                        software_version=__version__,
-                        bench_id=self.settings.bench_id,
-                        fixture_id=self.settings.fixture_id or "default",
-                        device_fingerprint=run.fingerprint,
-                        input_digest=digest,
-                        temp_min_c=inputs.temp_min_c,
-                        temp_max_c=inputs.temp_max_c,
-                        reference_magnitude=reference,
-                        mounting=_rows(inputs.mounting),
-                        acquisition=run.acquisition,
-                    ),
-                    calibrated_at=datetime.now(UTC),
-                    session_id=session.session_id,
-                    device_id=run.registry_id,
-                    gyro_bias=gyro_bias,
-                )
-            )
-            results.append(
-                SensorResult(
-                    outcome.sensor,
-                    outcome.model,
-                    [list(map(float, row)) for row in K] if fitted else None,
-                    [float(v) for v in b] if fitted else None,
-                    outcome.accepted,
-                    reasons,
-                    quality,
-                    outcome.error,
-                    None,
-                )
-            )
-        # One transaction for the unit's sensors: a fetch sees all of this session's
-        # verdicts for the unit or none, never accel from here and mag from before.
-        ids = await asyncio.to_thread(self.registry.store_calibrations, records)
+        mag_mode = session.spec.mag_reference
+        facts = DeviceRecordFacts(
+            session_id=session.session_id,
+            serial=run.serial,
+            device_id=run.registry_id,
+            fingerprint=run.fingerprint,
+            bench_id=self.settings.bench_id,
+            fixture_id=self.settings.fixture_id or "default",
+            temp_min_c=inputs.temp_min_c,
+            temp_max_c=inputs.temp_max_c,
+            mounting=_rows(inputs.mounting),
+            acquisition=run.acquisition,
+            mag_estimated=mag_mode == "estimated",
+        )
+        made = calibration_records(job, outcomes, facts, datetime.now(UTC))
+        arrays, archived = archive_fit_inputs(job, inputs, mag_reference_mode=mag_mode)
+        archive = RawArchiveRequest(
+            session.session_id, run.registry_id, ARCHIVE_LABEL, arrays, archived
+        )
+        # One transaction for the unit's sensors and the inputs they were fitted from: a
+        # fetch sees all of this session's verdicts for the unit or none, never accel from
+        # here and mag from before, and no calibration is stored that cannot be refitted.
+        ids = await asyncio.to_thread(
+            self.registry.store_calibrations, [r for r, _ in made], archive=archive
+        )
         if self.on_stored is not None:
             self.on_stored(run.serial)
         run.results.extend(
             dataclasses.replace(result, calibration_id=calibration_id)
-            for result, calibration_id in zip(results, ids, strict=True)
+            for (_, result), calibration_id in zip(made, ids, strict=True)
         )
         run.state = DeviceState.DONE
         session.events.append(result_event(run))
