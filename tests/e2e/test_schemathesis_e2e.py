@@ -31,7 +31,7 @@ ADMIN_TOKEN = generate_token()
 # Fewer than the CLI's default 100 per operation, to keep the suite short on 2 cores;
 # the coverage phase still sends every boundary and missing-part case.
 MAX_EXAMPLES = 25
-OPERATIONS = 14
+OPERATIONS = 15
 RUN_TIMEOUT_S = 240.0
 
 

@@ -1,0 +1,136 @@
+"""Fit inputs through a real registry and back: the same FitJob, the same fit, bit for bit."""
+
+from __future__ import annotations
+
+import dataclasses
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from icocal.daemon.errors import RawArchiveFormatError
+from icocal.daemon.fit_archive import LABEL, archive_fit_inputs, fit_job_from_archive
+from icocal.daemon.fit_records import DeviceRecordFacts, calibration_records
+from icocal.daemon.fitjob import FitJob, run_fit_job
+from icocal.daemon.refit import refit_unit
+from icocal.daemon.sessions.tracker import FitInputs
+from icocal.segmentation import ChannelStats, FaceCapture
+from icocal.store import RawArchiveRequest, Registry
+from tests.daemon.test_fitjob import job
+
+BENCH, SERIAL, FINGERPRINT = "bench-a", "ARCH-1", "fp-1"
+
+
+def _inputs(fit_job: FitJob, rng: np.random.Generator) -> FitInputs:
+    """Face captures whose means are the job's (what the segmenter would have handed over)."""
+
+    def stats(mean: np.ndarray, n: float) -> ChannelStats:
+        return ChannelStats(mean, rng.uniform(1e-6, 1e-4, mean.shape), int(n))
+
+    captures = tuple(
+        FaceCapture(
+            face=int(face),
+            n=int(n),
+            t_start=10.0 * i,
+            t_end=10.0 * i + 3.0,
+            accel=stats(accel, n),
+            gyro=stats(gyro, n),
+            mag=stats(np.zeros(3), 0),
+            temp=stats(np.array([25.0 + i / 10]), n),
+            excluded=0,
+            angle_deg=1.0,
+        )
+        for i, (face, n, accel, gyro) in enumerate(
+            zip(
+                fit_job.face_numbers,
+                fit_job.face_counts,
+                fit_job.face_accel,
+                fit_job.face_gyro,
+                strict=True,
+            )
+        )
+    )
+    return FitInputs(captures, fit_job.mag_samples, fit_job.mag_coverage, 25.0, 26.9)
+
+
+def _assert_same_job(a: FitJob, b: FitJob) -> None:
+    for field in dataclasses.fields(FitJob):
+        x, y = getattr(a, field.name), getattr(b, field.name)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype and np.array_equal(x, y), field.name
+        else:
+            assert x == y and type(x) is type(y), field.name
+
+
+def test_a_fit_job_archived_in_the_registry_comes_back_equal_and_fits_the_same(
+    tmp_path: Path,
+) -> None:
+    rng = np.random.default_rng(11)
+    fit_job, _ = job(rng)
+    arrays, settings = archive_fit_inputs(
+        fit_job, _inputs(fit_job, rng), mag_reference_mode="reference"
+    )
+    assert arrays["face_temp_c"].shape == (20,) and arrays["face_accel_var"].shape == (20, 3)
+    with Registry.open(f"sqlite:///{tmp_path / 'r.sqlite3'}") as registry:
+        registry.ensure_bench(BENCH)
+        device = registry.ensure_device(BENCH, fit_job.device_id, FINGERPRINT)
+        session = registry.create_session(BENCH, {})
+        info = registry.archive_raw(
+            session.session_id, arrays, device_id=device.device_id, label=LABEL, settings=settings
+        )
+        back = fit_job_from_archive(registry.load_raw(info.archive_id), info.settings or {})
+    _assert_same_job(fit_job, back)
+    assert back.digest() == fit_job.digest()
+    for first, again in zip(run_fit_job(fit_job), run_fit_job(back), strict=True):
+        assert (first.sensor, first.accepted, first.reasons) == (
+            again.sensor,
+            again.accepted,
+            again.reasons,
+        )
+        assert first.K is not None and again.K is not None and np.array_equal(first.K, again.K)
+        assert first.b is not None and again.b is not None and np.array_equal(first.b, again.b)
+
+
+def test_a_refit_of_a_stored_device_reproduces_it_exactly_and_says_where_it_came_from(
+    tmp_path: Path,
+) -> None:
+    rng = np.random.default_rng(12)
+    fit_job, _ = job(rng)
+    inputs = _inputs(fit_job, rng)
+    with Registry.open(f"sqlite:///{tmp_path / 'r.sqlite3'}") as registry:
+        registry.ensure_bench(BENCH)
+        registry.ensure_unit(SERIAL)
+        device = registry.ensure_device(BENCH, fit_job.device_id, FINGERPRINT)
+        sid = registry.create_session(BENCH, {}).session_id
+        facts = DeviceRecordFacts(
+            sid, SERIAL, device.device_id, FINGERPRINT, BENCH, "default", 25.0, 26.9,
+            None, None, mag_estimated=False,
+        )  # fmt: skip
+        made = calibration_records(fit_job, run_fit_job(fit_job), facts, datetime.now(UTC))
+        arrays, settings = archive_fit_inputs(fit_job, inputs, mag_reference_mode="reference")
+        archive = RawArchiveRequest(sid, device.device_id, LABEL, arrays, settings)
+        originals = registry.store_calibrations([r for r, _ in made], archive=archive)
+        refit = refit_unit(registry, SERIAL)
+        assert refit.session_id == sid and refit.stored and refit.current
+        assert refit.largest_change == {"accel": 0.0, "gyro": 0.0, "mag": 0.0}
+        assert sorted(refit.source_calibration_ids.values()) == sorted(originals)
+        current = registry.current_calibration(SERIAL)
+        assert current.session_id == sid
+        for result in refit.results:
+            stored = current.calibrations[result.sensor]
+            assert stored.calibration_id == result.calibration_id
+            assert stored.record.provenance.source_session_id == sid
+            assert stored.record.provenance.input_digest == fit_job.digest()
+
+
+def test_archives_that_are_not_fit_inputs_are_refused_with_the_reason() -> None:
+    fit_job, _ = job(np.random.default_rng(13))
+    arrays, settings = archive_fit_inputs(
+        fit_job, _inputs(fit_job, np.random.default_rng(1)), mag_reference_mode="estimated"
+    )
+    with pytest.raises(RawArchiveFormatError, match="format"):
+        fit_job_from_archive(arrays, {**settings, "format": "raw-samples/1"})
+    without = {k: v for k, v in arrays.items() if k != "face_accel"}
+    with pytest.raises(RawArchiveFormatError, match="'face_accel'"):
+        fit_job_from_archive(without, settings)
