@@ -21,8 +21,9 @@ import pytest
 
 from icocal import __version__
 from icocal.cli import main as icocal_main
-from icocal.daemon.fit_archive import LABEL
+from icocal.daemon.fit_archive import LABEL, floats_per_face, raw_bytes_bound
 from icocal.quality import FitFailure
+from icocal.segmentation import SegmenterConfig
 from icocal.store import CalibrationRecord, Provenance, Registry
 from tests.e2e.harness import HOLD_S, TERMINAL, LiveDaemon, device_ids, live_daemon, wait_for
 
@@ -104,6 +105,7 @@ def test_the_session_archived_each_devices_fit_inputs(
 ) -> None:
     with _registry(daemon) as registry:
         archives = registry.raw_archives(session["id"])
+        loaded = [registry.load_raw(a.archive_id) for a in archives]
     assert len(archives) == len(SERIALS)
     assert len({a.device_id for a in archives}) == len(SERIALS)
     for archive in archives:
@@ -113,6 +115,9 @@ def test_the_session_archived_each_devices_fit_inputs(
         assert archive.settings is not None
         assert archive.settings["fit_job"]["sensors"] == ["accel", "gyro", "mag"]
         assert 0 < archive.stored_bytes < archive.raw_bytes
+    for archive, arrays in zip(archives, loaded, strict=True):
+        # Every face at most once and the magnetometer reservoir at most full.
+        assert archive.raw_bytes <= raw_bytes_bound(SegmenterConfig(), floats_per_face(arrays))
 
 
 def test_refit_of_every_unit_through_the_api_reproduces_its_parameters(

@@ -23,6 +23,9 @@ import numpy as np
 from icocal.daemon.errors import RawArchiveFormatError
 from icocal.daemon.fitjob import FitJob
 from icocal.daemon.sessions.tracker import FitInputs
+from icocal.segmentation import SegmenterConfig
+from icocal.segmentation.coverage import healpix_cell_count
+from icocal.vocabulary import FACE_COUNT
 
 LABEL = "fit-inputs"  # the raw archive label of a device's fit inputs
 FORMAT = "icocal-fit-inputs/1"
@@ -34,6 +37,22 @@ FACE_EXTRAS = (
     "face_t_start",  # (F,) sample time the hold began, s
     "face_t_end",  # (F,) and ended
 )
+
+
+def raw_bytes_bound(config: SegmenterConfig, floats_per_face: int) -> int:
+    """The most uncompressed bytes one device's fit inputs can hold: each face captured
+    once (at most FACE_COUNT rows of `floats_per_face` float64s) and the magnetometer
+    reservoir full (12 nside^2 cells of `mag_keep_per_cell` (3,) samples). Compression
+    only lowers it; the registry's cap (raw_archive.DEFAULT_CAP_BYTES) is the hard stop."""
+    mag_samples = healpix_cell_count(config.mag_nside) * config.mag_keep_per_cell
+    return 8 * (FACE_COUNT * floats_per_face + 3 * mag_samples)
+
+
+def floats_per_face(arrays: Mapping[str, np.ndarray]) -> int:
+    """How many float64s an archive holds per face capture (every array but the mag's)."""
+    faces = len(arrays["face_numbers"])
+    per_row = [a.size // faces for n, a in arrays.items() if n != "mag_samples" and faces]
+    return sum(per_row)
 
 
 def archive_fit_inputs(
