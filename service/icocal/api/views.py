@@ -15,7 +15,7 @@ from icocal.api.schemas import (
     SessionOut,
 )
 from icocal.daemon.bench import HardwareBench
-from icocal.daemon.sessions.model import CalibrationSession, DeviceRun
+from icocal.daemon.sessions.model import CalibrationSession, DeviceRun, SensorResult
 from icocal.exports import provenance_dict
 from icocal.hardware import DeviceInfo
 from icocal.quality import quality_json
@@ -62,20 +62,21 @@ def _device_run_out(run: DeviceRun) -> SessionDeviceOut:
             rotation=[list(row) for row in run.mounting] if run.mounting else None,
             status=run.mounting_status,
         ),
-        results=[
-            SensorResultOut(
-                sensor=r.sensor,
-                model=r.model,
-                K=r.K,
-                b=r.b,
-                accepted=r.accepted,
-                reasons=list(r.reasons),
-                quality=quality_json(r.quality),
-                error=r.error,
-                calibration_id=r.calibration_id,
-            )
-            for r in run.results
-        ],
+        results=[sensor_result_out(r) for r in run.results],
+    )
+
+
+def sensor_result_out(result: SensorResult) -> SensorResultOut:
+    return SensorResultOut(
+        sensor=result.sensor,
+        model=result.model,
+        K=result.K,
+        b=result.b,
+        accepted=result.accepted,
+        reasons=list(result.reasons),
+        quality=quality_json(result.quality),
+        error=result.error,
+        calibration_id=result.calibration_id,
     )
 
 

@@ -7,22 +7,25 @@ import asyncio
 from typing import Annotated
 
 from fastapi import APIRouter, Body
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
 
 from icocal.api.auth import AdminDep
 from icocal.api.deps import AppStateDep, RegistryDep, UnitCacheDep, WorkersDep
 from icocal.api.problems import problem_responses
 from icocal.api.routes.units import SerialPath, checked_serial
-from icocal.api.schemas import SensorResultOut, _Body
+from icocal.api.schemas import SensorResultOut
+from icocal.api.views import sensor_result_out
 from icocal.daemon.fitjob import run_fit_job
 from icocal.daemon.publish import Publisher
 from icocal.daemon.refit import UnitRefit, plan_refit, store_refit
-from icocal.quality import quality_json
 
 router = APIRouter(tags=["units"])
 
 
-class RefitRequest(_Body):
+class RefitRequest(BaseModel):
+    # As every request body: unknown members and loose types are refused (422).
+    model_config = ConfigDict(extra="forbid", strict=True)
+
     session_id: str | None = Field(
         default=None,
         min_length=1,
@@ -61,20 +64,7 @@ def _refit_out(refit: UnitRefit) -> RefitOut:
         stored=refit.stored,
         current=refit.current,
         software_version=refit.software_version,
-        results=[
-            SensorResultOut(
-                sensor=r.sensor,
-                model=r.model,
-                K=r.K,
-                b=r.b,
-                accepted=r.accepted,
-                reasons=list(r.reasons),
-                quality=quality_json(r.quality),
-                error=r.error,
-                calibration_id=r.calibration_id,
-            )
-            for r in refit.results
-        ],
+        results=[sensor_result_out(r) for r in refit.results],
         source_calibration_ids={str(s): i for s, i in refit.source_calibration_ids.items()},
         largest_change={str(s): d for s, d in refit.largest_change.items()},
     )
