@@ -14,6 +14,7 @@ from icocal.daemon.fit_archive import LABEL, archive_fit_inputs, fit_job_from_ar
 from icocal.daemon.fit_records import DeviceRecordFacts, calibration_records
 from icocal.daemon.fitjob import FitJob, run_fit_job
 from icocal.daemon.refit import refit_unit
+from icocal.daemon.sessions.stored import load_stored_session
 from icocal.daemon.sessions.tracker import FitInputs
 from icocal.segmentation import ChannelStats, FaceCapture
 from icocal.store import RawArchiveRequest, Registry
@@ -102,7 +103,8 @@ def test_a_refit_of_a_stored_device_reproduces_it_exactly_and_says_where_it_came
         registry.ensure_bench(BENCH)
         registry.ensure_unit(SERIAL)
         device = registry.ensure_device(BENCH, fit_job.device_id, FINGERPRINT)
-        sid = registry.create_session(BENCH, {}).session_id
+        settings = {"serials": {fit_job.device_id: SERIAL}, "sensors": list(fit_job.sensors)}
+        sid = registry.create_session(BENCH, settings).session_id
         facts = DeviceRecordFacts(
             sid, SERIAL, device.device_id, FINGERPRINT, BENCH, "default", 25.0, 26.9,
             None, None, mag_estimated=False,
@@ -122,6 +124,11 @@ def test_a_refit_of_a_stored_device_reproduces_it_exactly_and_says_where_it_came
             assert stored.calibration_id == result.calibration_id
             assert stored.record.provenance.source_session_id == sid
             assert stored.record.provenance.input_digest == fit_job.digest()
+        # The session, as the registry rebuilds it after a restart, shows what it produced
+        # itself; the refit is in the unit's history.
+        [run] = load_stored_session(registry, sid).devices.values()
+        assert sorted(r.calibration_id for r in run.results) == sorted(originals)
+        assert len(registry.history(SERIAL)) == 2 * len(originals)
 
 
 def test_archives_that_are_not_fit_inputs_are_refused_with_the_reason() -> None:

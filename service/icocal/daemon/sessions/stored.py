@@ -76,7 +76,9 @@ def load_stored_session(registry: Registry, session_id: str) -> CalibrationSessi
             run.faces[capture.capture.face] = capture.capture.stats
     for cal in registry.by_session(session_id):
         rec = cal.record
-        if rec.device_id is None:
+        # A refit of the session's inputs is the unit's (its history), not what the
+        # session itself produced.
+        if rec.device_id is None or rec.provenance.source_session_id is not None:
             continue
         if rec.device_id not in slot_of:
             slot_of[rec.device_id] = registry.get_device(rec.device_id).slot
