@@ -93,8 +93,9 @@ def test_a_fit_job_archived_in_the_registry_comes_back_equal_and_fits_the_same(
         assert first.b is not None and again.b is not None and np.array_equal(first.b, again.b)
 
 
+@pytest.mark.parametrize("mode", ["reference", "estimated"])
 def test_a_refit_of_a_stored_device_reproduces_it_exactly_and_says_where_it_came_from(
-    tmp_path: Path,
+    tmp_path: Path, mode: str
 ) -> None:
     rng = np.random.default_rng(12)
     fit_job, _ = job(rng)
@@ -107,10 +108,10 @@ def test_a_refit_of_a_stored_device_reproduces_it_exactly_and_says_where_it_came
         sid = registry.create_session(BENCH, settings).session_id
         facts = DeviceRecordFacts(
             sid, SERIAL, device.device_id, FINGERPRINT, BENCH, "default", 25.0, 26.9,
-            None, None, mag_estimated=False,
+            None, None, mag_estimated=mode == "estimated",
         )  # fmt: skip
         made = calibration_records(fit_job, run_fit_job(fit_job), facts, datetime.now(UTC))
-        arrays, settings = archive_fit_inputs(fit_job, inputs, mag_reference_mode="reference")
+        arrays, settings = archive_fit_inputs(fit_job, inputs, mag_reference_mode=mode)
         archive = RawArchiveRequest(sid, device.device_id, LABEL, arrays, settings)
         originals = registry.store_calibrations([r for r, _ in made], archive=archive)
         refit = refit_unit(registry, SERIAL)
@@ -119,6 +120,8 @@ def test_a_refit_of_a_stored_device_reproduces_it_exactly_and_says_where_it_came
         assert sorted(refit.source_calibration_ids.values()) == sorted(originals)
         current = registry.current_calibration(SERIAL)
         assert current.session_id == sid
+        mag = current.calibrations["mag"].record
+        assert ("scale_unreferenced" in mag.reasons) == (mode == "estimated")
         for result in refit.results:
             stored = current.calibrations[result.sensor]
             assert stored.calibration_id == result.calibration_id
