@@ -37,8 +37,10 @@ def test_direct_solves_match_numpy_and_raise_on_singular() -> None:
         A = rng.normal(size=(n, n))
         A = A @ A.T + 0.1 * np.eye(n)
         b = rng.normal(size=n)
-        assert np.array_equal(small_linalg.solve(A, b), np.linalg.solve(A, b))
-        assert np.array_equal(small_linalg.inv(A), np.linalg.inv(A))
+        # Bit-identical where numpy's and scipy's OpenBLAS builds pick the same kernels (the
+        # AMD EPYC VMs); on an Intel Xeon they differ in the last bits, hence the tolerance.
+        np.testing.assert_allclose(small_linalg.solve(A, b), np.linalg.solve(A, b), rtol=1e-12)
+        np.testing.assert_allclose(small_linalg.inv(A), np.linalg.inv(A), rtol=1e-12)
     with pytest.raises(np.linalg.LinAlgError):
         small_linalg.solve(np.zeros((6, 6)), np.ones(6))
 
