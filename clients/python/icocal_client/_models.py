@@ -282,6 +282,7 @@ class SimulatedDevice(_Response):
     device_id: str
     accel: SensorTruth
     mag: SensorTruth
+    gyro: SensorTruth | None = None  # daemons before the gyroscope's K served none
     gyro_bias: list[float]
     mounting: list[list[float]]
     gravity_ms2: float

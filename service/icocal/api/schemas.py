@@ -284,6 +284,10 @@ class SimulatedDeviceTruth(BaseModel):
         description="Symmetric K (the polar factor the fit can observe) and b"
     )
     mag: SensorTruth
+    gyro: SensorTruth = Field(
+        description="K in the accelerometer's calibrated frame, per tick of the chip's own "
+        "sample clock (what a fit from the transitions can recover), and b"
+    )
     gyro_bias: list[float] = Field(description="rad/s, as a still gyro reads it")
     mounting: list[list[float]]
     gravity_ms2: float

@@ -43,6 +43,7 @@ async def simulated_truth(_: ReaderDep, bench: BenchDep) -> list[SimulatedDevice
                 device_id=dev,
                 accel=SensorTruth(K=observable_k(t.accel_K).tolist(), b=t.accel_b.tolist()),
                 mag=SensorTruth(K=observable_k(t.mag_K).tolist(), b=t.mag_b.tolist()),
+                gyro=SensorTruth(K=t.gyro_K_observable().tolist(), b=t.gyro_b.tolist()),
                 gyro_bias=t.gyro_bias.tolist(),
                 mounting=t.mounting.tolist(),
                 gravity_ms2=float(sim.gravity_ms2),

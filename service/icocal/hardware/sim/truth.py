@@ -8,6 +8,7 @@ recovers exactly these K and b.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -25,7 +26,7 @@ class GroundTruth:
     device_id: str
     accel_K: FloatArray  # noqa: N815 (paper notation), (3, 3)
     accel_b: FloatArray  # (3,) m/s^2
-    gyro_K: FloatArray  # noqa: N815 (paper notation)
+    gyro_K: FloatArray  # noqa: N815 (paper notation), scale and misalignment; see gyro_K_observable
     gyro_b: FloatArray  # (3,) rad/s; the gyro bias is -gyro_b (raw = true + bias at K = I)
     mag_K: FloatArray  # noqa: N815 (paper notation), soft iron and scale, accelerometer frame
     mag_b: FloatArray  # (3,) uT; hard iron is -mag_b
@@ -59,6 +60,29 @@ class GroundTruth:
         out: FloatArray = -self.gyro_b
         return out
 
+    def gyro_K_observable(self) -> FloatArray:  # noqa: N802 (paper notation)
+        """The gyroscope K a calibration from this chip's own samples can recover.
+
+        Frame: the accelerometer's *calibrated* frame, i.e. the frame of
+        S_a (raw_a + b_a) with S_a = sqrt(K_a^T K_a) the symmetric K a norm-based
+        accelerometer fit finds (served as accel.K). With the polar decomposition
+        K_a = Q_a S_a, calibrated accel = S_a K_a^-1 true = Q_a^T true, so the
+        calibrated frame is the true sensor frame turned by Q_a^T, and a gyro
+        calibrated into it must read Q_a^T true_rate = Q_a^T K_g (raw_g + b_g).
+        The gyroscope's misalignment to the accelerometer is thus part of this K.
+
+        Time: a fit integrates the rates over the samples' own timestamps
+        (first_index / nominal rate), and the chip's clock runs at
+        nominal * (1 + rate_error_ppm 1e-6), so the angle per sample it sees
+        is larger by that factor; the recoverable K is smaller by it, and is the
+        one that integrates correctly against the chip's own sample clock.
+        """
+        values, vectors = np.linalg.eigh(self.accel_K.T @ self.accel_K)
+        s_a = (vectors * np.sqrt(values)) @ vectors.T
+        clock = 1.0 + self.rate_error_ppm * 1e-6
+        out: FloatArray = s_a @ np.linalg.inv(self.accel_K) @ self.gyro_K / clock
+        return out
+
     def temperature(self, t: FloatArray) -> FloatArray:
         out: FloatArray = self.temp_start_c + self.temp_rise_c * (
             1.0 - np.exp(-np.maximum(t, 0.0) / self.temp_tau_s)
@@ -88,6 +112,10 @@ class TruthSpread:
     # glued in roughly square; "random": any orientation at all (uniform on SO(3)), as
     # boards in a real fixture's holders sit (the daemon's default simulation).
     mounting: Literal["spread", "random"] = "spread"
+    # Gyroscope axis misalignment (off-diagonal K terms, 1-sigma) relative to the
+    # accelerometer's axes. MPU-9255 product specification rev 1.0, 3.1: gyro
+    # cross-axis sensitivity +-2 %; a few 1e-3 is the typical part.
+    gyro_cross: float = 0.005
 
     def __post_init__(self) -> None:
         if self.mounting not in ("spread", "random"):
@@ -98,7 +126,7 @@ class TruthSpread:
     @classmethod
     def ideal(cls) -> TruthSpread:
         """No errors, no noise: raw equals true up to quantisation."""
-        return cls(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0)
+        return cls(0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, gyro_cross=0.0)
 
 
 def random_truth(device_id: str, rng: np.random.Generator, spread: TruthSpread) -> GroundTruth:
@@ -122,7 +150,7 @@ def random_truth(device_id: str, rng: np.random.Generator, spread: TruthSpread) 
     else:
         axis = rng.normal(size=3)
         mount = rotation_about(axis, math.radians(rng.normal(0.0, spread.mounting_deg)))
-    return GroundTruth(
+    truth = GroundTruth(
         device_id=device_id,
         accel_K=k_matrix(spread.accel_scale, spread.accel_cross),
         accel_b=normal(spread.accel_bias_ms2),
@@ -144,6 +172,13 @@ def random_truth(device_id: str, rng: np.random.Generator, spread: TruthSpread) 
         accel_b_per_c=normal(spread.accel_b_per_c),
         asa=(int(rng.integers(150, 200)), int(rng.integers(150, 200)), int(rng.integers(140, 190))),
     )
+    # Drawn last, so every other part of a seed's truth is what it was before the
+    # gyroscope had a misalignment.
+    if spread.gyro_cross > 0:
+        cross = rng.normal(0.0, spread.gyro_cross, (3, 3))
+        np.fill_diagonal(cross, 0.0)
+        truth = dataclasses.replace(truth, gyro_K=truth.gyro_K + cross)
+    return truth
 
 
 def uniform_rotation(rng: np.random.Generator) -> FloatArray:
