@@ -7,7 +7,8 @@ unchanged, and rows a newer version wrote read back without its new keys:
 
 - `FieldFitQuality`: an accelerometer or magnetometer fit, the summary of
   `icocal.calibration.QualityReport.to_dict()` key for key;
-- `GyroBiasQuality`: the gyroscope bias taken from the still holds;
+- `GyroScaleQuality`: the gyroscope's bias and its full K from the transitions;
+- `GyroBiasQuality`: the gyroscope bias taken from the still holds (alone);
 - `FitFailure`: no fit at all, and why.
 
 Pydantic rather than plain dataclasses: the stored JSON is parsed and checked against the
@@ -97,16 +98,44 @@ class GyroBiasQuality(_Record):
     standard_errors: Vector3  # per axis: spread of the face means / sqrt(faces)
 
 
+class GyroScaleQuality(_Record):
+    """The gyroscope's bias (as GyroBiasQuality) and its full K from the transitions.
+
+    K is fitted so that the calibrated rates, integrated over each transition between
+    two holds, turn the first hold's gravity and field directions into the second's
+    (icocal.calibration.gyro_rotation).
+    """
+
+    sensor: Literal["gyro"] = "gyro"
+    model: Literal["full"] = "full"
+    faces: int
+    bias_rad_s: Vector3
+    face_scatter_rms_rad_s: float
+    standard_errors: Vector3  # of the bias, per axis
+    k_standard_errors: dict[str, float | None]  # k_xx, k_xy, ... row-major
+    transitions_used: int
+    transitions_saturated: int  # left out: a rate at full scale
+    transitions_rejected: int  # left out: a misfit far beyond the others'
+    transitions_not_kept: int  # too long or interrupted: the segmenter kept no samples
+    turn_median_deg: float
+    turn_max_deg: float
+    axis_spread: float  # smallest / largest eigenvalue of sum(theta^2 a a^T)
+    gravity_misfit_rms_deg: float | None
+    field_misfit_rms_deg: float | None  # None without a magnetometer
+    mag_alignment_deg: Vector3  # rotation vector, magnetometer -> accelerometer frame
+
+
 class FitFailure(_Record):
     """The sensor was not fitted; `error` is the message that says why."""
 
     error: str
 
 
-Quality = FieldFitQuality | GyroBiasQuality | FitFailure
+Quality = FieldFitQuality | GyroScaleQuality | GyroBiasQuality | FitFailure
 _QUALITY: TypeAdapter[Quality] = TypeAdapter(Quality)
-_SHAPES: tuple[type[FieldFitQuality | GyroBiasQuality | FitFailure], ...] = (
+_SHAPES: tuple[type[FieldFitQuality | GyroScaleQuality | GyroBiasQuality | FitFailure], ...] = (
     FieldFitQuality,
+    GyroScaleQuality,
     GyroBiasQuality,
     FitFailure,
 )

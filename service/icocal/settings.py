@@ -239,6 +239,9 @@ class CalibrationSettings(_Section):
 
     accel_model: ModelKind = "full"
     mag_model: ModelKind = "full"
+    # "full": the gyroscope's K from the turns between holds (docs/calibration.md,
+    # "Gyroscope K"); "bias": K = I, the bias from the holds alone.
+    gyro_model: Literal["bias", "full"] = "full"
     method: Method = "robust"
     kappa: float = Field(default=2.0, gt=0.0)  # Peng et al. 2022, eq. 24: kappa = 2
     gravity_ms2: float | None = Field(default=None, gt=9.7, lt=9.9)

@@ -11,6 +11,7 @@ import hashlib
 import math
 import time
 from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -18,9 +19,11 @@ from numpy.typing import NDArray
 from icocal.calibration import CalibrationError, FitResult, fit
 from icocal.calibration.directions import direction_residuals
 from icocal.calibration.face_table import face_gravity_table
+from icocal.calibration.gyro_rotation import FIELD_SE_FLOOR_RAD
 from icocal.calibration.quality import OUTLIER_WEIGHT
 from icocal.calibration.validation import HeldOutError, held_out_error
 from icocal.calibration.verdict import Thresholds, Verdict, judge
+from icocal.daemon.gyro_fit import fit_from_transitions, scale_quality
 from icocal.quality import (
     DirectionResidualRecord,
     FaceGravityError,
@@ -29,6 +32,7 @@ from icocal.quality import (
     GyroBiasQuality,
     Quality,
 )
+from icocal.segmentation.transitions import GyroTransition
 from icocal.vocabulary import FACE_COUNT, FieldSensor, Method, ModelKind, Sensor
 
 FloatArray = NDArray[np.float64]
@@ -61,12 +65,20 @@ class FitJob:
     mag_model: ModelKind = "full"
     method: Method = "robust"
     kappa: float = 2.0
+    gyro_model: Literal["bias", "full"] = "bias"
+    # The gyroscope's samples between consecutive captures (segmentation/transitions.py)
+    # and how many spans the segmenter could not keep (too long, interrupted).
+    transitions: tuple[GyroTransition, ...] = ()
+    transitions_not_kept: int = 0
+    gyro_full_scale_rad_s: float = math.radians(500.0)  # DriverConfig's default range
 
     def digest(self) -> str:
         """SHA-256 over the input arrays: provenance for the stored calibration."""
         h = hashlib.sha256()
         for arr in (self.face_accel, self.face_counts, self.face_gyro, self.mag_samples):
             h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
+        for tr in self.transitions:  # nothing is added for a job without them
+            h.update(np.ascontiguousarray(tr.gyro, dtype=np.float64).tobytes())
         return h.hexdigest()
 
 
@@ -261,15 +273,62 @@ def _gyro_bias(job: FitJob) -> SensorOutcome:
     )
 
 
+def _gyro_full(
+    job: FitJob, bias_outcome: SensorOutcome, accel: SensorOutcome, mag: SensorOutcome | None
+) -> SensorOutcome:
+    """K from the transitions, with the accelerometer's (and magnetometer's) calibration
+    applied to the holds first; the bias is the holds' (bias_outcome)."""
+    t0 = time.perf_counter()
+    if not isinstance(bias_outcome.quality, GyroBiasQuality) or bias_outcome.b is None:
+        return bias_outcome
+    if accel.K is None or accel.b is None:
+        message = "the gyroscope's K needs the accelerometer's calibration, which failed"
+        return _failed("gyro", "full", "accel_not_calibrated", message, t0)
+    mag_model = None
+    field_floor = 0.0
+    if mag is not None and mag.K is not None and mag.b is not None:
+        mag_model = (mag.K, mag.b)
+        if isinstance(mag.quality, FieldFitQuality):
+            # The field fit's magnitude error is about its direction error too.
+            field_floor = (mag.quality.magnitude_error_rms_pct or 0.0) / 100.0
+    result = fit_from_transitions(
+        job.transitions,
+        -bias_outcome.b,
+        (accel.K, accel.b),
+        mag_model,
+        job.gyro_full_scale_rad_s,
+        field_floor_rad=max(FIELD_SE_FLOOR_RAD, field_floor),
+    )
+    reasons = (*bias_outcome.reasons, *result.reasons)
+    return SensorOutcome(
+        "gyro",
+        "full",
+        result.K,
+        result.b,
+        not reasons,
+        reasons,
+        scale_quality(bias_outcome.quality, result, job.transitions_not_kept),
+        None,
+        bias_outcome.seconds + time.perf_counter() - t0,
+    )
+
+
 def run_fit_job(job: FitJob, thresholds: Thresholds | None = None) -> list[SensorOutcome]:
-    """Fit every requested sensor of one device; one sensor failing does not stop the others."""
+    """Fit every requested sensor of one device; one sensor failing does not stop the others.
+
+    The gyroscope comes last: its K rests on the other two sensors' calibrations.
+    """
     limits = thresholds or Thresholds()
-    out: list[SensorOutcome] = []
+    done: dict[Sensor, SensorOutcome] = {}
     for sensor in job.sensors:
         if sensor == "accel":
-            out.append(_fit_accel(job, limits))
+            done["accel"] = _fit_accel(job, limits)
         elif sensor == "mag":
-            out.append(_fit_mag(job, limits))
-        else:
-            out.append(_gyro_bias(job))
-    return out
+            done["mag"] = _fit_mag(job, limits)
+    if "gyro" in job.sensors:
+        gyro = _gyro_bias(job)
+        if job.gyro_model == "full":
+            accel = done.get("accel") or _fit_accel(job, limits)
+            gyro = _gyro_full(job, gyro, accel, done.get("mag"))
+        done["gyro"] = gyro
+    return [done[s] for s in job.sensors]

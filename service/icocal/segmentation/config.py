@@ -72,6 +72,9 @@ class SegmenterConfig:
     mag_center_ut: tuple[float, float, float] = (0.0, 0.0, 0.0)
     face_numbering: tuple[int, ...] | None = None
     progress_interval_s: float = 0.5
+    # Longest span between two captures whose gyroscope samples are kept for the
+    # gyroscope's K (segmentation/transitions.py states the memory this bounds).
+    transition_max_s: float = 20.0
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -88,6 +91,7 @@ class SegmenterConfig:
             "bump_max_s": self.bump_max_s,
             "bump_max_tilt_deg": self.bump_max_tilt_deg,
             "progress_interval_s": self.progress_interval_s,
+            "transition_max_s": self.transition_max_s,
         }
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0):

@@ -40,6 +40,7 @@ from icocal.segmentation.inputs import check_block, check_mounting, merge_blocks
 from icocal.segmentation.mag_buffer import MAG_BATCH, MagBuffer
 from icocal.segmentation.pose_machine import PoseMachine
 from icocal.segmentation.stillness import StillnessDetector
+from icocal.segmentation.transitions import GyroTransition, TransitionBuffer, TransitionCounts
 from icocal.vocabulary import FACE_COUNT
 
 __all__ = ["MAG_BATCH", "FaceSegmenter"]
@@ -92,6 +93,7 @@ class FaceSegmenter:
                 self.config.seed,
             )
         )
+        self._transitions = TransitionBuffer(self.config.transition_max_s)
         self._mag_unreported = 0  # samples since the last coverage report
         self._filled_reported = 0
         self._complete_sent = False
@@ -128,6 +130,15 @@ class FaceSegmenter:
     def mag_samples(self) -> FloatArray:
         """Kept magnetometer samples of the whole run, (M, 3) uT, in time order."""
         return self._mag.samples()
+
+    def transitions(self) -> tuple[GyroTransition, ...]:
+        """The gyroscope's samples between consecutive captures, in time order."""
+        return tuple(self._transitions.kept)
+
+    @property
+    def transition_counts(self) -> TransitionCounts:
+        """Spans between consecutive captures that were not kept, and why."""
+        return self._transitions.counts
 
     @property
     def gyro_bias(self) -> FloatArray | None:
@@ -241,6 +252,7 @@ class FaceSegmenter:
             self._pose.gap(float(block.t[0]) if len(block) else self._last_t, events)
         detector = self._detector
         assert detector is not None
+        self._transitions.add(block.t, block.gyro, block.rate_hz, gap=block.discontinuity)
         if block.mag_t.shape[0]:
             self._mag.add(block.mag_t, block.mag)
             self._mag_unreported += block.mag_t.shape[0]
@@ -266,6 +278,7 @@ class FaceSegmenter:
         for hold in finished:
             self._add_hold_mag(hold)
             capture = hold.capture()
+            self._transitions.close(capture)
             self._captures[hold.face] = capture
             events.append(
                 FaceCaptured(self._dev(), capture.t_end, capture, len(self._pose.captured_faces))

@@ -21,6 +21,7 @@ from icocal.quality import (
     FieldFitQuality,
     FitFailure,
     GyroBiasQuality,
+    GyroScaleQuality,
     Quality,
     quality_from_json,
     quality_json,
@@ -391,7 +392,8 @@ class CalibrationRecord:
         if not self.accepted and not reasons:
             raise InvalidRecordError("a rejected calibration needs at least one reason code")
         object.__setattr__(self, "reasons", reasons)
-        if not isinstance(self.quality, FieldFitQuality | GyroBiasQuality | FitFailure):
+        shapes = FieldFitQuality | GyroScaleQuality | GyroBiasQuality | FitFailure
+        if not isinstance(self.quality, shapes):
             raise InvalidRecordError(f"quality must be a quality record, got {self.quality!r}")
         try:  # again: model_copy and model_construct skip validation
             quality_from_json(self.quality.model_dump())

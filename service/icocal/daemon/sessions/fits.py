@@ -10,6 +10,7 @@ import asyncio
 import collections
 import dataclasses
 import logging
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, date, datetime
@@ -33,6 +34,7 @@ from icocal.daemon.sessions.model import (
 )
 from icocal.daemon.sessions.tracker import FitInputs
 from icocal.daemon.workers import WorkerError, WorkerPool
+from icocal.hardware.config import DriverConfig
 from icocal.settings import Settings
 from icocal.store import CalibrationRecord, Provenance, Registry, as_matrix3, as_vector3
 
@@ -95,6 +97,10 @@ class SessionFits:
 
     def _fit_job(self, dev: str, inputs: FitInputs) -> FitJob:
         spec = self.session.spec
+        setup = self.session.devices[dev].acquisition
+        gyro_range_dps = (
+            setup.gyro_range_dps if setup is not None else DriverConfig().gyro_range_dps
+        )
         calibration = self.settings.calibration
         caps = inputs.captures
         accel_ref = self.references.gravity_ms2
@@ -119,6 +125,10 @@ class SessionFits:
             mag_model=calibration.mag_model,
             method=calibration.method,
             kappa=calibration.kappa,
+            gyro_model=calibration.gyro_model,
+            transitions=inputs.transitions,
+            transitions_not_kept=inputs.transitions_not_kept,
+            gyro_full_scale_rad_s=math.radians(gyro_range_dps),
         )
 
     async def run(self, inputs: dict[str, FitInputs]) -> None:

@@ -35,6 +35,7 @@ from icocal.segmentation import (
     SegmenterMode,
 )
 from icocal.segmentation.mountings import MountingFinder
+from icocal.segmentation.transitions import GyroTransition
 
 FloatArray = NDArray[np.float64]
 
@@ -68,6 +69,9 @@ class FitInputs:
     temp_max_c: float | None
     mounting: FloatArray | None = None  # sensor -> fixture
     mounting_source: str | None = None  # "configured", "estimated" or "declared"
+    # The gyroscope's samples between consecutive captures, and the spans not kept.
+    transitions: tuple[GyroTransition, ...] = ()
+    transitions_not_kept: int = 0
 
 
 def _provisional(seg: FaceSegmenter) -> bool:
@@ -188,4 +192,6 @@ class SessionTracker:
             max(temps) if temps else None,
             seg.mounting,
             self.finder.devices[dev].source if seg.mounting_known else None,
+            seg.transitions(),
+            seg.transition_counts.too_long + seg.transition_counts.interrupted,
         )

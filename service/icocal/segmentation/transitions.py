@@ -1,0 +1,153 @@
+"""The gyroscope's samples between two captured holds, for the gyroscope's K.
+
+Between two holds the fixture turns by a rotation that the two holds' gravity
+and field directions pin down; the gyroscope integrated over the same span
+must reproduce it (icocal.calibration.gyro_rotation). This buffer keeps the
+raw rates from the end of one capture to the start of the next, at the
+driver's rate, and hands each span out with the two captures.
+
+Memory bound: samples are kept only up to `max_s` after the last capture
+ended (later ones could only belong to a transition too long to use), as
+float32 (3 x 4 bytes per sample, exact for the 16-bit counts the driver
+decodes). In flight: at most max_s x rate x 12 bytes (20 s at 500 Hz:
+120 kB). Kept: one span per capture after the first, each within the same
+bound, so at most 19 x that (2.3 MB) per device, typically 19 x 3 s of
+roll and settling (0.3 MB at 500 Hz).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icocal.segmentation.events import FaceCapture
+
+FloatArray = NDArray[np.float64]
+Float32Array = NDArray[np.float32]
+
+BYTES_PER_SAMPLE = 12  # three float32 rates
+
+
+@dataclass(frozen=True, slots=True)
+class GyroTransition:
+    """Raw rates (rad/s, sensor frame) from `before` ended to `after` started.
+
+    Samples are evenly spaced at rate_hz (a span with lost samples is never
+    made); sample i is at t_first + i / rate_hz.
+    """
+
+    before: FaceCapture
+    after: FaceCapture
+    t_first: float
+    rate_hz: float
+    gyro: Float32Array  # (n, 3)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.gyro.shape[0]) / self.rate_hz
+
+
+@dataclass(frozen=True, slots=True)
+class TransitionCounts:
+    """Spans between consecutive captures that could not be kept, by reason."""
+
+    too_long: int = 0  # longer than max_s
+    interrupted: int = 0  # samples were lost inside it
+
+
+class TransitionBuffer:
+    """Collects the rates after each capture; `close` cuts the span to the next one.
+
+    Samples reach the buffer as blocks arrive, ahead of the stillness verdicts
+    (the detector lags by half a window), so a capture is closed after some of
+    the samples that follow it are already here: the buffer keeps what lies
+    after the latest capture's end, and before the first capture the latest
+    max_s seconds.
+    """
+
+    def __init__(self, max_s: float) -> None:
+        self.max_s = max_s
+        self._rate = 0.0
+        self._last: FaceCapture | None = None
+        # (t of the first row, rows, samples were lost right before it)
+        self._chunks: list[tuple[float, Float32Array, bool]] = []
+        self.kept: list[GyroTransition] = []
+        self.too_long = 0
+        self.interrupted = 0
+
+    @property
+    def counts(self) -> TransitionCounts:
+        return TransitionCounts(self.too_long, self.interrupted)
+
+    @property
+    def buffered_bytes(self) -> int:
+        return int(sum(c[1].shape[0] for c in self._chunks)) * BYTES_PER_SAMPLE
+
+    def add(self, t: FloatArray, gyro: FloatArray, rate_hz: float, *, gap: bool) -> None:
+        """A block's samples; gap: samples were lost right before it."""
+        self._rate = rate_hz
+        if t.shape[0] == 0:
+            return
+        if self._last is not None:
+            # Later samples could only serve a transition longer than max_s.
+            horizon = self._last.t_end + self.max_s + 1.0 / rate_hz
+            keep = int(np.searchsorted(t, horizon, side="right"))
+            if keep == 0:
+                return
+            self._chunks.append((float(t[0]), gyro[:keep].astype(np.float32), gap))
+        else:
+            self._chunks.append((float(t[0]), gyro.astype(np.float32), gap))
+            self._trim(float(t[-1]) - self.max_s)
+
+    def close(self, capture: FaceCapture) -> None:
+        """`capture` has finished: keep the span since the previous one, start anew."""
+        previous = self._last
+        if previous is not None:
+            self._keep_span(previous, capture)
+        self._last = capture
+        self._trim(capture.t_end)
+
+    def _trim(self, t_from: float) -> None:
+        """Drop the samples before t_from."""
+        period = 1.0 / self._rate
+        out: list[tuple[float, Float32Array, bool]] = []
+        for t0, rows, gap in self._chunks:
+            end = t0 + (rows.shape[0] - 1) * period
+            if end < t_from:
+                continue
+            skip = max(0, math.ceil((t_from - t0) / period - 1e-6))
+            out.append((t0 + skip * period, rows[skip:], gap and skip == 0))
+        self._chunks = out
+
+    def _keep_span(self, before: FaceCapture, after: FaceCapture) -> None:
+        if after.t_start - before.t_end > self.max_s:
+            self.too_long += 1
+            return
+        period = 1.0 / self._rate
+        # The span runs from the sample after `before`'s last to the one before `after`'s first.
+        a, b = before.t_end + 0.5 * period, after.t_start - 0.5 * period
+        pieces: list[Float32Array] = []
+        expect = math.nan
+        t_first = math.nan
+        for t0, rows, gap in self._chunks:
+            n = rows.shape[0]
+            lo = max(0, math.ceil((a - t0) / period))
+            hi = min(n, math.floor((b - t0) / period) + 1)
+            if hi <= lo:
+                continue
+            start = t0 + lo * period
+            if pieces and (gap or abs(start - expect) > 0.5 * period):
+                self.interrupted += 1
+                return
+            if not pieces:
+                t_first = start
+            pieces.append(rows[lo:hi])
+            expect = t0 + hi * period
+        if not pieces or t_first - a > period or b - expect > 0.5 * period:
+            # The buffer does not reach back to the span's start (or on to its end).
+            self.interrupted += 1
+            return
+        self.kept.append(GyroTransition(before, after, t_first, self._rate, np.concatenate(pieces)))
