@@ -45,6 +45,8 @@ GYRO_FACE_SE = SPREAD.gyro_noise / math.sqrt(FACE_SAMPLES)  # ~7e-5 rad/s
 ACCEL_B_TOL = 10 * ACCEL_FACE_SE
 ACCEL_K_TOL = 10 * ACCEL_FACE_SE / 9.8
 GYRO_BIAS_TOL = 5 * GYRO_FACE_SE
+# The gyroscope's K from the 19 turns between holds (issue 16, part 2).
+GYRO_K_TOL = 2e-3
 # The magnetometer fit uses thousands of whole-run samples over half the sphere:
 # one sample's noise bounds b, and the same relative to the field bounds K.
 MAG_B_TOL = SPREAD.mag_noise  # 0.3 uT
@@ -98,6 +100,21 @@ def test_session_completes_and_every_unit_matches_the_simulated_truth(run: dict[
         )
         # The truth is not trivially close to identity: the fit had something to find.
         assert np.abs(np.asarray(truth["mag"]["b"])).max() > 20 * MAG_B_TOL
+
+
+def test_gyroscope_k_from_the_transitions_matches_the_simulated_truth(run: dict[str, Any]) -> None:
+    for device in run["session"]["devices"]:
+        truth = run["truth"][device["device_id"]]
+        gyro = _result(device, "gyro")
+        assert (gyro["model"], gyro["accepted"]) == ("full", True), gyro["reasons"]
+        expected = np.asarray(truth["gyro"]["K"])
+        # There was a misalignment to find, not only a scale.
+        assert np.abs(expected - np.diag(np.diag(expected))).max() > GYRO_K_TOL
+        np.testing.assert_allclose(gyro["K"], expected, rtol=0, atol=GYRO_K_TOL)
+        np.testing.assert_allclose(gyro["b"], truth["gyro"]["b"], rtol=0, atol=GYRO_BIAS_TOL)
+        quality = gyro["quality"]
+        assert quality["transitions_used"] >= 15, quality
+        assert quality["turn_median_deg"] > 30.0
 
 
 def _c_array(header: str, name: str) -> np.ndarray:
