@@ -9,8 +9,8 @@ driver's rate, and hands each span out with the two captures.
 Memory bound: samples are kept only up to `max_s` after the last capture
 ended (later ones could only belong to a transition too long to use), as
 float32 (3 x 4 bytes per sample, exact for the 16-bit counts the driver
-decodes). In flight: at most max_s x rate x 12 bytes (20 s at 500 Hz:
-120 kB). Kept: one span per capture after the first, each within the same
+decodes). In flight: at most (max_s x rate + 1) x 12 bytes (20 s at
+500 Hz: 120 kB). Kept: one span per capture after the first, each within the same
 bound, so at most 19 x that (2.3 MB) per device, typically 19 x 3 s of
 roll and settling (0.3 MB at 500 Hz).
 """
@@ -108,7 +108,8 @@ class TransitionBuffer:
         if previous is not None:
             self._keep_span(previous, capture)
         self._last = capture
-        self._trim(capture.t_end)
+        if self._rate > 0:  # (no sample has arrived yet otherwise: nothing to trim)
+            self._trim(capture.t_end + 0.5 / self._rate)  # the samples after its last
 
     def _trim(self, t_from: float) -> None:
         """Drop the samples before t_from."""

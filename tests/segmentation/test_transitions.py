@@ -1,0 +1,65 @@
+"""The transition buffer: the rates between two captures, exactly, and within its bound."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from icocal.segmentation.events import FaceCapture
+from icocal.segmentation.stats import ChannelStats
+from icocal.segmentation.transitions import BYTES_PER_SAMPLE, TransitionBuffer
+
+RATE = 100.0
+
+
+def _capture(face: int, t_start: float, t_end: float) -> FaceCapture:
+    s = ChannelStats(np.zeros(3), np.zeros(3), 10)
+    t = ChannelStats(np.zeros(1), np.zeros(1), 10)
+    return FaceCapture(face, 10, t_start, t_end, s, s, s, t, 0, 0.0)
+
+
+def _feed(buf: TransitionBuffer, first: int, count: int, *, gap: bool = False) -> None:
+    """Samples first..first+count-1; each rate row is (index, -index, 2 index)."""
+    i = np.arange(first, first + count, dtype=np.float64)
+    buf.add(i / RATE, np.stack([i, -i, 2 * i], axis=1), RATE, gap=gap)
+
+
+def test_the_span_runs_from_after_one_capture_to_before_the_next() -> None:
+    buf = TransitionBuffer(max_s=10.0)
+    _feed(buf, 0, 150)  # the capture is closed after samples past its end arrived
+    buf.close(_capture(1, 0.0, 1.0))
+    for start in range(150, 500, 50):
+        _feed(buf, start, 50)
+    buf.close(_capture(2, 3.0, 4.0))
+    (span,) = buf.kept
+    # Samples 101..299: after the first capture's last sample (100), before the second's first.
+    np.testing.assert_array_equal(span.gyro[:, 0], np.arange(101, 300))
+    np.testing.assert_array_equal(span.gyro[:, 2], 2 * np.arange(101, 300))
+    assert span.t_first == 1.01 and span.duration_s == 1.99
+    assert buf.counts.too_long == buf.counts.interrupted == 0
+
+
+def test_a_span_longer_than_the_bound_is_counted_and_never_held_in_memory() -> None:
+    buf = TransitionBuffer(max_s=1.0)
+    _feed(buf, 0, 101)
+    buf.close(_capture(1, 0.0, 1.0))
+    peak = 0
+    for start in range(101, 600, 50):
+        _feed(buf, start, 50)
+        peak = max(peak, buf.buffered_bytes)
+    assert peak <= (1.0 * RATE + 1) * BYTES_PER_SAMPLE
+    buf.close(_capture(2, 4.0, 5.0))
+    assert buf.kept == [] and buf.counts.too_long == 1
+
+
+def test_lost_samples_inside_a_span_drop_it() -> None:
+    buf = TransitionBuffer(max_s=10.0)
+    _feed(buf, 0, 101)
+    buf.close(_capture(1, 0.0, 1.0))
+    _feed(buf, 101, 50)
+    _feed(buf, 200, 100, gap=True)  # 151..199 never arrived
+    buf.close(_capture(2, 2.5, 2.9))
+    _feed(buf, 300, 100)
+    buf.close(_capture(3, 3.5, 3.9))
+    assert buf.counts.interrupted == 1
+    (span,) = buf.kept  # the next span, from capture 2 to 3, is whole again
+    np.testing.assert_array_equal(span.gyro[:, 0], np.arange(291, 350))
