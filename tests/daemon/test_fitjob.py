@@ -10,7 +10,13 @@ from icocal.calibration import SensorModel
 from icocal.calibration.synthetic import face_means_set, random_model, sphere_set
 from icocal.daemon.fitjob import GYRO_BIAS_MAX_RAD_S, FitJob, run_fit_job
 from icocal.geometry import Icosahedron
-from icocal.quality import FieldFitQuality
+from icocal.quality import (
+    FieldFitQuality,
+    GyroScaleQuality,
+    quality_from_json,
+    quality_json,
+    stored_quality,
+)
 from icocal.units import STANDARD_GRAVITY
 
 FIELD_UT = 47.4
@@ -124,3 +130,17 @@ def test_results_carry_held_out_error_and_the_per_face_table() -> None:
     true_norms = np.linalg.norm(truth["accel"].apply(fit_job.face_accel), axis=1)  # type: ignore[attr-defined]
     assert np.allclose([row.after for row in accel.faces], true_norms, rtol=2e-4)
     assert max(row.after_error_pct for row in accel.faces) < 0.05
+
+
+def test_a_full_gyro_model_without_turns_says_so_and_keeps_the_bias() -> None:
+    fit_job, truth = job(np.random.default_rng(8), gyro_model="full")
+    gyro = next(o for o in run_fit_job(fit_job) if o.sensor == "gyro")
+    assert (gyro.model, gyro.accepted) == ("full", False)
+    assert "too_few_rotations" in gyro.reasons
+    assert gyro.K is not None and gyro.b is not None
+    np.testing.assert_array_equal(gyro.K, np.eye(3))  # nothing to fit it from
+    assert np.allclose(gyro.b, -truth["gyro_bias"], atol=1e-4)  # type: ignore[operator]
+    quality = gyro.quality
+    assert isinstance(quality, GyroScaleQuality) and quality.transitions_used == 0
+    data = quality_json(quality)
+    assert quality_from_json(data) == quality == stored_quality(data)
