@@ -13,12 +13,16 @@ import pytest
 
 from tests.clients.helpers import BIN, clean_env, ctl
 
-ROW = re.compile(r"(DEMO-\d{4})\s*│\s*(\S+)\s*│" + r"\s*([0-9.e+-]+)\s*│" * 5)
+ROW = re.compile(r"(DEMO-\d{4})\s*│\s*(\S+)\s*│" + r"\s*([0-9.e+-]+)\s*│" * 6)
 STOPPED = re.compile(r"Daemon stopped .*\(pid (\d+)\)")
 STATE_DIR = re.compile(r"registry in (\S+)")
 # Bounds ~10x above what a 4-device demo reaches (accel K ~7e-5, b ~5e-4 m/s^2; mag K ~1e-3,
-# b ~0.025 uT; gyro bias ~3e-5 rad/s), far below a broken fit (errors of order 1e-2 to 10).
-LIMITS = {"accel_K": 2e-3, "accel_b": 0.01, "mag_K": 0.01, "mag_b": 0.5, "gyro_bias": 1e-3}
+# b ~0.025 uT; gyro bias ~3e-5 rad/s; gyro K ~2e-4), far below a broken fit (errors of order
+# 1e-2 to 10; a bias-only gyro K is ~1e-2 off).
+LIMITS = {
+    "accel_K": 2e-3, "accel_b": 0.01, "mag_K": 0.01, "mag_b": 0.5, "gyro_bias": 1e-3,
+    "gyro_K": 2e-3,
+}  # fmt: skip
 
 
 def _gone(pid: int) -> bool:

@@ -151,9 +151,10 @@ def _matrix_diff(a: Sequence[Sequence[float]], b: Sequence[Sequence[float]]) -> 
 
 
 def truth_errors(device: SessionDevice, truth: SimulatedDevice) -> dict[str, float | None]:
-    """Largest element error of K and b per sensor; the gyro's bias error."""
+    """Largest element error of K and b per sensor; the gyro's bias (and K) error."""
     out: dict[str, float | None] = {
         "accel_K": None, "accel_b": None, "mag_K": None, "mag_b": None, "gyro_bias": None,
+        "gyro_K": None,
     }  # fmt: skip
     for r in device.results:
         if r.K is None or r.b is None:
@@ -165,6 +166,8 @@ def truth_errors(device: SessionDevice, truth: SimulatedDevice) -> dict[str, flo
         else:
             # calibrated = raw + b, so the bias a still gyro reads is -b.
             out["gyro_bias"] = _vector_diff([-v for v in r.b], truth.gyro_bias)
+            if r.model != "bias" and truth.gyro is not None:
+                out["gyro_K"] = _matrix_diff(r.K, truth.gyro.K)
     return out
 
 
@@ -179,6 +182,7 @@ def _errors_table(session: Session, errors: dict[str, dict[str, float | None]]) 
         ("mag_K", "mag |K-Kt|"),
         ("mag_b", "mag |b-bt| µT"),
         ("gyro_bias", "gyro |bias-bt| rad/s"),
+        ("gyro_K", "gyro |K-Kt|"),
     )
     table.add_column("serial", no_wrap=True)
     table.add_column("device", no_wrap=True)
