@@ -144,3 +144,10 @@ def test_a_full_gyro_model_without_turns_says_so_and_keeps_the_bias() -> None:
     assert isinstance(quality, GyroScaleQuality) and quality.transitions_used == 0
     data = quality_json(quality)
     assert quality_from_json(data) == quality == stored_quality(data)
+
+
+def test_the_gyro_k_stands_or_falls_with_the_accelerometer() -> None:
+    failed, _ = job(np.random.default_rng(9), gyro_model="full", faces_required=21)
+    gyro = next(o for o in run_fit_job(failed) if o.sensor == "gyro")
+    assert (gyro.accepted, gyro.reasons) == (False, ("accel_not_calibrated",))
+    assert gyro.K is None and gyro.error is not None and "accelerometer" in gyro.error

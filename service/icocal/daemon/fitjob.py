@@ -286,7 +286,8 @@ def _gyro_full(
         return _failed("gyro", "full", "accel_not_calibrated", message, t0)
     mag_model = None
     field_floor = 0.0
-    if mag is not None and mag.K is not None and mag.b is not None:
+    # A rejected field fit's directions are not trusted: gravity alone then.
+    if mag is not None and mag.accepted and mag.K is not None and mag.b is not None:
         mag_model = (mag.K, mag.b)
         if isinstance(mag.quality, FieldFitQuality):
             # The field fit's magnitude error is about its direction error too.
@@ -299,7 +300,9 @@ def _gyro_full(
         job.gyro_full_scale_rad_s,
         field_floor_rad=max(FIELD_SE_FLOOR_RAD, field_floor),
     )
-    reasons = (*bias_outcome.reasons, *result.reasons)
+    # K is expressed in the accelerometer's calibrated frame: it stands or falls with it.
+    accel_reasons = () if accel.accepted else ("accel_rejected",)
+    reasons = (*bias_outcome.reasons, *result.reasons, *accel_reasons)
     return SensorOutcome(
         "gyro",
         "full",
