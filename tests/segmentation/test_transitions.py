@@ -6,7 +6,7 @@ import numpy as np
 
 from icocal.segmentation.events import FaceCapture
 from icocal.segmentation.stats import ChannelStats
-from icocal.segmentation.transitions import BYTES_PER_SAMPLE, TransitionBuffer
+from icocal.segmentation.transitions import IN_FLIGHT_BYTES_PER_SAMPLE, TransitionBuffer
 
 RATE = 100.0
 
@@ -46,7 +46,9 @@ def test_a_span_longer_than_the_bound_is_counted_and_never_held_in_memory() -> N
     for start in range(101, 600, 50):
         _feed(buf, start, 50)
         peak = max(peak, buf.buffered_bytes)
-    assert peak <= (1.0 * RATE + 1) * BYTES_PER_SAMPLE
+    # The bound, plus the rest of the block that crossed it (blocks of 50 here).
+    assert peak <= (1.0 * RATE + 50) * IN_FLIGHT_BYTES_PER_SAMPLE
+    assert peak >= 1.0 * RATE * IN_FLIGHT_BYTES_PER_SAMPLE  # it was filled up to the bound
     buf.close(_capture(2, 4.0, 5.0))
     assert buf.kept == [] and buf.counts.too_long == 1
 

@@ -6,13 +6,14 @@ must reproduce it (icocal.calibration.gyro_rotation). This buffer keeps the
 raw rates from the end of one capture to the start of the next, at the
 driver's rate, and hands each span out with the two captures.
 
-Memory bound: samples are kept only up to `max_s` after the last capture
-ended (later ones could only belong to a transition too long to use), as
-float32 (3 x 4 bytes per sample, exact for the 16-bit counts the driver
-decodes). In flight: at most (max_s x rate + 1) x 12 bytes (20 s at
-500 Hz: 120 kB). Kept: one span per capture after the first, each within the same
-bound, so at most 19 x that (2.3 MB) per device, typically 19 x 3 s of
-roll and settling (0.3 MB at 500 Hz).
+Memory bound: samples are held only up to `max_s` after the last capture
+ended (later ones could only belong to a transition too long to use). In
+flight they are the blocks' own float64 arrays (no copy per block): at most
+(max_s x rate + 1) x 24 bytes, plus the rest of the last block (20 s at
+500 Hz: 240 kB). A kept span is copied out as float32 (12 bytes per sample,
+exact for the 16-bit counts the driver decodes): one span per capture after
+the first, each within max_s, so at most 19 x 120 kB = 2.3 MB per device,
+typically 19 x 2.5 s of roll and settling (0.29 MB at 500 Hz).
 """
 
 from __future__ import annotations
@@ -28,7 +29,8 @@ from icocal.segmentation.events import FaceCapture
 FloatArray = NDArray[np.float64]
 Float32Array = NDArray[np.float32]
 
-BYTES_PER_SAMPLE = 12  # three float32 rates
+BYTES_PER_SAMPLE = 12  # three float32 rates, in a kept span
+IN_FLIGHT_BYTES_PER_SAMPLE = 24  # three float64 rates, the blocks' own, until the span is cut
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,8 +74,10 @@ class TransitionBuffer:
         self.max_s = max_s
         self._rate = 0.0
         self._last: FaceCapture | None = None
-        # (t of the first row, rows, samples were lost right before it)
-        self._chunks: list[tuple[float, Float32Array, bool]] = []
+        # (t of the first row, rows, samples were lost right before it). The rows are
+        # the blocks' own arrays (no copy per block: this runs on every feed); a
+        # kept span is copied out as float32.
+        self._chunks: list[tuple[float, FloatArray, bool]] = []
         self.kept: list[GyroTransition] = []
         self.too_long = 0
         self.interrupted = 0
@@ -84,23 +88,29 @@ class TransitionBuffer:
 
     @property
     def buffered_bytes(self) -> int:
-        return int(sum(c[1].shape[0] for c in self._chunks)) * BYTES_PER_SAMPLE
+        """Bytes of the samples held for the span in progress."""
+        return int(sum(c[1].nbytes for c in self._chunks))
 
     def add(self, t: FloatArray, gyro: FloatArray, rate_hz: float, *, gap: bool) -> None:
         """A block's samples; gap: samples were lost right before it."""
         self._rate = rate_hz
-        if t.shape[0] == 0:
+        n = t.shape[0]
+        if n == 0:
             return
         if self._last is not None:
             # Later samples could only serve a transition longer than max_s.
             horizon = self._last.t_end + self.max_s + 1.0 / rate_hz
-            keep = int(np.searchsorted(t, horizon, side="right"))
-            if keep == 0:
+            if t[0] > horizon:
                 return
-            self._chunks.append((float(t[0]), gyro[:keep].astype(np.float32), gap))
-        else:
-            self._chunks.append((float(t[0]), gyro.astype(np.float32), gap))
-            self._trim(float(t[-1]) - self.max_s)
+            keep = n if t[n - 1] <= horizon else int(np.searchsorted(t, horizon, side="right"))
+            self._chunks.append((float(t[0]), gyro[:keep], gap))
+            return
+        self._chunks.append((float(t[0]), gyro, gap))
+        # Before the first capture: the latest max_s seconds, dropped whole chunks at a time.
+        t_from = float(t[n - 1]) - self.max_s
+        chunks = self._chunks
+        while len(chunks) > 1 and chunks[1][0] <= t_from:
+            del chunks[0]
 
     def close(self, capture: FaceCapture) -> None:
         """`capture` has finished: keep the span since the previous one, start anew."""
@@ -114,7 +124,7 @@ class TransitionBuffer:
     def _trim(self, t_from: float) -> None:
         """Drop the samples before t_from."""
         period = 1.0 / self._rate
-        out: list[tuple[float, Float32Array, bool]] = []
+        out: list[tuple[float, FloatArray, bool]] = []
         for t0, rows, gap in self._chunks:
             end = t0 + (rows.shape[0] - 1) * period
             if end < t_from:
@@ -130,7 +140,7 @@ class TransitionBuffer:
         period = 1.0 / self._rate
         # The span runs from the sample after `before`'s last to the one before `after`'s first.
         a, b = before.t_end + 0.5 * period, after.t_start - 0.5 * period
-        pieces: list[Float32Array] = []
+        pieces: list[FloatArray] = []
         expect = math.nan
         t_first = math.nan
         for t0, rows, gap in self._chunks:
@@ -151,4 +161,5 @@ class TransitionBuffer:
             # The buffer does not reach back to the span's start (or on to its end).
             self.interrupted += 1
             return
-        self.kept.append(GyroTransition(before, after, t_first, self._rate, np.concatenate(pieces)))
+        rates = np.concatenate(pieces).astype(np.float32)
+        self.kept.append(GyroTransition(before, after, t_first, self._rate, rates))
