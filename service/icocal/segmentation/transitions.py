@@ -1,0 +1,165 @@
+"""The gyroscope's samples between two captured holds, for the gyroscope's K.
+
+Between two holds the fixture turns by a rotation that the two holds' gravity
+and field directions pin down; the gyroscope integrated over the same span
+must reproduce it (icocal.calibration.gyro_rotation). This buffer keeps the
+raw rates from the end of one capture to the start of the next, at the
+driver's rate, and hands each span out with the two captures.
+
+Memory bound: samples are held only up to `max_s` after the last capture
+ended (later ones could only belong to a transition too long to use). In
+flight they are the blocks' own float64 arrays (no copy per block): at most
+(max_s x rate + 1) x 24 bytes, plus the rest of the last block (20 s at
+500 Hz: 240 kB). A kept span is copied out as float32 (12 bytes per sample,
+exact for the 16-bit counts the driver decodes): one span per capture after
+the first, each within max_s, so at most 19 x 120 kB = 2.3 MB per device,
+typically 19 x 2.5 s of roll and settling (0.29 MB at 500 Hz).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icocal.segmentation.events import FaceCapture
+
+FloatArray = NDArray[np.float64]
+Float32Array = NDArray[np.float32]
+
+BYTES_PER_SAMPLE = 12  # three float32 rates, in a kept span
+IN_FLIGHT_BYTES_PER_SAMPLE = 24  # three float64 rates, the blocks' own, until the span is cut
+
+
+@dataclass(frozen=True, slots=True)
+class GyroTransition:
+    """Raw rates (rad/s, sensor frame) from `before` ended to `after` started.
+
+    Samples are evenly spaced at rate_hz (a span with lost samples is never
+    made); sample i is at t_first + i / rate_hz.
+    """
+
+    before: FaceCapture
+    after: FaceCapture
+    t_first: float
+    rate_hz: float
+    gyro: Float32Array  # (n, 3)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.gyro.shape[0]) / self.rate_hz
+
+
+@dataclass(frozen=True, slots=True)
+class TransitionCounts:
+    """Spans between consecutive captures that could not be kept, by reason."""
+
+    too_long: int = 0  # longer than max_s
+    interrupted: int = 0  # samples were lost inside it
+
+
+class TransitionBuffer:
+    """Collects the rates after each capture; `close` cuts the span to the next one.
+
+    Samples reach the buffer as blocks arrive, ahead of the stillness verdicts
+    (the detector lags by half a window), so a capture is closed after some of
+    the samples that follow it are already here: the buffer keeps what lies
+    after the latest capture's end, and before the first capture the latest
+    max_s seconds.
+    """
+
+    def __init__(self, max_s: float) -> None:
+        self.max_s = max_s
+        self._rate = 0.0
+        self._last: FaceCapture | None = None
+        # (t of the first row, rows, samples were lost right before it). The rows are
+        # the blocks' own arrays (no copy per block: this runs on every feed); a
+        # kept span is copied out as float32.
+        self._chunks: list[tuple[float, FloatArray, bool]] = []
+        self.kept: list[GyroTransition] = []
+        self.too_long = 0
+        self.interrupted = 0
+
+    @property
+    def counts(self) -> TransitionCounts:
+        return TransitionCounts(self.too_long, self.interrupted)
+
+    @property
+    def buffered_bytes(self) -> int:
+        """Bytes of the samples held for the span in progress."""
+        return int(sum(c[1].nbytes for c in self._chunks))
+
+    def add(self, t: FloatArray, gyro: FloatArray, rate_hz: float, *, gap: bool) -> None:
+        """A block's samples; gap: samples were lost right before it."""
+        self._rate = rate_hz
+        n = t.shape[0]
+        if n == 0:
+            return
+        if self._last is not None:
+            # Later samples could only serve a transition longer than max_s.
+            horizon = self._last.t_end + self.max_s + 1.0 / rate_hz
+            if t[0] > horizon:
+                return
+            keep = n if t[n - 1] <= horizon else int(np.searchsorted(t, horizon, side="right"))
+            self._chunks.append((float(t[0]), gyro[:keep], gap))
+            return
+        self._chunks.append((float(t[0]), gyro, gap))
+        # Before the first capture: the latest max_s seconds, dropped whole chunks at a time.
+        t_from = float(t[n - 1]) - self.max_s
+        chunks = self._chunks
+        while len(chunks) > 1 and chunks[1][0] <= t_from:
+            del chunks[0]
+
+    def close(self, capture: FaceCapture) -> None:
+        """`capture` has finished: keep the span since the previous one, start anew."""
+        previous = self._last
+        if previous is not None:
+            self._keep_span(previous, capture)
+        self._last = capture
+        if self._rate > 0:  # (no sample has arrived yet otherwise: nothing to trim)
+            self._trim(capture.t_end + 0.5 / self._rate)  # the samples after its last
+
+    def _trim(self, t_from: float) -> None:
+        """Drop the samples before t_from."""
+        period = 1.0 / self._rate
+        out: list[tuple[float, FloatArray, bool]] = []
+        for t0, rows, gap in self._chunks:
+            end = t0 + (rows.shape[0] - 1) * period
+            if end < t_from:
+                continue
+            skip = max(0, math.ceil((t_from - t0) / period - 1e-6))
+            out.append((t0 + skip * period, rows[skip:], gap and skip == 0))
+        self._chunks = out
+
+    def _keep_span(self, before: FaceCapture, after: FaceCapture) -> None:
+        if after.t_start - before.t_end > self.max_s:
+            self.too_long += 1
+            return
+        period = 1.0 / self._rate
+        # The span runs from the sample after `before`'s last to the one before `after`'s first.
+        a, b = before.t_end + 0.5 * period, after.t_start - 0.5 * period
+        pieces: list[FloatArray] = []
+        expect = math.nan
+        t_first = math.nan
+        for t0, rows, gap in self._chunks:
+            n = rows.shape[0]
+            lo = max(0, math.ceil((a - t0) / period))
+            hi = min(n, math.floor((b - t0) / period) + 1)
+            if hi <= lo:
+                continue
+            start = t0 + lo * period
+            if pieces and (gap or abs(start - expect) > 0.5 * period):
+                self.interrupted += 1
+                return
+            if not pieces:
+                t_first = start
+            pieces.append(rows[lo:hi])
+            expect = t0 + hi * period
+        if not pieces or t_first - a > period or b - expect > 0.5 * period:
+            # The buffer does not reach back to the span's start (or on to its end).
+            self.interrupted += 1
+            return
+        rates = np.concatenate(pieces).astype(np.float32)
+        self.kept.append(GyroTransition(before, after, t_first, self._rate, rates))
