@@ -18,7 +18,7 @@ from typing import Any, Literal
 
 import yaml
 
-from icocal.quality import quality_json
+from icocal.quality import FieldFitQuality, quality_json
 from icocal.store import CalibrationSet, Provenance, StoredCalibration
 from icocal.vocabulary import Sensor
 
@@ -56,7 +56,33 @@ def sensor_entry(stored: StoredCalibration) -> dict[str, Any]:
         # The same facts as provenance.acquisition, where firmware authors look first:
         # ranges, DLPF, rates, axis frame, magnetometer remap and ASA; null if unknown.
         "acquisition": None if acquisition is None else dataclasses.asdict(acquisition),
+        "temperature": temperature_entry(stored),
     }
+
+
+def temperature_entry(stored: StoredCalibration) -> dict[str, Any]:
+    """The faces' temperature range (every sensor) and, where the fit found it, the bias's
+    temperature coefficient: b(T) = b + bias_per_c (T - reference_c), units per degC."""
+    rec = stored.record
+    entry: dict[str, Any] = {
+        "min_c": rec.provenance.temp_min_c,
+        "max_c": rec.provenance.temp_max_c,
+        "reference_c": None,
+        "bias_per_c": None,
+        "bias_per_c_standard_errors": None,
+        "offset_per_c": None,
+        "not_observable": None,  # the reason, where the fit looked and could not tell
+    }
+    quality = rec.quality
+    if isinstance(quality, FieldFitQuality) and quality.temperature is not None:
+        found = quality.temperature
+        entry["reference_c"] = found.reference_c
+        entry["not_observable"] = found.reason
+        if found.bias_per_c is not None:
+            entry["bias_per_c"] = list(found.bias_per_c)
+            entry["bias_per_c_standard_errors"] = list(found.bias_per_c_standard_errors or ())
+            entry["offset_per_c"] = [-v for v in found.bias_per_c]
+    return entry
 
 
 def provenance_dict(provenance: Provenance) -> dict[str, Any]:
@@ -132,6 +158,30 @@ def _setup_defines(prefix: str, sensor: str, setup: Mapping[str, Any] | None) ->
     return lines
 
 
+def _temperature_lines(temperature: Mapping[str, Any] | None) -> list[str]:
+    if temperature is None or temperature["min_c"] is None:
+        return [" *   temperature range not recorded"]
+    span = f" *   calibrated between {temperature['min_c']:.2f} and {temperature['max_c']:.2f} degC"
+    if temperature["bias_per_c"] is None:
+        return [span + "; no temperature coefficient"]
+    return [
+        span + f"; offset(T) = offset + offset_per_c (T - {temperature['reference_c']:.2f} degC)"
+    ]
+
+
+def _temperature_symbols(
+    prefix: str, name: str, sensor: str, temperature: Mapping[str, Any] | None
+) -> list[str]:
+    """The offset's temperature coefficient, where the fit found one (accelerometer)."""
+    if temperature is None or temperature["offset_per_c"] is None:
+        return []
+    per_c = ", ".join(_c_float(v) for v in temperature["offset_per_c"])
+    return [
+        f"#define {prefix}_{sensor.upper()}_TEMP_REF_C {_c_float(temperature['reference_c'])}",
+        f"static const float {name}_offset_per_c[3] = {{{per_c}}};",
+    ]
+
+
 def c_header(document: Mapping[str, Any]) -> str:
     """A self-contained C99 header, offset + matrix form, one set of symbols per unit.
 
@@ -160,6 +210,7 @@ def c_header(document: Mapping[str, Any]) -> str:
     for sensor, entry in sensors.items():
         lines.append(f" * {sensor}:")
         lines += _setup_lines(sensor, entry.get("acquisition"))
+        lines += _temperature_lines(entry.get("temperature"))
     lines += [
         " */",
         f"#ifndef {guard}",
@@ -181,6 +232,7 @@ def c_header(document: Mapping[str, Any]) -> str:
             *_setup_defines(prefix, sensor, entry.get("acquisition")),
             f"static const float {name}_offset[3] = {{{offset}}};",
             f"static const float {name}_matrix[3][3] = {{{rows}}};",
+            *_temperature_symbols(prefix, name, sensor, entry.get("temperature")),
             f"static inline void {name}_apply(const float raw[3], float cal[3])",
             "{",
             "    int i;",

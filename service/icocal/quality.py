@@ -50,6 +50,23 @@ class DirectionResidualRecord(_Record):
     rms_error_pct: float
 
 
+class BiasTemperatureRecord(_Record):
+    """The bias's temperature dependence (icocal.calibration.temperature), accelerometer.
+
+    The range and the reference T0 are always there; the coefficient d b / d T (sensor
+    units per degC, so b(T) = b + bias_per_c (T - reference_c)) and its standard errors
+    only where the session could show it, else `reason` says why not.
+    """
+
+    min_c: float
+    max_c: float
+    reference_c: float
+    observable: bool
+    bias_per_c: Vector3 | None
+    bias_per_c_standard_errors: Vector3 | None
+    reason: str | None
+
+
 class FieldFitQuality(_Record):
     """How well the fitted model explains the samples; units are the sensor's (m/s^2, uT).
 
@@ -84,6 +101,7 @@ class FieldFitQuality(_Record):
     validation_failed_refits: int | None = None
     faces: tuple[FaceGravityError, ...] | None = None  # accelerometer only
     directions: tuple[DirectionResidualRecord, ...] | None = None  # magnetometer only
+    temperature: BiasTemperatureRecord | None = None  # accelerometer, with face temperatures
 
 
 class GyroBiasQuality(_Record):

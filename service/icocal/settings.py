@@ -193,6 +193,12 @@ class SimulationSettings(_Section):
     # How the simulated boards sit in the fixture: "random" (any orientation, as real
     # boards in holders do) or "aligned" (within a few degrees of the fixture's axes).
     mounting: Literal["random", "aligned"] = "random"
+    # The chips' warm-up (each its own, hardware/sim/truth.py) and the accelerometer
+    # bias's temperature drift, 1-sigma per axis in m/s^2/degC; 0 keeps the truth
+    # independent of temperature (docs/calibration.md, "Temperature", says why).
+    warmup_rise_c: float = Field(default=3.0, ge=0.0, le=60.0)
+    warmup_tau_s: float = Field(default=300.0, gt=0.0)
+    accel_bias_drift_ms2_per_c: float = Field(default=0.0, ge=0.0, le=1.0)
     location: LocationSettings = Field(default_factory=LocationSettings)
     operator: OperatorSettings = Field(default_factory=OperatorSettings)
 

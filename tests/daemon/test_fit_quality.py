@@ -35,7 +35,8 @@ def test_a_field_fit_reports_what_the_calibration_core_reports_key_for_key() -> 
         sample_weights=weights,
     )
     data = quality_json(outcome.quality)
-    # The job's additions (held-out error, per-face table) come on top of the core's keys.
+    # The job's additions (held-out error, per-face table, temperature) come on top of
+    # the core's keys.
     added = {
         "validation_error_rms_pct",
         "validation_error_max_pct",
@@ -44,6 +45,7 @@ def test_a_field_fit_reports_what_the_calibration_core_reports_key_for_key() -> 
         "validation_failed_refits",
         "faces",
         "directions",
+        "temperature",
     }
     assert set(data) - set(direct.quality.to_dict()) == added
     assert {k: v for k, v in data.items() if k not in added} == direct.quality.to_dict()

@@ -69,15 +69,21 @@ def clean_environment() -> Iterator[None]:
 
 @contextlib.contextmanager
 def live_daemon(
-    devices: int, *, speed: float = SPEED, fit: Fit = run_fit_job, **overrides: Any
+    devices: int,
+    *,
+    speed: float = SPEED,
+    fit: Fit = run_fit_job,
+    simulation: dict[str, Any] | None = None,
+    **overrides: Any,
 ) -> Iterator[LiveDaemon]:
     """A full daemon runtime (registry, workers, simulated bench, acquisition, sessions);
-    `fit` fits each device (a test passes one that fails or waits)."""
+    `fit` fits each device (a test passes one that fails or waits); `simulation` adds
+    simulation settings to the device count and speed."""
     with clean_environment(), tempfile.TemporaryDirectory(prefix="icocal-e2e-") as tmp:
         settings = load_settings(
             state_dir=tmp,
             bench_id="e2e-bench",
-            simulation={"devices": devices, "speed": speed},
+            simulation={"devices": devices, "speed": speed, **(simulation or {})},
             **overrides,
         )
         app = create_app(settings, runtime_factory=functools.partial(daemon_runtime, fit=fit))

@@ -276,11 +276,21 @@ class SensorTruth(_Response):
     b: list[float]
 
 
+class Warmup(_Response):
+    """A simulated die's temperature: start_c + rise_c (1 - exp(-t / tau_s))."""
+
+    start_c: float
+    rise_c: float
+    tau_s: float
+
+
 class SimulatedDevice(_Response):
     """Ground truth of one simulated device, in the fit's convention."""
 
     device_id: str
     accel: SensorTruth
+    accel_b_per_c: list[float]  # m/s^2 per degC above warmup.start_c
+    warmup: Warmup
     mag: SensorTruth
     gyro_bias: list[float]
     mounting: list[list[float]]

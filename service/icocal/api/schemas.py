@@ -278,11 +278,23 @@ class SensorTruth(BaseModel):
     b: list[float]
 
 
+class WarmupTruth(BaseModel):
+    """The chip's die temperature: start_c + rise_c (1 - exp(-t / tau_s)), t in sim seconds."""
+
+    start_c: float
+    rise_c: float
+    tau_s: float
+
+
 class SimulatedDeviceTruth(BaseModel):
     device_id: str
     accel: SensorTruth = Field(
-        description="Symmetric K (the polar factor the fit can observe) and b"
+        description="Symmetric K (the polar factor the fit can observe) and b at warmup.start_c"
     )
+    accel_b_per_c: list[float] = Field(
+        description="d b / d T of the accelerometer, m/s^2 per degC: b(T) = b + this (T - start_c)"
+    )
+    warmup: WarmupTruth
     mag: SensorTruth
     gyro_bias: list[float] = Field(description="rad/s, as a still gyro reads it")
     mounting: list[list[float]]

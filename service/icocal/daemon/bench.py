@@ -137,7 +137,12 @@ def open_simulated(settings: Settings) -> HardwareBench:
     sim_settings = settings.simulation
     from icocal.hardware.sim.truth import TruthSpread  # noqa: PLC0415
 
-    spread = TruthSpread(mounting="random" if sim_settings.mounting == "random" else "spread")
+    spread = TruthSpread(
+        mounting="random" if sim_settings.mounting == "random" else "spread",
+        temp_rise_c=sim_settings.warmup_rise_c,
+        temp_tau_s=sim_settings.warmup_tau_s,
+        accel_b_per_c=sim_settings.accel_bias_drift_ms2_per_c,
+    )
     gravity, field = simulated_world(settings)
     paced: PacedClock | None = None
     if sim_settings.realtime:

@@ -10,7 +10,7 @@ import dataclasses
 import hashlib
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,9 +19,11 @@ from icocal.calibration import CalibrationError, FitResult, fit
 from icocal.calibration.directions import direction_residuals
 from icocal.calibration.face_table import face_gravity_table
 from icocal.calibration.quality import OUTLIER_WEIGHT
+from icocal.calibration.temperature import BiasTemperature, fit_bias_temperature
 from icocal.calibration.validation import HeldOutError, held_out_error
 from icocal.calibration.verdict import Thresholds, Verdict, judge
 from icocal.quality import (
+    BiasTemperatureRecord,
     DirectionResidualRecord,
     FaceGravityError,
     FieldFitQuality,
@@ -61,11 +63,16 @@ class FitJob:
     mag_model: ModelKind = "full"
     method: Method = "robust"
     kappa: float = 2.0
+    # (F,) mean die temperature per face, degC; empty: not recorded (no temperature fit).
+    face_temp: FloatArray = field(default_factory=lambda: np.zeros(0))
 
     def digest(self) -> str:
         """SHA-256 over the input arrays: provenance for the stored calibration."""
         h = hashlib.sha256()
-        for arr in (self.face_accel, self.face_counts, self.face_gyro, self.mag_samples):
+        arrays = [self.face_accel, self.face_counts, self.face_gyro, self.mag_samples]
+        if self.face_temp.size:  # jobs without temperatures keep the digest they had
+            arrays.append(self.face_temp)
+        for arr in arrays:
             h.update(np.ascontiguousarray(arr, dtype=np.float64).tobytes())
         return h.hexdigest()
 
@@ -111,10 +118,29 @@ class _VectorFit:
     coverage: float
     coverage_required: float
     faces: FloatArray | None = None  # face number of each sample (face means only)
+    temps: FloatArray | None = None  # temperature of each sample (accelerometer faces)
+
+
+def _temperature_record(found: BiasTemperature) -> BiasTemperatureRecord:
+    def vector(v: FloatArray | None) -> tuple[float, float, float] | None:
+        return None if v is None else (float(v[0]), float(v[1]), float(v[2]))
+
+    return BiasTemperatureRecord(
+        min_c=found.min_c,
+        max_c=found.max_c,
+        reference_c=found.reference_c,
+        observable=found.observable,
+        bias_per_c=vector(found.coefficient),
+        bias_per_c_standard_errors=vector(found.standard_error),
+        reason=found.reason,
+    )
 
 
 def _quality(
-    spec: _VectorFit, result: FitResult, validation: HeldOutError | None
+    spec: _VectorFit,
+    result: FitResult,
+    validation: HeldOutError | None,
+    temperature: BiasTemperature | None = None,
 ) -> FieldFitQuality:
     """The fit's report, its held-out error and (face means) the per-face table."""
     faces = None
@@ -138,22 +164,40 @@ def _quality(
             "validation_failed_refits": None if validation is None else validation.failed_refits,
             "faces": faces,
             "directions": directions,
+            "temperature": None if temperature is None else _temperature_record(temperature),
         }
     )
 
 
 def _fit_vector(job: FitJob, spec: _VectorFit, thresholds: Thresholds) -> SensorOutcome:
     t0 = time.perf_counter()
+    temperature: BiasTemperature | None = None
     try:
-        result = fit(
-            spec.samples,
-            sensor=spec.sensor,
-            reference=spec.reference,
-            model=spec.model,
-            method=job.method,
-            kappa=job.kappa,
-            sample_weights=spec.weights,
-        )
+        if spec.temps is not None and spec.weights is not None:
+            # K and b at the session's mean temperature, with the bias's drift, where
+            # the faces' temperatures show it; from here on the face means moved to
+            # that temperature stand for the samples (validation, verdict, table).
+            found = fit_bias_temperature(
+                spec.samples,
+                spec.temps,
+                reference=spec.reference,
+                model=spec.model,
+                method=job.method,
+                kappa=job.kappa,
+                sample_weights=spec.weights,
+            )
+            result, temperature = found.result, found.temperature
+            spec = dataclasses.replace(spec, samples=found.samples)
+        else:
+            result = fit(
+                spec.samples,
+                sensor=spec.sensor,
+                reference=spec.reference,
+                model=spec.model,
+                method=job.method,
+                kappa=job.kappa,
+                sample_weights=spec.weights,
+            )
     except CalibrationError as exc:
         return _failed(spec.sensor, spec.model, exc.code, str(exc), t0)
     validation = held_out_error(
@@ -185,10 +229,15 @@ def _fit_vector(job: FitJob, spec: _VectorFit, thresholds: Thresholds) -> Sensor
         np.array(result.model.b),
         verdict.accepted,
         verdict.reasons,
-        _quality(spec, result, validation),
+        _quality(spec, result, validation, temperature),
         None,
         time.perf_counter() - t0,
     )
+
+
+def _usable_temperatures(temps: FloatArray, faces: int) -> bool:
+    """One finite temperature per face, or no temperature fit (older jobs carry none)."""
+    return temps.shape == (faces,) and bool(np.all(np.isfinite(temps)))
 
 
 def _fit_accel(job: FitJob, thresholds: Thresholds) -> SensorOutcome:
@@ -207,6 +256,7 @@ def _fit_accel(job: FitJob, thresholds: Thresholds) -> SensorOutcome:
         coverage=faces / FACE_COUNT,
         coverage_required=job.faces_required / FACE_COUNT,
         faces=job.face_numbers,
+        temps=job.face_temp if _usable_temperatures(job.face_temp, faces) else None,
     )
     return _fit_vector(job, spec, thresholds)
 

@@ -9,7 +9,7 @@ from scipy.linalg import sqrtm
 from icocal.api.auth import ReaderDep
 from icocal.api.deps import BenchDep
 from icocal.api.problems import NotFoundError, problem_responses
-from icocal.api.schemas import FixtureOut, SensorTruth, SimulatedDeviceTruth
+from icocal.api.schemas import FixtureOut, SensorTruth, SimulatedDeviceTruth, WarmupTruth
 from icocal.daemon.bench import HardwareBench
 from icocal.hardware.sim import SimBench
 
@@ -42,6 +42,10 @@ async def simulated_truth(_: ReaderDep, bench: BenchDep) -> list[SimulatedDevice
             SimulatedDeviceTruth(
                 device_id=dev,
                 accel=SensorTruth(K=observable_k(t.accel_K).tolist(), b=t.accel_b.tolist()),
+                accel_b_per_c=t.accel_b_per_c.tolist(),
+                warmup=WarmupTruth(
+                    start_c=t.temp_start_c, rise_c=t.temp_rise_c, tau_s=t.temp_tau_s
+                ),
                 mag=SensorTruth(K=observable_k(t.mag_K).tolist(), b=t.mag_b.tolist()),
                 gyro_bias=t.gyro_bias.tolist(),
                 mounting=t.mounting.tolist(),

@@ -109,6 +109,7 @@ class SessionFits:
             face_accel=np.array([c.accel.mean for c in caps]).reshape(-1, 3),
             face_counts=np.array([c.accel.n for c in caps], dtype=np.float64),
             face_gyro=np.array([c.gyro.mean for c in caps]).reshape(-1, 3),
+            face_temp=np.array([c.temp.mean[0] for c in caps], dtype=np.float64),
             mag_samples=inputs.mag_samples,
             accel_reference=accel_ref,
             mag_reference=mag_ref,

@@ -9,6 +9,7 @@ recovers exactly these K and b.
 from __future__ import annotations
 
 import math
+import zlib
 from dataclasses import dataclass
 from typing import Literal
 
@@ -83,13 +84,21 @@ class TruthSpread:
     mounting_deg: float = 3.0
     rate_error_ppm: float = 1000.0  # DS 4.15: +-1 % over temperature
     temp_rise_c: float = 3.0
-    accel_b_per_c: float = 0.0  # 0: fit truth independent of temperature
+    # 1-sigma per axis of d accel_b / d T in m/s^2 per degC; 0: the truth does not
+    # depend on temperature (the default: see docs/calibration.md, "Temperature").
+    accel_b_per_c: float = 0.0
     # "spread": a small tilt of mounting_deg (1-sigma) about a random axis, a board
     # glued in roughly square; "random": any orientation at all (uniform on SO(3)), as
     # boards in a real fixture's holders sit (the daemon's default simulation).
     mounting: Literal["spread", "random"] = "spread"
+    # Warm-up: each chip's die approaches its settled temperature with this time
+    # constant (s); the rise and the time constant of each chip differ from these by
+    # up to +-WARMUP_VARIATION, so no two chips warm up alike.
+    temp_tau_s: float = 300.0
 
     def __post_init__(self) -> None:
+        if self.temp_tau_s <= 0:
+            raise ValueError(f"TruthSpread.temp_tau_s must be > 0, got {self.temp_tau_s}")
         if self.mounting not in ("spread", "random"):
             raise ValueError(
                 f'TruthSpread.mounting must be "spread" or "random", got {self.mounting!r}'
@@ -117,6 +126,7 @@ def random_truth(device_id: str, rng: np.random.Generator, spread: TruthSpread) 
     def normal(sigma: float) -> FloatArray:
         return rng.normal(0.0, sigma, 3) if sigma > 0 else np.zeros(3)
 
+    warmup = _warmup_factors(device_id)
     if spread.mounting == "random":
         mount = uniform_rotation(rng)
     else:
@@ -139,11 +149,26 @@ def random_truth(device_id: str, rng: np.random.Generator, spread: TruthSpread) 
         if spread.rate_error_ppm > 0
         else 0.0,
         temp_start_c=float(rng.uniform(24.0, 30.0)),
-        temp_rise_c=spread.temp_rise_c,
-        temp_tau_s=300.0,
+        temp_rise_c=spread.temp_rise_c * warmup[0],
+        temp_tau_s=spread.temp_tau_s * warmup[1],
         accel_b_per_c=normal(spread.accel_b_per_c),
         asa=(int(rng.integers(150, 200)), int(rng.integers(150, 200)), int(rng.integers(140, 190))),
     )
+
+
+# How far one chip's warm-up rise and time constant stray from TruthSpread's (uniform).
+WARMUP_VARIATION = 0.2
+
+
+def _warmup_factors(device_id: str) -> tuple[float, float]:
+    """Per-chip factors on the warm-up's rise and time constant.
+
+    Drawn from a generator of the device id, not from the bench's truth stream, so
+    the other truths of every seed stay what they were before chips warmed up apart.
+    """
+    local = np.random.default_rng(zlib.crc32(device_id.encode()))
+    rise, tau = 1.0 + local.uniform(-WARMUP_VARIATION, WARMUP_VARIATION, 2)
+    return float(rise), float(tau)
 
 
 def uniform_rotation(rng: np.random.Generator) -> FloatArray:
