@@ -199,3 +199,17 @@ def fit_bias_temperature(
         return _not_observable(plain, samples, span, reason)
     found = BiasTemperature(span[0], span[1], t0, c, se, None, rounds)
     return TemperatureFit(result, moved, found)
+
+
+def calibrate_at(
+    model: SensorModel, found: BiasTemperature, raw: FloatArray, temps: FloatArray
+) -> FloatArray:
+    """Calibrated readings of raw (N, 3) taken at temps (N,): K (raw + b + c (T - T0)).
+
+    Without a coefficient (not observable) this is the plain model, whatever T is.
+    """
+    x = np.asarray(raw, dtype=np.float64)
+    if found.coefficient is not None:
+        dt = np.asarray(temps, dtype=np.float64).reshape(-1) - found.reference_c
+        x = x + np.outer(dt, found.coefficient)
+    return model.apply(x)
