@@ -172,13 +172,27 @@ def _temperature_lines(temperature: Mapping[str, Any] | None) -> list[str]:
 def _temperature_symbols(
     prefix: str, name: str, sensor: str, temperature: Mapping[str, Any] | None
 ) -> list[str]:
-    """The offset's temperature coefficient, where the fit found one (accelerometer)."""
+    """The offset's temperature coefficient, where the fit found one (accelerometer), and
+    `..._apply_at(raw, temp_c, cal)`: cal = matrix (raw - offset - offset_per_c (T - T0))."""
     if temperature is None or temperature["offset_per_c"] is None:
         return []
     per_c = ", ".join(_c_float(v) for v in temperature["offset_per_c"])
+    ref = f"{prefix}_{sensor.upper()}_TEMP_REF_C"
     return [
-        f"#define {prefix}_{sensor.upper()}_TEMP_REF_C {_c_float(temperature['reference_c'])}",
+        f"#define {ref} {_c_float(temperature['reference_c'])}",
         f"static const float {name}_offset_per_c[3] = {{{per_c}}};",
+        f"static inline void {name}_apply_at(const float raw[3], float temp_c, float cal[3])",
+        "{",
+        "    float d[3];",
+        "    int i;",
+        "    for (i = 0; i < 3; ++i) {",
+        f"        d[i] = raw[i] - ({name}_offset[i] + {name}_offset_per_c[i] * (temp_c - {ref}));",
+        "    }",
+        "    for (i = 0; i < 3; ++i) {",
+        f"        cal[i] = {name}_matrix[i][0] * d[0] + {name}_matrix[i][1] * d[1]",
+        f"               + {name}_matrix[i][2] * d[2];",
+        "    }",
+        "}",
     ]
 
 
