@@ -73,6 +73,23 @@ def test_the_coefficient_matches_the_truth_within_its_standard_error() -> None:
     assert scores.max() < 6.0
 
 
+def test_a_disturbed_face_does_not_throw_the_coefficient() -> None:
+    # One face knocked during its hold (add_scattered_outliers): the robust fit weighs it
+    # down, and the coefficient's Jacobian and degrees of freedom count only what it kept.
+    worst = 0.0
+    for seed in range(10):
+        rng = np.random.default_rng(100 + seed)
+        truth = SensorModel(np.diag(1.0 + rng.uniform(-0.03, 0.03, 3)), rng.uniform(-0.3, 0.3, 3))
+        means = face_means_set(truth, STANDARD_GRAVITY, NORMALS, FACE_NOISE, rng, outlier_count=1)
+        t = 20.0 + 4.5 * np.arange(20)
+        temps = (25.0 + 8.0 * (1.0 - np.exp(-t / 120.0)))[rng.permutation(20)]
+        c = rng.normal(0.0, DRIFT, 3)
+        found = _fit(means.raw - np.outer(temps - temps.mean(), c), temps).temperature
+        assert found.coefficient is not None and found.standard_error is not None, found.reason
+        worst = max(worst, float(np.max(np.abs(found.coefficient - c) / found.standard_error)))
+    assert worst < 6.0
+
+
 def test_a_flat_temperature_session_reports_the_coefficient_as_not_observable() -> None:
     means, _, _, _ = _session(np.random.default_rng(1), rise_c=0.0)
     temps = np.full(20, 31.0) + np.random.default_rng(2).normal(0.0, 0.05, 20)

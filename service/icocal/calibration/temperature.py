@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from icocal.calibration.errors import CalibrationError
 from icocal.calibration.fit import FitResult, fit
 from icocal.calibration.models import K_ENTRIES, FloatArray, SensorModel
 from icocal.units import STANDARD_GRAVITY
@@ -111,8 +112,9 @@ def _step_and_covariance(
     sw = np.sqrt(weights)
     a, rhs = jac * sw[:, None], -r * sw
     step, *_ = np.linalg.lstsq(a, rhs, rcond=None)
-    # Weighted least squares: the unit-weight variance from the residuals, dof = F - p.
-    dof = len(r) - jac.shape[1]
+    # Weighted least squares: the unit-weight variance from the residuals, dof = F - p
+    # over the faces that count (a face the robust fit rejected has weight 0).
+    dof = max(int(np.count_nonzero(weights > 0)) - jac.shape[1], 1)
     sigma2 = float(np.sum(weights * r * r)) / dof
     cov: FloatArray = sigma2 * np.linalg.pinv(a.T @ a)
     c_step: FloatArray = np.asarray(step[-3:], dtype=np.float64)
@@ -177,16 +179,25 @@ def fit_bias_temperature(
     result, moved = plain, samples
     cov = np.full((3, 3), np.inf)
     rounds = 0
-    for rounds in range(1, MAX_ROUNDS + 1):  # noqa: B007 (rounds is reported)
-        step, cov = _step_and_covariance(
-            moved, dt, result.model, reference, weights * result.weights
-        )
-        c = c + step
-        moved = samples + np.outer(dt, c)
-        result = refit(moved)
-        se = np.sqrt(np.maximum(np.diag(cov), 0.0))
-        if np.all(np.abs(step) <= STEP_TOL * np.maximum(se, 1e-12)):
-            break
+    try:
+        for rounds in range(1, MAX_ROUNDS + 1):  # noqa: B007 (rounds is reported)
+            step, cov = _step_and_covariance(
+                moved, dt, result.model, reference, weights * result.weights
+            )
+            c = c + step
+            moved = samples + np.outer(dt, c)
+            result = refit(moved)
+            se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+            if np.all(np.abs(step) <= STEP_TOL * np.maximum(se, 1e-12)):
+                break
+    except CalibrationError as exc:
+        # The plain fit stands; a coefficient that breaks the fit is no coefficient.
+        reason = f"the fit with a temperature coefficient failed: {exc}"
+        return _not_observable(plain, samples, span, reason)
+    counted = int(np.count_nonzero(weights * result.weights > 0))
+    if counted - n_params < MIN_DOF:
+        reason = f"{counted} faces kept by the fit leave fewer than {MIN_DOF} degrees of freedom"
+        return _not_observable(plain, samples, span, reason)
     # The covariance at the final fit (the last step was below tolerance, or not).
     _, cov = _step_and_covariance(moved, dt, result.model, reference, weights * result.weights)
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
