@@ -289,8 +289,9 @@ class SimulatedDevice(_Response):
 
     device_id: str
     accel: SensorTruth
-    accel_b_per_c: list[float]  # m/s^2 per degC above warmup.start_c
-    warmup: Warmup
+    # m/s^2 per degC above warmup.start_c; None from daemons older than the warm-up.
+    accel_b_per_c: list[float] | None = None
+    warmup: Warmup | None = None
     mag: SensorTruth
     gyro_bias: list[float]
     mounting: list[list[float]]
