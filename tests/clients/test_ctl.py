@@ -62,6 +62,10 @@ def test_start_watch_results_fetch_history(
     assert human.returncode == 0 and "All units passed." in human.stdout
     assert human.stdout.count("accepted") == 4
     assert human.stdout.count("|g| per face") == 2 and "err % after" in human.stdout
+    # A short session with 12 faces shows no coefficient (too narrow a span, or too few
+    # faces for its 3 extra parameters): each unit says so, with its range and the reason.
+    assert human.stdout.count("accel temperature") == 2, human.stdout
+    assert human.stdout.count("coefficient not observable: ") == 2, human.stdout
 
     # Replaying a finished session through the live display ends with its results.
     live = ctl(daemon.url, "watch", session_id, "--no-bell")

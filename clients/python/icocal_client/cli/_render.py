@@ -91,6 +91,33 @@ def face_tables(session: Session) -> list[Table]:
     return tables
 
 
+def temperature_lines(session: Session) -> list[Text]:
+    """Per device, the accelerometer's temperature range and bias coefficient, or why none.
+
+    Daemons older than the temperature fit send no ``temperature``: then no line."""
+    lines = []
+    for dev in session.devices:
+        for r in dev.results:
+            t = r.quality.get("temperature") if r.sensor == "accel" else None
+            if not isinstance(t, dict):
+                continue
+            lines.append(
+                Text(
+                    f"{dev.serial} accel temperature {_number(t, 'min_c', '.2f')}"
+                    f"-{_number(t, 'max_c', '.2f')} degC, T0 {_number(t, 'reference_c', '.2f')}"
+                )
+            )
+            per_c, errors = t.get("bias_per_c"), t.get("bias_per_c_standard_errors")
+            if isinstance(per_c, list) and isinstance(errors, list):
+                values = " ".join(f"{v:+.2e}" for v in per_c)
+                spread = " ".join(f"{v:.1e}" for v in errors)
+                lines.append(Text(f"  d b / d T = [{values}] +- [{spread}] m/s^2/degC"))
+            else:
+                reason = t.get("reason") or "no reason given"
+                lines.append(Text(f"  coefficient not observable: {reason}"))
+    return lines
+
+
 def results_view(session: Session) -> RenderableType:
     """The verdict table of a session, one row per device and sensor."""
     table = Table(
@@ -121,7 +148,7 @@ def results_view(session: Session) -> RenderableType:
         if session.terminal
         else Text(f"Session still {session.state}.", style="yellow")
     )
-    return Group(table, *face_tables(session), summary)
+    return Group(table, *face_tables(session), *temperature_lines(session), summary)
 
 
 def parameters_view(session: Session) -> RenderableType:
