@@ -31,6 +31,7 @@ import httpx
 
 from benchmarks.machine import describe
 from icocal.daemon.fit_archive import floats_per_face, raw_bytes_bound
+from icocal.hardware import DriverConfig
 from icocal.segmentation import SegmenterConfig
 from icocal.store import Registry
 from icocal.store.raw_archive import DEFAULT_CAP_BYTES
@@ -106,7 +107,10 @@ def measure(devices: int, speed: float) -> dict[str, float]:
     assert len(archives) == devices, f"{len(archives)} archives for {devices} devices"
     calibration_bytes = sum(len(json.dumps(c.record.content())) for c in rows)
     stored = sum(a.stored_bytes for a in archives)
-    bound = max(raw_bytes_bound(SegmenterConfig(), floats_per_face(a)) for a in loaded)
+    bound = max(
+        raw_bytes_bound(SegmenterConfig(), floats_per_face(a), DriverConfig().rate_hz)
+        for a in loaded
+    )
     return {
         "devices": devices,
         "faces": max(len(a["face_numbers"]) for a in loaded),

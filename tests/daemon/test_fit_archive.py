@@ -17,6 +17,7 @@ from icocal.daemon.refit import refit_unit
 from icocal.daemon.sessions.stored import load_stored_session
 from icocal.daemon.sessions.tracker import FitInputs
 from icocal.segmentation import ChannelStats, FaceCapture
+from icocal.segmentation.transitions import GyroTransition
 from icocal.store import RawArchiveRequest, Registry
 from tests.daemon.test_fitjob import job
 
@@ -55,10 +56,26 @@ def _inputs(fit_job: FitJob, rng: np.random.Generator) -> FitInputs:
     return FitInputs(captures, fit_job.mag_samples, fit_job.mag_coverage, 25.0, 26.9)
 
 
+def _assert_same_capture(a: FaceCapture, b: FaceCapture) -> None:
+    for name in ("face", "n", "t_start", "t_end", "excluded", "angle_deg"):
+        assert getattr(a, name) == getattr(b, name), name
+    for name in ("accel", "gyro", "mag", "temp"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert np.array_equal(x.mean, y.mean) and np.array_equal(x.var, y.var), name
+        assert x.n == y.n, name
+
+
 def _assert_same_job(a: FitJob, b: FitJob) -> None:
     for field in dataclasses.fields(FitJob):
         x, y = getattr(a, field.name), getattr(b, field.name)
-        if isinstance(x, np.ndarray):
+        if field.name == "transitions":
+            assert len(x) == len(y)
+            for s, t in zip(x, y, strict=True):
+                assert (s.t_first, s.rate_hz) == (t.t_first, t.rate_hz)
+                assert s.gyro.dtype == t.gyro.dtype and np.array_equal(s.gyro, t.gyro)
+                _assert_same_capture(s.before, t.before)
+                _assert_same_capture(s.after, t.after)
+        elif isinstance(x, np.ndarray):
             assert x.dtype == y.dtype and np.array_equal(x, y), field.name
         else:
             assert x == y and type(x) is type(y), field.name
@@ -91,6 +108,43 @@ def test_a_fit_job_archived_in_the_registry_comes_back_equal_and_fits_the_same(
         )
         assert first.K is not None and again.K is not None and np.array_equal(first.K, again.K)
         assert first.b is not None and again.b is not None and np.array_equal(first.b, again.b)
+
+
+def test_the_gyroscopes_transitions_come_back_bit_for_bit(tmp_path: Path) -> None:
+    rng = np.random.default_rng(13)
+    plain, _ = job(rng, gyro_model="full")
+    captures = _inputs(plain, rng).captures
+    transitions = tuple(
+        GyroTransition(
+            before=captures[i],
+            after=captures[i + 1],
+            t_first=captures[i].t_end + 0.002,
+            rate_hz=500.0,
+            gyro=rng.normal(0.0, 0.5, size=(int(rng.integers(1, 900)), 3)).astype(np.float32),
+        )
+        for i in range(len(captures) - 1)
+    )
+    fit_job = dataclasses.replace(plain, transitions=transitions, transitions_not_kept=2)
+    arrays, settings = archive_fit_inputs(
+        fit_job, _inputs(fit_job, rng), mag_reference_mode="reference"
+    )
+    assert "transitions" not in settings["fit_job"]  # arrays, not JSON
+    assert arrays["transition_gyro"].dtype == np.float32
+    assert arrays["transition_lengths"].sum() == sum(t.gyro.shape[0] for t in transitions)
+    with Registry.open(f"sqlite:///{tmp_path / 'r.sqlite3'}") as registry:
+        registry.ensure_bench(BENCH)
+        device = registry.ensure_device(BENCH, fit_job.device_id, FINGERPRINT)
+        session = registry.create_session(BENCH, {})
+        info = registry.archive_raw(
+            session.session_id, arrays, device_id=device.device_id, label=LABEL, settings=settings
+        )
+        back = fit_job_from_archive(registry.load_raw(info.archive_id), info.settings or {})
+    _assert_same_job(fit_job, back)
+    assert back.digest() == fit_job.digest()
+    # A mangled length table is refused, not read across spans.
+    broken = {**arrays, "transition_lengths": arrays["transition_lengths"] + 1}
+    with pytest.raises(RawArchiveFormatError, match="do not add up"):
+        fit_job_from_archive(broken, settings)
 
 
 @pytest.mark.parametrize("mode", ["reference", "estimated"])

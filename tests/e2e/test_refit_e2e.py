@@ -22,6 +22,7 @@ import pytest
 from icocal import __version__
 from icocal.cli import main as icocal_main
 from icocal.daemon.fit_archive import LABEL, floats_per_face, raw_bytes_bound
+from icocal.hardware import DriverConfig
 from icocal.quality import FitFailure
 from icocal.segmentation import SegmenterConfig
 from icocal.store import CalibrationRecord, Provenance, Registry
@@ -117,7 +118,9 @@ def test_the_session_archived_each_devices_fit_inputs(
         assert 0 < archive.stored_bytes < archive.raw_bytes
     for archive, arrays in zip(archives, loaded, strict=True):
         # Every face at most once and the magnetometer reservoir at most full.
-        assert archive.raw_bytes <= raw_bytes_bound(SegmenterConfig(), floats_per_face(arrays))
+        assert archive.raw_bytes <= raw_bytes_bound(
+            SegmenterConfig(), floats_per_face(arrays), DriverConfig().rate_hz
+        )
 
 
 def test_refit_of_every_unit_through_the_api_reproduces_its_parameters(

@@ -23,8 +23,9 @@ import numpy as np
 from icocal.daemon.errors import RawArchiveFormatError
 from icocal.daemon.fitjob import FitJob
 from icocal.daemon.sessions.tracker import FitInputs
-from icocal.segmentation import SegmenterConfig
+from icocal.segmentation import ChannelStats, FaceCapture, SegmenterConfig
 from icocal.segmentation.coverage import healpix_cell_count
+from icocal.segmentation.transitions import BYTES_PER_SAMPLE, GyroTransition
 from icocal.vocabulary import FACE_COUNT
 
 LABEL = "fit-inputs"  # the raw archive label of a device's fit inputs
@@ -39,20 +40,120 @@ FACE_EXTRAS = (
 )
 
 
-def raw_bytes_bound(config: SegmenterConfig, floats_per_face: int) -> int:
+# The gyroscope's transitions (FitJob.transitions) as arrays: the rates of every span one
+# after another (float32, as the segmenter keeps them), each span's length, first sample
+# time and rate, and its two captures, each flattened to CAPTURE_FLOATS float64s.
+TRANSITION_ARRAYS = (
+    "transition_gyro",
+    "transition_lengths",
+    "transition_t_first",
+    "transition_rate_hz",
+    "transition_before",
+    "transition_after",
+)
+_CHANNELS = ("accel", "gyro", "mag", "temp")
+_CHANNEL_WIDTH = {"accel": 3, "gyro": 3, "mag": 3, "temp": 1}
+# face, n, t_start, t_end, excluded, angle_deg; then per channel mean, var and n.
+CAPTURE_FLOATS = 6 + sum(2 * w + 1 for w in _CHANNEL_WIDTH.values())
+
+
+def raw_bytes_bound(config: SegmenterConfig, floats_per_face: int, rate_hz: float) -> int:
     """The most uncompressed bytes one device's fit inputs can hold: each face captured
-    once (at most FACE_COUNT rows of `floats_per_face` float64s) and the magnetometer
-    reservoir full (12 nside^2 cells of `mag_keep_per_cell` (3,) samples). Compression
-    only lowers it; the registry's cap (raw_archive.DEFAULT_CAP_BYTES) is the hard stop."""
+    once (at most FACE_COUNT rows of `floats_per_face` float64s), the magnetometer
+    reservoir full (12 nside^2 cells of `mag_keep_per_cell` (3,) samples) and one
+    transition per capture after the first, each at most `transition_max_s` of rates at
+    `rate_hz` with its two captures. Compression only lowers it; the registry's cap
+    (raw_archive.DEFAULT_CAP_BYTES) is the hard stop."""
     mag_samples = healpix_cell_count(config.mag_nside) * config.mag_keep_per_cell
-    return 8 * (FACE_COUNT * floats_per_face + 3 * mag_samples)
+    span_samples = int(config.transition_max_s * rate_hz) + 1
+    per_transition = span_samples * BYTES_PER_SAMPLE + 8 * (3 + 2 * CAPTURE_FLOATS)
+    return 8 * (FACE_COUNT * floats_per_face + 3 * mag_samples) + (FACE_COUNT - 1) * per_transition
 
 
 def floats_per_face(arrays: Mapping[str, np.ndarray]) -> int:
-    """How many float64s an archive holds per face capture (every array but the mag's)."""
+    """How many float64s an archive holds per face capture (the face arrays alone)."""
     faces = len(arrays["face_numbers"])
-    per_row = [a.size // faces for n, a in arrays.items() if n != "mag_samples" and faces]
+    per_row = [
+        a.size // faces
+        for n, a in arrays.items()
+        if n != "mag_samples" and n not in TRANSITION_ARRAYS and faces
+    ]
     return sum(per_row)
+
+
+def _capture_row(capture: FaceCapture) -> list[float]:
+    row = [
+        float(capture.face),
+        float(capture.n),
+        capture.t_start,
+        capture.t_end,
+        float(capture.excluded),
+        capture.angle_deg,
+    ]
+    for name in _CHANNELS:
+        stats: ChannelStats = getattr(capture, name)
+        row += [*map(float, stats.mean), *map(float, stats.var), float(stats.n)]
+    return row
+
+
+def _capture_from_row(row: np.ndarray) -> FaceCapture:
+    channels: dict[str, ChannelStats] = {}
+    at = 6
+    for name in _CHANNELS:
+        w = _CHANNEL_WIDTH[name]
+        mean, var = row[at : at + w].copy(), row[at + w : at + 2 * w].copy()
+        channels[name] = ChannelStats(mean, var, int(row[at + 2 * w]))
+        at += 2 * w + 1
+    return FaceCapture(
+        face=int(row[0]),
+        n=int(row[1]),
+        t_start=float(row[2]),
+        t_end=float(row[3]),
+        excluded=int(row[4]),
+        angle_deg=float(row[5]),
+        **channels,
+    )
+
+
+def _transition_arrays(transitions: tuple[GyroTransition, ...]) -> dict[str, np.ndarray]:
+    rows = (CAPTURE_FLOATS,)
+    return {
+        "transition_gyro": np.concatenate(
+            [t.gyro for t in transitions] or [np.zeros((0, 3), dtype=np.float32)]
+        ).astype(np.float32, copy=False),
+        "transition_lengths": np.array([t.gyro.shape[0] for t in transitions], dtype=np.int64),
+        "transition_t_first": np.array([t.t_first for t in transitions], dtype=np.float64),
+        "transition_rate_hz": np.array([t.rate_hz for t in transitions], dtype=np.float64),
+        "transition_before": np.array(
+            [_capture_row(t.before) for t in transitions], dtype=np.float64
+        ).reshape(-1, *rows),
+        "transition_after": np.array(
+            [_capture_row(t.after) for t in transitions], dtype=np.float64
+        ).reshape(-1, *rows),
+    }
+
+
+def _transitions(arrays: Mapping[str, np.ndarray]) -> tuple[GyroTransition, ...]:
+    missing = [n for n in TRANSITION_ARRAYS if n not in arrays]
+    if missing:
+        raise RawArchiveFormatError(f"raw archive's transitions lack {', '.join(missing)}")
+    lengths = arrays["transition_lengths"]
+    ends = np.cumsum(lengths)
+    gyro = np.asarray(arrays["transition_gyro"], dtype=np.float32)
+    if int(ends[-1] if len(ends) else 0) != gyro.shape[0]:
+        raise RawArchiveFormatError("raw archive's transition lengths do not add up")
+    out = []
+    for i, end in enumerate(ends):
+        out.append(
+            GyroTransition(
+                before=_capture_from_row(arrays["transition_before"][i]),
+                after=_capture_from_row(arrays["transition_after"][i]),
+                t_first=float(arrays["transition_t_first"][i]),
+                rate_hz=float(arrays["transition_rate_hz"][i]),
+                gyro=gyro[int(end - lengths[i]) : int(end)],
+            )
+        )
+    return tuple(out)
 
 
 def archive_fit_inputs(
@@ -67,7 +168,10 @@ def archive_fit_inputs(
     fitted: dict[str, Any] = {}
     for field in dataclasses.fields(FitJob):
         value = getattr(job, field.name)
-        if isinstance(value, np.ndarray):
+        if field.name == "transitions":
+            if value:  # an archive of a bias-only job has none, as before
+                arrays.update(_transition_arrays(value))
+        elif isinstance(value, np.ndarray):
             arrays[field.name] = value
         else:
             fitted[field.name] = list(value) if isinstance(value, tuple) else value
@@ -95,7 +199,10 @@ def fit_job_from_archive(arrays: Mapping[str, np.ndarray], settings: Mapping[str
         raise RawArchiveFormatError("raw archive settings lack the fit job's settings")
     values: dict[str, Any] = {}
     for field in dataclasses.fields(FitJob):
-        if field.name in arrays:
+        if field.name == "transitions":
+            if "transition_lengths" in arrays:
+                values["transitions"] = _transitions(arrays)
+        elif field.name in arrays:
             values[field.name] = np.array(arrays[field.name], dtype=np.float64)
         elif field.name in fitted:
             value = fitted[field.name]
