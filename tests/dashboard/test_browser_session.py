@@ -208,6 +208,20 @@ def test_the_results_show_each_verdict_the_daemon_stored(run: Observed) -> None:
         mag = next(r for r in device["results"] if r["sensor"] == "mag")
         cells = len(mag["quality"]["directions"])
         expect(unit.locator("figure.directions rect")).to_have_count(cells)
+        # The gyroscope's K: the number of turns it came from, as the daemon counted them.
+        gyro = next(r for r in device["results"] if r["sensor"] == "gyro")
+        used = gyro["quality"]["transitions_used"]
+        expect(unit.locator(".sensor-result[data-sensor=gyro]")).to_contain_text(
+            f"K from {used} turns"
+        )
+        # The accelerometer's temperature range, always; why no coefficient, when none.
+        temperature = next(r for r in device["results"] if r["sensor"] == "accel")["quality"][
+            "temperature"
+        ]
+        line = unit.locator(".sensor-result[data-sensor=accel] .temperature")
+        expect(line).to_contain_text(f"{temperature['min_c']:.1f}")
+        if not temperature["observable"]:
+            expect(line).to_contain_text(temperature["reason"])
     expect(page.locator(".batch-table tbody tr").first).to_be_visible()
     run.watched.screenshot("batch", top_of="#batch-title")
 

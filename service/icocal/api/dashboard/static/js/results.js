@@ -16,6 +16,13 @@ const REASONS = {
   coverage_too_low: "too few orientations were visited",
   validation_error_high: "the calibration does not carry to orientations its fit left out",
   validation_unavailable: "no held-out check could be made: the fit is too fragile",
+  too_few_rotations: "too few turns between faces to fit the gyroscope's matrix",
+  rotations_too_small: "the turns between faces were too small to fit the gyroscope's matrix",
+  rotation_axes_degenerate: "the turns between faces were all about nearly the same axis",
+  transitions_saturated: "too many turns reached the gyroscope's full scale",
+  accel_not_calibrated: "the accelerometer was not calibrated, so the turns cannot be checked",
+  accel_rejected: "the accelerometer's calibration, whose frame the gyroscope uses, was rejected",
+  scale_unreferenced: "the magnetometer's scale is relative: no field reference was given",
 };
 
 export function reasonWords(code) {
@@ -118,8 +125,22 @@ function SensorResult({ result }) {
       condition ${fmt(q.condition_number, 1)}, outliers ${fmt(100 * q.outlier_fraction, 1)} %, ${q.n_samples} samples</p>`}
     ${q.face_scatter_rms_rad_s !== undefined && html`<p class="small">from ${q.faces} faces, scatter ${fmt(q.face_scatter_rms_rad_s, 6)} rad/s</p>`}
     ${q.validation_error_rms_pct !== undefined && q.validation_error_rms_pct !== null && html`<p class="small">held out (${q.validation_scheme}): ${fmt(q.validation_error_rms_pct, 3)} %</p>`}
+    ${q.transitions_used !== undefined && html`<p class="small">K from ${q.transitions_used} turns (median ${fmt(q.turn_median_deg, 1)}°),
+      gravity misfit ${fmt(q.gravity_misfit_rms_deg, 3)}° RMS</p>`}
+    ${q.temperature && html`<${TemperatureLine} t=${q.temperature} />`}
     ${Array.isArray(q.directions) && q.directions.length > 0 && html`<${DirectionBars} rows=${q.directions} />`}
   </div>`;
+}
+
+// The accelerometer bias's temperature coefficient (mg/degC) or why the session cannot show it.
+function TemperatureLine({ t }) {
+  const range = `${fmt(t.min_c, 1)}–${fmt(t.max_c, 1)} °C`;
+  if (!t.observable) {
+    return html`<p class="small temperature">calibrated at ${range}; temperature coefficient not observable: ${t.reason}</p>`;
+  }
+  const mg = (v) => fmt((1000 * v) / 9.80665, 3); // mg of standard gravity (CGPM 1901)
+  return html`<p class="small temperature">calibrated at ${range}; bias per °C (mg):
+    ${t.bias_per_c.map((v, i) => html`${i > 0 ? ", " : ""}${mg(v)} ± ${mg(t.bias_per_c_standard_errors[i])}`)}</p>`;
 }
 
 function Exports({ serial, caps }) {
