@@ -1,6 +1,8 @@
 """Benchmark of the calibration fit against scipy.optimize.least_squares and an oracle.
 
-Run: .venv/bin/python -m benchmarks.fit [--quick]   (or python -m benchmarks.fit_benchmark)
+Run: .venv/bin/python -m benchmarks.fit [--quick] [--sizes 20 200000]
+(or python -m benchmarks.fit_benchmark). --sizes runs only those N and leaves out the
+oracle-per-scenario table (``--sizes 20``: the face-means rows and targets in seconds).
 
 For N = 20 (accelerometer face means on the 20 icosahedron faces), 2 000, 20 000
 and 200 000 (magnetometer samples on the sphere), clean and with 15 % scattered
@@ -187,8 +189,17 @@ def peak_memory_mb(n: int, kind: str, fraction: float) -> tuple[float, float]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="N up to 20 000, 2 trials")
+    parser.add_argument(
+        "--sizes",
+        type=int,
+        nargs="+",
+        choices=sorted(FRACTIONS),
+        help="only these N, without the oracle-per-scenario table (20: the face means alone)",
+    )
     args = parser.parse_args(argv)
-    sizes = (20, 2000, 20000) if args.quick else (20, 2000, 20000, 200000)
+    sizes: tuple[int, ...] = (20, 2000, 20000) if args.quick else (20, 2000, 20000, 200000)
+    if args.sizes:
+        sizes = tuple(sorted(set(args.sizes)))
     trials = {20: 60, 2000: 10, 20000: 3, 200000: 3}  # N = 20 and 2 000: sub-ms times, noisier
     print(f"# fit benchmark, {dt.datetime.now().isoformat(timespec='minutes')}, {describe()}")
     print("errors: mean over trials; time: median CPU time; mag err: RMS over trials of the RMS")
@@ -237,9 +248,11 @@ def main(argv: list[str] | None = None) -> int:
     print("|---:|---|---|---:|---:|---:|---:|---:|---|---:|---:|")
     print("\n".join(summary))
     n_mem = sizes[-1]
-    print("\nPeak traced memory of one robust fit (tracemalloc), input size beside it:\n")
-    for kind in ("diagonal", "full"):
-        for n in sorted({2000, n_mem}):
+    memory_sizes = [n for n in sorted({2000, n_mem}) if n in sizes and n > 20]
+    if memory_sizes:
+        print("\nPeak traced memory of one robust fit (tracemalloc), input size beside it:\n")
+    for kind in ("diagonal", "full") if memory_sizes else ():
+        for n in memory_sizes:
             for fraction in (0.15, 0.10) if n == 200000 else (0.15,):
                 peak, size = peak_memory_mb(n, kind, fraction)
                 print(
@@ -257,6 +270,8 @@ def main(argv: list[str] | None = None) -> int:
     print("| case | ours | scipy-cauchy | ratio | target | met? |")
     print("|---|---:|---:|---:|---|---|")
     print("\n".join(targets))
+    if args.sizes:  # (the oracle table has sizes of its own)
+        return 0
     print("\nThe likelihood limit: robust against the oracle per scenario (magnetometer,")
     print("full K, 0.6 uT noise on 32 uT; RMS over trials of the calibrated-magnitude error):\n")
     print("| scenario | N | trials | robust err % | oracle err % | ratio |")

@@ -64,32 +64,44 @@ def order_statistic(values: FloatArray, rank: int) -> FloatArray:
     return part
 
 
+@lru_cache(maxsize=8)
+def _unit_rhs(count: int, size: int) -> FloatArray:
+    """The right-hand sides of _solve_all (all ones), built once per shape."""
+    ones = np.ones((count, size, 1))
+    ones.setflags(write=False)
+    return ones
+
+
 def _solve_all(lhs: FloatArray) -> FloatArray:
     """p with lhs[s] p[s] = 1 for every subset; exactly singular subsets get NaN."""
-    return small_linalg.solve_stacked(lhs, np.ones((*lhs.shape[:2], 1)))[..., 0]
+    return small_linalg.solve_stacked(lhs, _unit_rhs(*lhs.shape[:2]))[..., 0]
 
 
-def _is_ellipsoid(p: FloatArray, kind: ModelKind) -> BoolArray:
-    """Whether each quadric's A is positive definite (Sylvester's criterion)."""
+def _is_ellipsoid(p: list[float], kind: ModelKind) -> bool:
+    """Whether one quadric's A is positive definite (Sylvester's criterion).
+
+    Python floats: only the best-scoring quadrics are checked (least_median_fit),
+    and for one set of 6 or 9 numbers an array operation costs more than its
+    arithmetic. Every product and difference is the one the array form took."""
+    a, b, c = p[0], p[1], p[2]
     if kind == "diagonal":
-        ok: BoolArray = np.logical_and.reduce(p[:, :3] > 0.0, axis=1)  # (np.all: a wrapper)
-        return ok
-    a, b, c = p[:, 0], p[:, 1], p[:, 2]
-    d, e, f = p[:, 3] / 2.0, p[:, 4] / 2.0, p[:, 5] / 2.0
+        return a > 0.0 and b > 0.0 and c > 0.0
+    d, e, f = p[3] / 2.0, p[4] / 2.0, p[5] / 2.0
     minor = a * b - d * d
     det = a * (b * c - f * f) - d * (d * c - e * f) + e * (d * f - b * e)
-    full: BoolArray = (a > 0.0) & (minor > 0.0) & (det > 0.0)
-    return full
+    return a > 0.0 and minor > 0.0 and det > 0.0
 
 
 def _gradient_tables(kind: ModelKind) -> tuple[NDArray[np.intp], FloatArray]:
     """Where each entry of [2 A | g] (3 x 4) sits in the quadric's p, and its factor.
 
     grad q(x) = 2 A x + g for q = x^T A x + g^T x, so with those tables every
-    subset's gradient matrix is one gather of p (padded by a zero, index P) and
-    every sample's gradient one batched matmul with (x, 1): no per-term arrays."""
+    subset's gradient matrix is one gather of p and every sample's gradient one
+    matrix product with (x, 1): no per-term arrays. The diagonal model's zero
+    entries gather any term times a factor 0 (for a finite p exactly 0 or -0,
+    which add nothing; a subset with a non-finite p scores non-finite either way)."""
     if kind == "diagonal":  # terms x^2, y^2, z^2, x, y, z
-        index = [[0, 6, 6, 3], [6, 1, 6, 4], [6, 6, 2, 5]]
+        index = [[0, 0, 0, 3], [0, 1, 0, 4], [0, 0, 2, 5]]
         factor = [[2.0, 0.0, 0.0, 1.0], [0.0, 2.0, 0.0, 1.0], [0.0, 0.0, 2.0, 1.0]]
     else:  # terms x^2, y^2, z^2, xy, xz, yz, x, y, z
         index = [[0, 3, 4, 6], [3, 1, 5, 7], [4, 5, 2, 8]]
@@ -98,6 +110,7 @@ def _gradient_tables(kind: ModelKind) -> tuple[NDArray[np.intp], FloatArray]:
 
 
 _GRADIENT_TABLES = {kind: _gradient_tables(kind) for kind in SUBSET_COUNT}
+_TERM_COLUMNS = {kind: np.array(terms) for kind, terms in QUADRIC_TERMS.items()}
 
 
 def distances(x: FloatArray, theta: FloatArray, kind: ModelKind) -> FloatArray:
@@ -120,21 +133,26 @@ def least_median_fit(
     n_params = parameter_count(kind)
     if n < n_params + 2:
         return None, float("inf")
-    terms = (monomials(x) if m is None else m)[:, list(QUADRIC_TERMS[kind])]  # (n, P)
+    terms = (monomials(x) if m is None else m)[:, _TERM_COLUMNS[kind]]  # (n, P)
     table = subset_table(n, n_params, SUBSET_COUNT[kind])
     p = _solve_all(terms[table])
     index, factor = _GRADIENT_TABLES[kind]
-    padded = np.zeros((p.shape[0], n_params + 1))
-    padded[:, :n_params] = p
     affine = np.ones((4, n))  # (x, 1) per sample, one column each
     affine[:3] = x.T
-    grad = (padded[:, index] * factor) @ affine  # grad q per subset and sample, (subsets, 3, n)
+    # grad q per subset and sample: one (3 subsets, 4) x (4, n) product, (subsets, 3, n)
+    grad = ((p[:, index] * factor).reshape(-1, 4) @ affine).reshape(p.shape[0], 3, n)
     grad *= grad
-    grad2 = grad.sum(axis=1)  # |grad q|^2, (subsets, n)
+    # |grad q|^2 as two adds (the order grad.sum(axis=1) takes, without its wrapper)
+    grad2 = np.add(grad[:, 0], grad[:, 1])
+    grad2 += grad[:, 2]
     dist = np.abs(1.0 - p @ terms.T) / np.sqrt(np.maximum(grad2, 1e-300))
     scores = order_statistic(dist, coverage_rank(n, n_params))
-    scores[~(_is_ellipsoid(p, kind) & np.isfinite(scores))] = np.inf
-    best = int(scores.argmin())
-    if not math.isfinite(float(scores[best])):
-        return None, float("inf")
-    return p[best], float(scores[best])
+    # The best finite score among the ellipsoids: candidates in order of score (ties
+    # by index, as argmin takes them; NaN sorts last), the first ellipsoid wins.
+    for best in np.argsort(scores, kind="stable").tolist():
+        score = float(scores[best])
+        if not math.isfinite(score):
+            break
+        if _is_ellipsoid(p[best].tolist(), kind):
+            return p[best], score
+    return None, float("inf")
