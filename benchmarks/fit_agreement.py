@@ -19,6 +19,7 @@ import numpy as np
 
 from benchmarks.fit_benchmark import FRACTIONS, make_set, seed_of
 from icocal.calibration import CalibrationError, fit
+from icocal.vocabulary import MODEL_KINDS, FieldSensor
 
 METHODS = ("lm", "paper", "robust")
 TRIALS = {20: 60, 2000: 10, 20000: 3}
@@ -38,11 +39,11 @@ def run_all(sizes: list[int]) -> dict[str, np.ndarray]:
     out: dict[str, np.ndarray] = {}
     for n in sizes:
         for fraction in FRACTIONS[n]:
-            for kind in ("diagonal", "full"):
+            for kind in MODEL_KINDS:
                 rng = np.random.default_rng(seed_of(n, fraction))
                 for trial in range(TRIALS[n]):
                     data = make_set(n, kind, fraction, rng)
-                    sensor = "accel" if n == 20 else "mag"
+                    sensor: FieldSensor = "accel" if n == 20 else "mag"
                     for method in METHODS:
                         key = f"{n}/{fraction}/{kind}/{trial}/{method}"
                         try:
@@ -50,7 +51,7 @@ def run_all(sizes: list[int]) -> dict[str, np.ndarray]:
                                 data.raw,
                                 sensor=sensor,
                                 reference=data.reference,
-                                model=kind,  # type: ignore[arg-type]
+                                model=kind,
                                 method=method,  # type: ignore[arg-type]
                             )
                         except CalibrationError as exc:

@@ -110,13 +110,17 @@ def sequential_t_excess(
         floor = 1e-300 + 1e-30 * rss
         # t_k^2 = q_k / s_(k)^2 with q_k = r_k^2 / (1 - h_kk) and the leave-one-out
         # scale s_(k)^2 = (rss - q_k) / dof; compared squared (no square roots per sample).
+        # t^2 = q / max(rss - q, dof floor) never decreases as q grows (each rounded
+        # step is monotone), so the largest t is at the largest q: only that sample's
+        # t^2 is formed, in floats, by the same operations the array form took.
         q = r * r
         q /= np.maximum(one_minus_h, 1e-12)
-        t2 = q / np.maximum(rss - q, dof * floor)
-        k = int(t2.argmax())  # (the method: np.argmax's wrapper cost 5x more here)
+        k = int(q.argmax())  # (the method: np.argmax's wrapper cost 5x more here)
         if k in dropped:  # every active statistic 0 (all residuals zero): take an active one
             k = next(i for i in range(count) if i not in dropped)
-        excess = math.sqrt(float(t2[k]) * dof) / bound
+        qk = float(q[k])
+        t2k = qk / max(rss - qk, dof * floor)
+        excess = math.sqrt(t2k * dof) / bound
         worst = max(worst, excess)
         dropped.append(k)
         n -= 1
@@ -135,7 +139,8 @@ def sequential_t_excess(
         Jv *= c
         one_minus_h -= Jv
         one_minus_h[k] = math.inf
-        inverse += (v[:, None] * v) * c  # (np.outer's products, without its overhead)
+        if len(dropped) < steps - 1:  # (the last round reads no inverse)
+            inverse += (v[:, None] * v) * c  # (np.outer's products, without its overhead)
     return worst, flagged
 
 

@@ -82,15 +82,19 @@ class FitResult:
 
 def _validated_input(
     raw: ArrayLike, sample_weights: ArrayLike | None, n_params: int
-) -> tuple[FloatArray, FloatArray, int]:
-    """(samples, prior weights, how many samples have a positive weight), or a typed error."""
+) -> tuple[FloatArray, FloatArray, int, float]:
+    """(samples, prior weights, how many samples have a positive weight, the largest
+    |sample| coordinate), or a typed error."""
     try:
         data = np.asarray(raw, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise InvalidArgumentError(f"raw samples are not numeric: {exc}") from exc
     if data.ndim != 2 or data.shape[1] != 3:
         raise InvalidArgumentError(f"raw samples must have shape (N, 3), got {data.shape}")
-    if not np.isfinite(data).all():  # (all() over every cell: axis=1 costs 10x more)
+    # max |x| without an (N, 3) copy; NaN or infinite exactly when some sample is not finite
+    # (max and min both propagate NaN), so one pair of reductions serves both checks.
+    largest = max(float(data.max()), -float(data.min())) if data.size else 0.0
+    if not math.isfinite(largest):
         bad = ~np.isfinite(data).all(axis=1)
         first = int(np.argmax(bad))
         raise NonFiniteInputError(
@@ -116,7 +120,7 @@ def _validated_input(
         raise TooFewPointsError(
             f"{used} usable sample(s) for {n_params} parameters; need at least {n_params}"
         )
-    return data, prior, used
+    return data, prior, used, largest
 
 
 def _planar_error(ratio: float) -> InsufficientPoseDiversityError:
@@ -142,10 +146,27 @@ def _no_convergence_error(max_iterations: int, outer_iterations: int) -> NoConve
     )
 
 
+# Relative margin on the planarity bound below: det and trace in floats round by about
+# 1e-15, the eigenvalues LAPACK would give by about 1e-16 of the largest.
+_BOUND_MARGIN = 1e-9
+
+
 def _check_not_planar(G: FloatArray) -> None:
-    """From the moment sums: G[1:4, 1:4] = sum w x x^T, G[0, 1:4] = sum w x, G[0, 0] = sum w."""
+    """From the moment sums: G[1:4, 1:4] = sum w x x^T, G[0, 1:4] = sum w x, G[0, 0] = sum w.
+
+    The test is l_min > PLANAR_COVARIANCE_RATIO l_max on the covariance C. Since
+    l_min = det C / (l_mid l_max) >= det C / l_max^2 and l_max <= trace C, the ratio
+    is at least det C / (trace C)^3; when that bound passes with a margin (a sphere's
+    or the icosahedron's samples: about 1/27 against 1e-2) the outcome is decided
+    and no eigen-decomposition is needed; otherwise it decides as before."""
     mean = G[0, 1:4] / G[0, 0]
-    values = small_linalg.eigvalsh(G[1:4, 1:4] / G[0, 0] - mean[:, None] * mean)
+    cov = G[1:4, 1:4] / G[0, 0] - mean[:, None] * mean
+    (a, d, e), (_, b, f), (_, _, c) = cov.tolist()  # (upper triangle: C is symmetric)
+    trace = a + b + c
+    det = a * (b * c - f * f) - d * (d * c - e * f) + e * (d * f - b * e)
+    if trace > 0.0 and det > PLANAR_COVARIANCE_RATIO * (1.0 + _BOUND_MARGIN) * trace**3:
+        return
+    values = small_linalg.eigvalsh(cov)
     if not values[0] > PLANAR_COVARIANCE_RATIO * values[-1]:
         # (all samples equal: every eigenvalue 0, ratio 0 rather than 0 / 0)
         ratio = max(values[0], 0.0) / values[-1] if values[-1] > 0.0 else 0.0
@@ -208,7 +229,7 @@ def _numpy_core(req: _Request) -> _Core:
     data, prior, model, settings = req.data, req.prior, req.model, req.settings
     reference, max_iterations = req.reference, req.max_iterations
     used = prior > 0
-    all_used = bool(used.all())
+    all_used = req.n_used == data.shape[0]
     centre = column_medians(data if all_used else data[used])
     x = data - centre
     x /= reference
@@ -216,7 +237,9 @@ def _numpy_core(req: _Request) -> _Core:
     n_k = len(K_ENTRIES[model])
 
     def to_physical(theta: FloatArray) -> SensorModel:
-        K = positive_root(k_from_theta(theta[:n_k], model))
+        K = k_from_theta(theta[:n_k], model)
+        # (a diagonal K's positive root is |K|, what positive_root returns for one)
+        K = np.abs(K) if model == "diagonal" else positive_root(K)
         return SensorModel(K, reference * theta[n_k:] - centre, model)
 
     problem = Problem(x, prior, used, model, req.accumulation, req.chunk_rows, max_iterations)
@@ -324,8 +347,7 @@ def fit(
     if max_outer < 1 or max_iterations < 1:
         raise InvalidArgumentError("max_outer and max_iterations must be at least 1")
     n_params = parameter_count(model)
-    data, prior, n_used = _validated_input(raw, sample_weights, n_params)
-    largest = max(float(data.max()), -float(data.min()))  # max |x| without an (N, 3) copy
+    data, prior, n_used, largest = _validated_input(raw, sample_weights, n_params)
     if not largest <= MAX_SAMPLE_TO_REFERENCE * reference:
         raise InvalidArgumentError(
             f"raw samples reach {largest:.3g}, {largest / reference:.3g} times the reference "
@@ -350,7 +372,7 @@ def fit(
         raise NoConvergenceError(
             f"the fit failed numerically ({exc}); the data may not lie on an ellipsoid"
         ) from exc
-    se = [float(v) for v in core.standard_errors]
+    se = core.standard_errors.tolist()
     for i in range(len(K_ENTRIES[model]), len(se)):
         se[i] *= reference  # biases back to sensor units; scales are unit-free
     quality = QualityReport(

@@ -219,6 +219,16 @@ class MomentSums:
                 G += (m if unit else m * weights[sl]) @ m.T
         self.G = G
         self._last: tuple[FloatArray, ModelKind, float, _Evaluated] | None = None
+        self._last_derivative: tuple[FloatArray, ModelKind, FloatArray] | None = None
+
+    @classmethod
+    def from_matrix(cls, G: FloatArray) -> MomentSums:
+        """Sums whose G is already known (no pass over zero rows)."""
+        sums = cls.__new__(cls)
+        sums.G = G
+        sums._last = None
+        sums._last_derivative = None
+        return sums
 
     def reweighted(
         self,
@@ -241,10 +251,7 @@ class MomentSums:
             picked = rows[sl]
             m = monomial_rows(x[picked]) if all_rows is None else all_rows[:, picked]
             change += (m * weight_change[sl]) @ m.T
-        updated = MomentSums.__new__(MomentSums)  # (no empty pass over zero rows)
-        updated.G = self.G + change
-        updated._last = None
-        return updated
+        return MomentSums.from_matrix(self.G + change)
 
     def _at(self, theta: FloatArray, kind: ModelKind, y: float) -> _Evaluated:
         """(a, parts, G a, cost) at theta, kept for the last theta seen.
@@ -267,9 +274,18 @@ class MomentSums:
     def cost(self, theta: FloatArray, kind: ModelKind, y: float) -> float:
         return self._at(theta, kind, y)[3]
 
+    def derivative(self, theta: FloatArray, kind: ModelKind) -> FloatArray:
+        """D = da/dtheta at theta: the one normal_equations built last if it was at this
+        array (the outlier tests' Jacobian at LM's solution; keyed as _at is), else new."""
+        last = self._last_derivative
+        if last is not None and last[0] is theta and last[1] == kind:
+            return last[2]
+        return coefficients_and_derivative(theta, kind)[1]
+
     def normal_equations(self, theta: FloatArray, kind: ModelKind, y: float) -> NormalEquations:
         _, parts, Ga, cost = self._at(theta, kind, y)
         D = _derivative(theta, kind, parts)
+        self._last_derivative = (theta, kind, D)
         GD = self.G @ D
         gamma = D.T @ GD
         phi = (GD[0] if y == 1.0 else y * GD[0]) - D.T @ Ga  # (the fit's y is 1)
@@ -484,7 +500,4 @@ def sampson_sums(
     scale = count / total if total > 0.0 else 1.0
     if weights_out is not None:
         weights_out *= scale
-    sums = MomentSums.__new__(MomentSums)
-    sums.G = G * scale
-    sums._last = None
-    return sums, h * scale
+    return MomentSums.from_matrix(G * scale), h * scale

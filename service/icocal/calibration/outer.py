@@ -27,6 +27,7 @@ from icocal.calibration.models import FloatArray
 from icocal.calibration.normal_equations import (
     MomentSums,
     NormalEquations,
+    coefficients_and_derivative,
     direct_normal_equations,
     monomial_rows,
     squared_norm_residuals,
@@ -77,6 +78,13 @@ class WeightedCost:
             return self.sums.cost(theta, self.problem.model, 1.0)
         return self.evaluate(theta).cost
 
+    def derivative(self, theta: FloatArray) -> FloatArray:
+        """D = da/dtheta at theta (the Jacobian rows are m D), reused from the last
+        normal equations at the same array when the moment sums have them."""
+        if self.sums is not None:
+            return self.sums.derivative(theta, self.problem.model)
+        return coefficients_and_derivative(theta, self.problem.model)[1]
+
     def reweighted(
         self, weights: FloatArray, moved: NDArray[np.intp], change: FloatArray
     ) -> WeightedCost:
@@ -102,12 +110,16 @@ class Problem:
     max_iterations: int
     # Every prior weight 1 (the common case): masking and scaling copies are skipped.
     plain: bool = field(init=False)
+    n_used: int = field(init=False)  # samples with prior weight > 0 (counted once)
     # monomial_rows(x), kept for small N (up to VIEW_ROWS samples): every weight set's
     # moment sums are then one product, not a rebuild of the same rows (None above).
     rows: FloatArray | None = field(init=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "plain", bool((self.prior == 1.0).all()))
+        plain = bool((self.prior == 1.0).all())
+        object.__setattr__(self, "plain", plain)
+        n_used = self.used.shape[0] if plain else int(np.count_nonzero(self.used))
+        object.__setattr__(self, "n_used", n_used)
         small = self.x.shape[0] <= min(VIEW_ROWS, self.chunk_rows)
         object.__setattr__(self, "rows", monomial_rows(self.x) if small else None)
 

@@ -125,7 +125,9 @@ def magnitude_errors_from_residuals(
     rel += 1.0
     np.divide(eps, rel, out=rel)  # sign dropped: only squares and |.| are used
     total = float(weights.sum())
-    if inlier.any():  # max |rel| over the inliers, without a masked copy
+    if inlier.all():  # (every sample an inlier, the common case: plain max and min)
+        max_rel = max(float(rel.max()), -float(rel.min()))
+    elif inlier.any():  # max |rel| over the inliers, without a masked copy
         high = float(rel.max(where=inlier, initial=-math.inf))
         low = float(rel.min(where=inlier, initial=math.inf))
         max_rel = max(high, -low)

@@ -117,7 +117,13 @@ def _on_all(problem: Problem, values: FloatArray) -> FloatArray:
 
 
 def _evidence(
-    problem: Problem, first: LmOutcome, eps: FloatArray | None, search: bool, m: FloatArray
+    problem: Problem,
+    first: LmOutcome,
+    cost: WeightedCost,
+    eps: FloatArray | None,
+    *,
+    search: bool,
+    m: FloatArray,
 ) -> tuple[float, FloatArray | None, BoolArray | None]:
     """(strength, least-median start, samples to start without) for the plain fit ``first``.
 
@@ -125,10 +131,11 @@ def _evidence(
     Small N: ``search`` runs the least-median search (compared with ``first``;
     adopting it counts as infinitely strong); the sequential t-test needs a
     converged fit, runs only on one and names the samples it flagged. m: the
-    monomials of the used samples (small N; robust_loop builds them once)."""
+    monomials of the used samples (small N; robust_loop builds them once); cost: the
+    one LM minimised for ``first`` (its derivative at first.theta is at hand)."""
     used = problem.used
     prior = problem.prior
-    n = int(used.sum())
+    n = problem.n_used
     kind = problem.model
     n_params = parameter_count(kind)
     if n > SMALL_SAMPLE_LIMIT:
@@ -150,7 +157,7 @@ def _evidence(
         return 0.0, None, None
     assert eps is not None  # (robust_loop has the residuals of every converged first fit)
     # J = m D: f is linear in the monomials.
-    J = m @ coefficients_and_derivative(first.theta, kind)[1]
+    J = m @ cost.derivative(first.theta)
     steps = min(evidence.SEQUENTIAL_STEPS, max(n - n_params - 2, 0))
     weights = None if problem.plain else problem.on_used(prior)
     strength, flagged = evidence.sequential_t_excess(
@@ -216,7 +223,7 @@ def robust_loop(
     used = problem.used
     ones = problem.ones()
     lm_iterations = first.iterations
-    small = int(used.sum()) <= SMALL_SAMPLE_LIMIT
+    small = problem.n_used <= SMALL_SAMPLE_LIMIT
     # Residuals of the first fit. Small N starts from the unfinished algebraic fit,
     # whose residuals neither test reads (the search compares distances, the t-test
     # waits for the finished fit): they are only needed for the history then.
@@ -235,13 +242,13 @@ def robust_loop(
             m = np.ascontiguousarray(problem.on_used(rows.T))
     strength, lms, drop = 0.0, None, None
     if small or first.converged or _remaining_gain(first) <= SETTLED_GAIN:
-        strength, lms, drop = _evidence(problem, first, eps, True, m)
+        strength, lms, drop = _evidence(problem, first, first_cost, eps, search=True, m=m)
     if not (first.converged or strength > STRONG_EVIDENCE):
         # No clear sign of outliers in the capped first fit: finish it and ask again.
         first = problem.lm(first.theta, first_cost, problem.max_iterations, first.normal)
         lm_iterations += first.iterations
         eps = problem.residuals(first.theta)
-        strength, lms, drop = _evidence(problem, first, eps, False, m)
+        strength, lms, drop = _evidence(problem, first, first_cost, eps, search=False, m=m)
     found = strength > 1.0
     result = LoopResult(first, ones, 1, lm_iterations, not found, residuals=eps)
     if settings.record and eps is not None:  # (always computed when recording)
@@ -272,7 +279,7 @@ def robust_loop(
             lms_distance = distances(problem.x, lms, problem.model)
             if not problem.plain:
                 lms_distance[~used] = np.inf
-            rank = coverage_rank(int(used.sum()), parameter_count(problem.model))
+            rank = coverage_rank(problem.n_used, parameter_count(problem.model))
             keep = lms_distance <= order_statistic(lms_distance, rank)
             del lms_distance
             theta0 = lms
@@ -362,8 +369,7 @@ def geometric_refinement(
     within max_iterations ends the steps (the fit before it stands).
     """
     outcome = result.outcome
-    n_used = int(problem.used.sum())
-    if n_used <= SMALL_SAMPLE_LIMIT or not outcome.converged:
+    if problem.n_used <= SMALL_SAMPLE_LIMIT or not outcome.converged:
         return result
     # Samples the loop rejected (outer weight below OUTLIER_WEIGHT) leave the cost: a
     # tail sample keeps a weight of a few % while its eps^2 is tens of noise

@@ -24,6 +24,7 @@ of failing the whole stack.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 from numpy.linalg import _umath_linalg
@@ -41,8 +42,16 @@ def solve(A: FloatArray, b: FloatArray) -> FloatArray:
     return np.asarray(x, dtype=np.float64)
 
 
+@lru_cache(maxsize=4)
+def _identity(n: int) -> FloatArray:
+    """A read-only n x n identity (dgesv works on its own copy of the right-hand side)."""
+    eye = np.eye(n)
+    eye.setflags(write=False)
+    return eye
+
+
 def inv(A: FloatArray) -> FloatArray:
-    return solve(A, np.eye(A.shape[0]))
+    return solve(A, _identity(A.shape[0]))
 
 
 def eigh(A: FloatArray) -> tuple[FloatArray, FloatArray]:

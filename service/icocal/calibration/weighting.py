@@ -71,10 +71,21 @@ def median(values: FloatArray, *, overwrite: bool = False) -> float:
     return 0.5 * float(part[:k].max() + part[k])
 
 
+# Up to this many rows a sort is cheaper than partition and maximum (measured at N = 20).
+SORT_ROWS = 64
+
+
 def column_medians(values: FloatArray) -> FloatArray:
     """Per-column medians of an (N, k) array, one partition for all columns."""
     n = values.shape[0]
     k = n // 2
+    if 0 < n <= SORT_ROWS:  # (the same order statistics, so the same medians)
+        ordered = np.sort(values, axis=0)
+        if n % 2:
+            middle: FloatArray = ordered[k]
+            return middle
+        small: FloatArray = 0.5 * (ordered[k - 1] + ordered[k])
+        return small
     if n % 2:
         odd: FloatArray = np.partition(values, k, axis=0)[k]
         return odd
