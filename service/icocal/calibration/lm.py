@@ -85,7 +85,10 @@ def levenberg_marquardt(
     initial: the normal equations at theta0 if the caller has them already.
     An outcome with converged=False just ran out of iterations; it is still
     the best point found and may be refined by another call."""
-    theta = np.array(theta0, dtype=np.float64)
+    # theta0 itself, not a copy (no step writes into a theta; each is a new array): the
+    # cost's cache of its last point is keyed on the array, so an outer iteration that
+    # resumes from the last fit's point finds a, G a and the cost computed already.
+    theta = np.asarray(theta0, dtype=np.float64)
     normal = evaluate(theta) if initial is None else initial
     lam = LAMBDA_START
     for iteration in range(1, max_iterations + 1):

@@ -37,6 +37,10 @@ SMALL_SAMPLE_COUNT = 64
 SMALL_SAMPLE_HALF_WIDTH = 2.5
 
 
+# Up to this many rows a sort is cheaper than partition and maximum (measured at N = 20).
+SORT_ROWS = 64
+
+
 def paper_weights(eps: FloatArray, kappa: float) -> FloatArray:
     mu = float(np.mean(eps))
     sigma = float(np.std(eps))
@@ -59,6 +63,10 @@ def median(values: FloatArray, *, overwrite: bool = False) -> float:
     scratch; its order changes, its contents do not)."""
     n = values.shape[0]
     k = n // 2
+    if n <= SORT_ROWS:  # (a sort: cheaper than partition and maximum here, the same values)
+        ordered = values if overwrite else values.copy()
+        ordered.sort()
+        return float(ordered[k]) if n % 2 else 0.5 * float(ordered[k - 1] + ordered[k])
     if overwrite:
         values.partition(k)
         part = values
@@ -69,10 +77,6 @@ def median(values: FloatArray, *, overwrite: bool = False) -> float:
     # One kth and the maximum below it: np.partition with two kth values was
     # measured 8x slower (0.20 ms against 0.025 ms at N = 20 000).
     return 0.5 * float(part[:k].max() + part[k])
-
-
-# Up to this many rows a sort is cheaper than partition and maximum (measured at N = 20).
-SORT_ROWS = 64
 
 
 def column_medians(values: FloatArray) -> FloatArray:
