@@ -97,6 +97,12 @@ _CROSS_I = np.array([0, 0, 1])
 _CROSS_J = np.array([1, 2, 2])
 _CROSS_FLAT = _CROSS_I * 3 + _CROSS_J  # (0, 1), (0, 2), (1, 2) of a 3x3 in row-major order
 _DIAG_FLAT = _DIAG_I * 4  # (0, 0), (1, 1), (2, 2)
+# _derivative's K columns: rows of its table (0: d(b^T A b), 1-3: d(A b), 4-12: d(A)
+# row-major) in monomial order, and their factors: 1, 2 (A b), 1 (diagonal of A), 2
+# (cross terms).
+_K_TABLE_ROWS = 13
+_K_ROWS = np.concatenate(([0], [1, 2, 3], 4 + _DIAG_FLAT, 4 + _CROSS_FLAT))
+_K_FACTORS = np.array([1.0, 2.0, 2.0, 2.0, 1.0, 1.0, 1.0, 2.0, 2.0, 2.0])[:, None]
 
 
 def _quadric_coefficients(A: FloatArray, b: FloatArray, Ab: FloatArray) -> FloatArray:
@@ -171,12 +177,15 @@ def _derivative(theta: FloatArray, kind: ModelKind, parts: _Parts) -> FloatArray
     b = theta[n_k:]
     dA = (_PERTURBATION[kind] @ K.reshape(-1)).reshape(n_k, 3, 3)  # d(K K) per entry of K
     dAb = dA @ b
-    dA_rows = dA.reshape(n_k, 9)
+    # The K columns of D from one table of (d(b^T A b), d(A b), d(A) row-major) per entry
+    # of K: one gather and one product by the factors 1 and 2 (exact), instead of four
+    # scaled, transposed block copies.
+    table = np.empty((_K_TABLE_ROWS, n_k))
+    table[0] = dAb @ b
+    table[1:4] = dAb.T
+    table[4:] = dA.reshape(n_k, 9).T
     D = np.empty((MONOMIAL_COUNT, n_k + 3))
-    D[0, :n_k] = dAb @ b
-    D[1:4, :n_k] = 2.0 * dAb.T
-    D[4:7, :n_k] = dA_rows[:, _DIAG_FLAT].T
-    D[7:10, :n_k] = 2.0 * dA_rows[:, _CROSS_FLAT].T
+    np.multiply(table[_K_ROWS], _K_FACTORS, out=D[:, :n_k])
     D[4:10, n_k:] = 0.0
     D[0, n_k:] = 2.0 * Ab
     D[1:4, n_k:] = 2.0 * A
@@ -276,10 +285,14 @@ class MomentSums:
 
     def derivative(self, theta: FloatArray, kind: ModelKind) -> FloatArray:
         """D = da/dtheta at theta: the one normal_equations built last if it was at this
-        array (the outlier tests' Jacobian at LM's solution; keyed as _at is), else new."""
+        array (the outlier tests' Jacobian at LM's solution; keyed as _at is), else from
+        the products _at kept for it, else new."""
         last = self._last_derivative
         if last is not None and last[0] is theta and last[1] == kind:
             return last[2]
+        priced = self._last  # (a capped LM's last accepted trial: priced, not evaluated)
+        if priced is not None and priced[0] is theta and priced[1] == kind:
+            return _derivative(theta, kind, priced[3][1])
         return coefficients_and_derivative(theta, kind)[1]
 
     def normal_equations(self, theta: FloatArray, kind: ModelKind, y: float) -> NormalEquations:

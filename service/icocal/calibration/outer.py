@@ -179,7 +179,9 @@ class LoopSettings:
     record: bool
 
 
-WeightRule = Callable[[FloatArray, FloatArray, FloatArray], FloatArray]
+# rule(theta, eps, weights, cost): cost is the one whose fit gave theta (for its cached
+# derivative there).
+WeightRule = Callable[[FloatArray, FloatArray, FloatArray, WeightedCost], FloatArray]
 
 
 def paper_loop(
@@ -192,7 +194,7 @@ def paper_loop(
         result.history.append((first.theta, eps, ones))
     del eps  # (held by result alone: iterate frees it when it has the next residuals)
 
-    def rule(theta: FloatArray, e: FloatArray, weights: FloatArray) -> FloatArray:
+    def rule(theta: FloatArray, e: FloatArray, weights: FloatArray, _: WeightedCost) -> FloatArray:
         return paper_weights(problem.on_used(e), settings.kappa)
 
     return iterate(problem, settings, result, cost=first_cost, rule=rule, capped=False)
@@ -210,7 +212,7 @@ def iterate(
     """Re-weight and refit from result.outcome / result.weights / result.residuals
     (eps at result.outcome.theta) until the weights settle.
 
-    rule(theta, eps, weights) gives the new weights of the used samples.
+    rule(theta, eps, weights, cost) gives the new weights of the used samples.
     Only one residual vector is alive at a time (the memory target), so the
     caller must not keep its own reference to result.residuals.
     """
@@ -221,10 +223,10 @@ def iterate(
     result.residuals = None
     while result.outer_iterations < settings.max_outer:
         if problem.plain:
-            new_w = rule(outcome.theta, eps, w)
+            new_w = rule(outcome.theta, eps, w, cost)
         else:
             new_w = np.zeros_like(w)
-            new_w[used] = rule(outcome.theta, eps, w)
+            new_w[used] = rule(outcome.theta, eps, w, cost)
         # Only the moved weights as arrays: the flat-topped kernels keep the bulk at
         # exactly its last weight, so no (N,) difference is built (the memory target).
         moved = np.flatnonzero(new_w != w)

@@ -34,7 +34,6 @@ from icocal.calibration.lm import LmOutcome, levenberg_marquardt
 from icocal.calibration.models import FloatArray, parameter_count
 from icocal.calibration.normal_equations import (
     NormalEquations,
-    coefficients_and_derivative,
     geometric_residuals,
     gradient_coefficients,
     monomials,
@@ -79,16 +78,17 @@ def first_fit_iterations(n_used: int) -> int:
 
 
 def _studentized(
-    problem: Problem, m: FloatArray, theta: FloatArray, eps: FloatArray, w: FloatArray
+    problem: Problem, m: FloatArray, D: FloatArray, eps: FloatArray, w: FloatArray
 ) -> FloatArray:
     """sqrt(prior) eps / sd factor, using the leverage of the weighted fit (small N only).
 
     Noise variance sigma^2 / prior_k; for weight w_k in {0, 1} the residual's
     variance is (sigma^2 / prior_k) (1 + prior_k q_k (1 - 2 w_k)), q_k =
     j_k Gamma^-1 j_k^T: 1 - h_kk for a fitted sample, 1 + q for a left-out one
-    (a prediction error). Fractional weights use the same formula.
+    (a prediction error). Fractional weights use the same formula. D: da/dtheta at the
+    fit (WeightedCost.derivative), m: monomials of the used samples.
     """
-    J = m @ coefficients_and_derivative(theta, problem.model)[1]  # m: monomials of used samples
+    J = m @ D
     # Every prior weight 1: the scalar 1.0 gives the same products without the masked copies.
     prior: FloatArray | float = 1.0 if problem.plain else problem.prior[problem.used]
     w_used = problem.on_used(w)
@@ -298,9 +298,11 @@ def robust_loop(
     result.residuals = eps
     del eps  # (held by result alone: iterate frees it when it has the next residuals)
 
-    def rule(theta: FloatArray, residuals: FloatArray, weights: FloatArray) -> FloatArray:
+    def rule(
+        theta: FloatArray, residuals: FloatArray, weights: FloatArray, fitted: WeightedCost
+    ) -> FloatArray:
         if small:
-            scaled = _studentized(problem, m, theta, residuals, weights)
+            scaled = _studentized(problem, m, fitted.derivative(theta), residuals, weights)
         elif problem.plain:
             scaled = residuals
         else:
