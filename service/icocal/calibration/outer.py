@@ -27,6 +27,7 @@ from icocal.calibration.models import FloatArray
 from icocal.calibration.normal_equations import (
     MomentSums,
     NormalEquations,
+    coefficients_and_derivative,
     direct_normal_equations,
     monomial_rows,
     squared_norm_residuals,
@@ -77,6 +78,13 @@ class WeightedCost:
             return self.sums.cost(theta, self.problem.model, 1.0)
         return self.evaluate(theta).cost
 
+    def derivative(self, theta: FloatArray) -> FloatArray:
+        """D = da/dtheta at theta (the Jacobian rows are m D), reused from the last
+        normal equations at the same array when the moment sums have them."""
+        if self.sums is not None:
+            return self.sums.derivative(theta, self.problem.model)
+        return coefficients_and_derivative(theta, self.problem.model)[1]
+
     def reweighted(
         self, weights: FloatArray, moved: NDArray[np.intp], change: FloatArray
     ) -> WeightedCost:
@@ -102,12 +110,16 @@ class Problem:
     max_iterations: int
     # Every prior weight 1 (the common case): masking and scaling copies are skipped.
     plain: bool = field(init=False)
+    n_used: int = field(init=False)  # samples with prior weight > 0 (counted once)
     # monomial_rows(x), kept for small N (up to VIEW_ROWS samples): every weight set's
     # moment sums are then one product, not a rebuild of the same rows (None above).
     rows: FloatArray | None = field(init=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "plain", bool((self.prior == 1.0).all()))
+        plain = bool((self.prior == 1.0).all())
+        object.__setattr__(self, "plain", plain)
+        n_used = self.used.shape[0] if plain else int(np.count_nonzero(self.used))
+        object.__setattr__(self, "n_used", n_used)
         small = self.x.shape[0] <= min(VIEW_ROWS, self.chunk_rows)
         object.__setattr__(self, "rows", monomial_rows(self.x) if small else None)
 
@@ -167,7 +179,9 @@ class LoopSettings:
     record: bool
 
 
-WeightRule = Callable[[FloatArray, FloatArray, FloatArray], FloatArray]
+# rule(theta, eps, weights, cost): cost is the one whose fit gave theta (for its cached
+# derivative there).
+WeightRule = Callable[[FloatArray, FloatArray, FloatArray, WeightedCost], FloatArray]
 
 
 def paper_loop(
@@ -180,7 +194,7 @@ def paper_loop(
         result.history.append((first.theta, eps, ones))
     del eps  # (held by result alone: iterate frees it when it has the next residuals)
 
-    def rule(theta: FloatArray, e: FloatArray, weights: FloatArray) -> FloatArray:
+    def rule(theta: FloatArray, e: FloatArray, weights: FloatArray, _: WeightedCost) -> FloatArray:
         return paper_weights(problem.on_used(e), settings.kappa)
 
     return iterate(problem, settings, result, cost=first_cost, rule=rule, capped=False)
@@ -198,7 +212,7 @@ def iterate(
     """Re-weight and refit from result.outcome / result.weights / result.residuals
     (eps at result.outcome.theta) until the weights settle.
 
-    rule(theta, eps, weights) gives the new weights of the used samples.
+    rule(theta, eps, weights, cost) gives the new weights of the used samples.
     Only one residual vector is alive at a time (the memory target), so the
     caller must not keep its own reference to result.residuals.
     """
@@ -209,10 +223,10 @@ def iterate(
     result.residuals = None
     while result.outer_iterations < settings.max_outer:
         if problem.plain:
-            new_w = rule(outcome.theta, eps, w)
+            new_w = rule(outcome.theta, eps, w, cost)
         else:
             new_w = np.zeros_like(w)
-            new_w[used] = rule(outcome.theta, eps, w)
+            new_w[used] = rule(outcome.theta, eps, w, cost)
         # Only the moved weights as arrays: the flat-topped kernels keep the bulk at
         # exactly its last weight, so no (N,) difference is built (the memory target).
         moved = np.flatnonzero(new_w != w)

@@ -37,6 +37,10 @@ SMALL_SAMPLE_COUNT = 64
 SMALL_SAMPLE_HALF_WIDTH = 2.5
 
 
+# Up to this many rows a sort is cheaper than partition and maximum (measured at N = 20).
+SORT_ROWS = 64
+
+
 def paper_weights(eps: FloatArray, kappa: float) -> FloatArray:
     mu = float(np.mean(eps))
     sigma = float(np.std(eps))
@@ -59,6 +63,10 @@ def median(values: FloatArray, *, overwrite: bool = False) -> float:
     scratch; its order changes, its contents do not)."""
     n = values.shape[0]
     k = n // 2
+    if n <= SORT_ROWS:  # (a sort: cheaper than partition and maximum here, the same values)
+        ordered = values if overwrite else values.copy()
+        ordered.sort()
+        return float(ordered[k]) if n % 2 else 0.5 * float(ordered[k - 1] + ordered[k])
     if overwrite:
         values.partition(k)
         part = values
@@ -75,6 +83,13 @@ def column_medians(values: FloatArray) -> FloatArray:
     """Per-column medians of an (N, k) array, one partition for all columns."""
     n = values.shape[0]
     k = n // 2
+    if 0 < n <= SORT_ROWS:  # (the same order statistics, so the same medians)
+        ordered = np.sort(values, axis=0)
+        if n % 2:
+            middle: FloatArray = ordered[k]
+            return middle
+        small: FloatArray = 0.5 * (ordered[k - 1] + ordered[k])
+        return small
     if n % 2:
         odd: FloatArray = np.partition(values, k, axis=0)[k]
         return odd
