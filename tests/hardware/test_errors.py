@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
-from icocal.hardware import DriverConfig
+from icocal.hardware import DriverConfig, HardwareError
 from icocal.hardware.sim import Faults, SimBench, TruthSpread
 
 
@@ -63,6 +64,25 @@ def test_device_that_disappears_and_comes_back() -> None:
     assert sum(sizes[-50:]) >= 490  # streaming again
     truth = bench.delivered_truth(dev)
     assert len(truth.t) == driver.samples
+
+
+def test_device_absent_at_start_up_is_retried_until_it_answers() -> None:
+    bench = _bench()
+    dev = "i2c-1/0x68"
+    driver = bench.make_driver(dev, DriverConfig(recover_interval_s=0.5))
+    start = bench.clock.now()
+    bench.inject(dev, Faults(absent=[(start, start + 1.0)]))
+    with pytest.raises(HardwareError, match="NACK"):
+        driver.initialise()
+    assert driver.status == "faulty"
+    sizes = []
+    for _ in range(150):
+        bench.clock.advance(0.02)
+        sizes.append(len(driver.read_block()))  # never raises: retried every 0.5 s
+    assert driver.status == "ok" and driver.fault_reason is None
+    assert driver.reinitialisations == 1
+    assert sum(sizes[-50:]) >= 490  # streaming since it came back
+    assert len(bench.delivered_truth(dev).t) == driver.samples
 
 
 def test_power_cycle_without_errors_is_caught_by_the_health_check() -> None:

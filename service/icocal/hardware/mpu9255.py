@@ -290,8 +290,9 @@ class Mpu9255:
 
     def read_block(self) -> SampleBlock:
         """Drain the FIFO. Returns an empty block (never invented data) when nothing is usable."""
-        if not self._initialised:
-            raise HardwareError(f"{self.device_id}: initialise() must succeed before read_block()")
+        # A faulty device is retried first, also one whose very first initialise() failed
+        # (absent or slow at start-up): it is marked faulty, and must come back like one
+        # that failed later rather than raise on every poll.
         if self.status == "faulty":
             if self._time.now() - self._last_recover < self.config.recover_interval_s:
                 return self._empty()
@@ -301,6 +302,8 @@ class Mpu9255:
             except HardwareError:
                 return self._empty()
             self.reinitialisations += 1
+        if not self._initialised:
+            raise HardwareError(f"{self.device_id}: initialise() must succeed before read_block()")
         try:
             block = self._drain()
         except HardwareError as exc:
