@@ -6,6 +6,9 @@ import numpy as np
 import pytest
 
 from icocal.hardware import DriverConfig, HardwareError
+from icocal.hardware import registers as reg
+from icocal.hardware.ak8963 import InternalMaster
+from icocal.hardware.errors import MagnetometerError
 from icocal.hardware.sim import Faults, SimBench, TruthSpread
 
 
@@ -129,3 +132,29 @@ def test_magnetometer_overflow_samples_are_dropped_and_counted() -> None:
         mags.append(driver.read_block().mag)
     assert 19 <= driver.mag_overflows <= 21
     assert 28 <= len(np.concatenate(mags)) <= 31  # 50 measurements minus the overflowed
+
+
+def test_a_transfer_that_finished_while_the_thread_was_preempted_is_no_timeout() -> None:
+    """Slave-4 polling on a loaded board: the thread is descheduled past the 50 ms
+    deadline right after its first status poll; the transfer finished meanwhile."""
+    bench = _bench()
+    dev = "i2c-1/0x68"
+    driver = bench.make_driver(dev)
+    driver.initialise()
+    calls = 0
+
+    def now() -> float:
+        nonlocal calls
+        calls += 1
+        if calls == 2:  # the first look at the clock after the first poll
+            bench.clock.advance(0.2)
+        return bench.clock.now()
+
+    master = InternalMaster(driver._read, driver._write, bench.clock.sleep, now, dev)
+    assert master.read_ak(reg.AK_WIA) == reg.AK_WIA_VALUE
+    # With the device gone, the wait still ends, with the reason.
+    bench.chips[dev].regs[reg.USER_CTRL] &= ~reg.USER_CTRL_I2C_MST_EN & 0xFF
+    with pytest.raises(MagnetometerError, match="did not finish a transfer"):
+        InternalMaster(
+            driver._read, driver._write, bench.clock.sleep, bench.clock.now, dev
+        ).read_ak(reg.AK_WIA)

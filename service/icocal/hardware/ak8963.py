@@ -64,6 +64,10 @@ class InternalMaster:
         self._write(reg.I2C_SLV4_CTRL, reg.I2C_SLV_EN)
         deadline = self._now() + SLV4_TIMEOUT_S
         while True:
+            # The clock is read before the status, so the status that ends the wait was
+            # read after the deadline: a thread descheduled between a poll and its
+            # deadline check (a loaded board) must not call a finished transfer late.
+            expired = self._now() >= deadline
             status = self._read(reg.I2C_MST_STATUS)
             if status & reg.I2C_MST_STATUS_SLV4_NACK:
                 raise MagnetometerError(
@@ -72,7 +76,7 @@ class InternalMaster:
                 )
             if status & reg.I2C_MST_STATUS_SLV4_DONE:
                 return self._read(reg.I2C_SLV4_DI) if value is None else 0
-            if self._now() >= deadline:
+            if expired:
                 raise MagnetometerError(
                     f"{self._device_id}: internal I2C master did not finish a transfer to the "
                     f"AK8963 within {SLV4_TIMEOUT_S * 1000:.0f} ms"
