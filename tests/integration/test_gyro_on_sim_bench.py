@@ -13,8 +13,10 @@ import math
 import numpy as np
 from scipy.linalg import sqrtm
 
+from icocal.daemon.fitjob import FitJob, run_fit_job
 from icocal.daemon.gyro_fit import fit_from_transitions
 from icocal.hardware.sim import SimBench, TruthSpread
+from icocal.quality import FieldFitQuality
 from icocal.segmentation import FaceSegmenter, SegmenterConfig
 from icocal.segmentation.transitions import BYTES_PER_SAMPLE
 from tests.integration.session import Session
@@ -58,3 +60,50 @@ def test_transitions_recover_the_gyroscope_k_in_the_accelerometers_calibrated_fr
     np.testing.assert_allclose(result.K, expected, rtol=0, atol=5e-4)
     se = np.array([result.standard_errors[n] for n in sorted(result.standard_errors)])
     assert np.all(se < 1e-3)
+
+
+def test_a_drifting_accelerometer_bias_does_not_bend_the_gyroscopes_k() -> None:
+    """A 15 degC warm-up with the bias drifting (datasheet order, 1.5 mg/degC and up):
+    the fit job applies the accelerometer's fitted temperature coefficient to each hold's
+    gravity before the turns are fitted. Without it K was off by 5.8e-3 here."""
+    spread = TruthSpread(
+        mounting="random", accel_b_per_c=0.015, temp_rise_c=15.0, temp_tau_s=150.0
+    )
+    bench = SimBench.stepped(1, seed=8, spread=spread)
+    dev = bench.device_ids[0]
+    truth = bench.truth(dev)
+
+    def make(dev_id: str) -> FaceSegmenter:
+        centre = tuple(float(c) for c in -truth.mag_b)
+        cfg = SegmenterConfig(hold_s=2.0, mag_center_ut=centre)
+        return FaceSegmenter(cfg, mounting=truth.mounting)
+
+    session = Session(bench, make, seed=2)
+    bench.operator.run("random", hold_s=3.0, transition_s=1.5)
+    session.run_to_end()
+    seg = session.devices[dev].segmenter
+    caps = [seg.captures[f] for f in sorted(seg.captures)]
+    job = FitJob(
+        device_id=dev,
+        sensors=("accel", "gyro"),
+        face_numbers=np.array([c.face for c in caps], dtype=float),
+        face_accel=np.array([c.accel.mean for c in caps]),
+        face_counts=np.array([c.accel.n for c in caps], dtype=float),
+        face_gyro=np.array([c.gyro.mean for c in caps]),
+        face_temp=np.array([c.temp.mean[0] for c in caps]),
+        mag_samples=np.zeros((0, 3)),
+        accel_reference=float(bench.gravity_ms2),
+        mag_reference=None,
+        mag_coverage=0.0,
+        faces_required=20,
+        mag_coverage_required=0.0,
+        gyro_model="full",
+        transitions=seg.transitions(),
+        gyro_full_scale_rad_s=FULL_SCALE,
+    )
+    out = {o.sensor: o for o in run_fit_job(job)}
+    accel, gyro = out["accel"], out["gyro"]
+    assert isinstance(accel.quality, FieldFitQuality) and accel.quality.temperature is not None
+    assert accel.quality.temperature.observable  # the coefficient is what is applied
+    assert gyro.accepted and gyro.K is not None, gyro.reasons
+    np.testing.assert_allclose(gyro.K, truth.gyro_K_observable(), rtol=0, atol=5e-4)

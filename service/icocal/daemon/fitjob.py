@@ -342,6 +342,10 @@ def _gyro_full(
         if isinstance(mag.quality, FieldFitQuality):
             # The field fit's magnitude error is about its direction error too.
             field_floor = (mag.quality.magnitude_error_rms_pct or 0.0) / 100.0
+    drift = None
+    temperature = accel.quality.temperature if isinstance(accel.quality, FieldFitQuality) else None
+    if temperature is not None and temperature.observable and temperature.bias_per_c is not None:
+        drift = (np.asarray(temperature.bias_per_c), temperature.reference_c)
     result = fit_from_transitions(
         job.transitions,
         -bias_outcome.b,
@@ -349,6 +353,7 @@ def _gyro_full(
         mag_model,
         job.gyro_full_scale_rad_s,
         field_floor_rad=max(FIELD_SE_FLOOR_RAD, field_floor),
+        accel_drift=drift,
     )
     # K is expressed in the accelerometer's calibrated frame: it stands or falls with it.
     accel_reasons = () if accel.accepted else ("accel_rejected",)

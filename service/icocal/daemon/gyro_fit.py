@@ -27,6 +27,9 @@ from icocal.segmentation.transitions import GyroTransition
 
 FloatArray = NDArray[np.float64]
 Model = tuple[FloatArray, FloatArray]  # calibrated = K (raw + b)
+# The accelerometer bias's temperature dependence: (c, T0), b(T) = b + c (T - T0)
+# (icocal.calibration.temperature), applied at each hold's own temperature.
+BiasDrift = tuple[FloatArray, float]
 
 
 def _direction_se(before: FaceCapture, after: FaceCapture, which: str, floor: float) -> float:
@@ -47,15 +50,25 @@ def _calibrated(model: Model, raw: FloatArray) -> FloatArray:
     return out
 
 
+def _gravity(accel: Model, drift: BiasDrift | None, capture: FaceCapture) -> FloatArray:
+    if drift is None:
+        return _calibrated(accel, capture.accel.mean)
+    c, t0 = drift
+    # The accelerometer's b is its bias at T0; a hold at another temperature had another.
+    return _calibrated(accel, capture.accel.mean + c * (float(capture.temp.mean[0]) - t0))
+
+
 def turns_from(
     transitions: tuple[GyroTransition, ...],
     accel: Model,
     mag: Model | None,
     *,
     field_floor_rad: float = FIELD_SE_FLOOR_RAD,
+    accel_drift: BiasDrift | None = None,
 ) -> list[Turn]:
     """Each transition with its holds' directions calibrated; no field where mag is None
-    or a hold saw no magnetometer sample."""
+    or a hold saw no magnetometer sample. accel_drift: the accelerometer bias's
+    temperature coefficient, when the session showed one."""
     turns: list[Turn] = []
     for tr in transitions:
         a, z = tr.before, tr.after
@@ -67,8 +80,8 @@ def turns_from(
             Turn(
                 rates=np.asarray(tr.gyro, dtype=np.float64),
                 dt=1.0 / tr.rate_hz,
-                gravity_before=_calibrated(accel, a.accel.mean),
-                gravity_after=_calibrated(accel, z.accel.mean),
+                gravity_before=_gravity(accel, accel_drift, a),
+                gravity_after=_gravity(accel, accel_drift, z),
                 gravity_se=_direction_se(a, z, "accel", GRAVITY_SE_FLOOR_RAD),
                 field_before=field_before,
                 field_after=field_after,
@@ -86,9 +99,12 @@ def fit_from_transitions(
     full_scale_rad_s: float,
     *,
     field_floor_rad: float = FIELD_SE_FLOOR_RAD,
+    accel_drift: BiasDrift | None = None,
 ) -> GyroFit:
     """K of calibrated = K (raw + b) with b = -bias, from the session's transitions."""
-    turns = turns_from(transitions, accel, mag, field_floor_rad=field_floor_rad)
+    turns = turns_from(
+        transitions, accel, mag, field_floor_rad=field_floor_rad, accel_drift=accel_drift
+    )
     return fit_gyro(turns, -np.asarray(bias, dtype=np.float64), full_scale_rad_s)
 
 
