@@ -66,9 +66,7 @@ def test_a_drifting_accelerometer_bias_does_not_bend_the_gyroscopes_k() -> None:
     """A 15 degC warm-up with the bias drifting (datasheet order, 1.5 mg/degC and up):
     the fit job applies the accelerometer's fitted temperature coefficient to each hold's
     gravity before the turns are fitted. Without it K was off by 5.8e-3 here."""
-    spread = TruthSpread(
-        mounting="random", accel_b_per_c=0.015, temp_rise_c=15.0, temp_tau_s=150.0
-    )
+    spread = TruthSpread(mounting="random", accel_b_per_c=0.015, temp_rise_c=15.0, temp_tau_s=150.0)
     bench = SimBench.stepped(1, seed=8, spread=spread)
     dev = bench.device_ids[0]
     truth = bench.truth(dev)
