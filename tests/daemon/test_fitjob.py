@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -147,7 +148,13 @@ def test_a_full_gyro_model_without_turns_says_so_and_keeps_the_bias() -> None:
 
 
 def test_the_gyro_k_stands_or_falls_with_the_accelerometer() -> None:
-    failed, _ = job(np.random.default_rng(9), gyro_model="full", faces_required=21)
+    failed, truth = job(np.random.default_rng(9), gyro_model="full", faces_required=21)
     gyro = next(o for o in run_fit_job(failed) if o.sensor == "gyro")
     assert (gyro.accepted, gyro.reasons) == (False, ("accel_not_calibrated",))
-    assert gyro.K is None and gyro.error is not None and "accelerometer" in gyro.error
+    # No K without the accelerometer's frame, but the holds' bias is kept, as measured.
+    assert gyro.model == "bias" and gyro.K is not None and gyro.b is not None
+    np.testing.assert_array_equal(gyro.K, np.eye(3))
+    assert np.allclose(gyro.b, -truth["gyro_bias"], atol=1e-4)  # type: ignore[operator]
+    bias_only = dataclasses.replace(failed, gyro_model="bias")
+    plain = next(o for o in run_fit_job(bias_only) if o.sensor == "gyro")
+    assert plain.b is not None and np.array_equal(gyro.b, plain.b)

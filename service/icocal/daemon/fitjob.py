@@ -10,7 +10,7 @@ import dataclasses
 import hashlib
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import numpy as np
@@ -332,8 +332,10 @@ def _gyro_full(
     if not isinstance(bias_outcome.quality, GyroBiasQuality) or bias_outcome.b is None:
         return bias_outcome
     if accel.K is None or accel.b is None:
-        message = "the gyroscope's K needs the accelerometer's calibration, which failed"
-        return _failed("gyro", "full", "accel_not_calibrated", message, t0)
+        # K needs the accelerometer's frame and directions; the holds' bias does not, and
+        # is kept (stored with the unit's records), refused with the reason.
+        reasons = (*bias_outcome.reasons, "accel_not_calibrated")
+        return replace(bias_outcome, accepted=False, reasons=reasons)
     mag_model = None
     field_floor = 0.0
     # A rejected field fit's directions are not trusted: gravity alone then.
