@@ -32,6 +32,7 @@ The whole tree, in one place (httpx writes its hierarchy out the same way)::
     │   ├── IdempotencyConflictError           same key, different content
     │   ├── SerialBoundElsewhereError          a bound serial put on another chip
     │   ├── CalibrationRetiredError            retiring a retired calibration
+    │   ├── CurrentChangedError                a conditional write found another session current
     │   └── NotFoundError (also LookupError)
     │       ├── UnknownBenchError, UnknownDeviceError, UnknownUnitError, UnknownSessionError
     │       ├── UnknownCalibrationError, UnknownRawArchiveError

@@ -9,16 +9,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from icocal.daemon.errors import RawArchiveFormatError
+from icocal.cli import main as icocal_main
+from icocal.daemon.errors import RawArchiveFormatError, RefitNotCurrentError
 from icocal.daemon.fit_archive import LABEL, archive_fit_inputs, fit_job_from_archive
 from icocal.daemon.fit_records import DeviceRecordFacts, calibration_records
 from icocal.daemon.fitjob import FitJob, run_fit_job
-from icocal.daemon.refit import refit_unit
+from icocal.daemon.refit import plan_refit, refit_unit, store_refit
 from icocal.daemon.sessions.stored import load_stored_session
 from icocal.daemon.sessions.tracker import FitInputs
 from icocal.segmentation import ChannelStats, FaceCapture
 from icocal.segmentation.transitions import GyroTransition
-from icocal.store import RawArchiveRequest, Registry
+from icocal.store import CurrentChangedError, RawArchiveRequest, Registry
 from tests.daemon.test_fitjob import job
 
 BENCH, SERIAL, FINGERPRINT = "bench-a", "ARCH-1", "fp-1"
@@ -198,3 +199,80 @@ def test_archives_that_are_not_fit_inputs_are_refused_with_the_reason() -> None:
     without = {k: v for k, v in arrays.items() if k != "face_accel"}
     with pytest.raises(RawArchiveFormatError, match="'face_accel'"):
         fit_job_from_archive(without, settings)
+
+
+def _store_session(
+    registry: Registry, fit_job: FitJob, inputs: FitInputs, device_id: int
+) -> tuple[str, list[int]]:
+    settings = {"serials": {fit_job.device_id: SERIAL}, "sensors": list(fit_job.sensors)}
+    sid = registry.create_session(BENCH, settings).session_id
+    facts = DeviceRecordFacts(
+        sid, SERIAL, device_id, FINGERPRINT, BENCH, "default", 25.0, 26.9,
+        None, None, mag_estimated=False,
+    )  # fmt: skip
+    made = calibration_records(fit_job, run_fit_job(fit_job), facts, datetime.now(UTC))
+    arrays, archived = archive_fit_inputs(fit_job, inputs, mag_reference_mode="reference")
+    archive = RawArchiveRequest(sid, device_id, LABEL, arrays, archived)
+    return sid, registry.store_calibrations([r for r, _ in made], archive=archive)
+
+
+def test_a_refit_leaves_a_retired_calibration_withdrawn(tmp_path: Path) -> None:
+    rng = np.random.default_rng(14)
+    fit_job, _ = job(rng)
+    with Registry.open(f"sqlite:///{tmp_path / 'r.sqlite3'}") as registry:
+        registry.ensure_bench(BENCH)
+        registry.ensure_unit(SERIAL)
+        device = registry.ensure_device(BENCH, fit_job.device_id, FINGERPRINT)
+        _, ids = _store_session(registry, fit_job, _inputs(fit_job, rng), device.device_id)
+        mag_id = next(i for i in ids if registry.get_calibration(i).record.sensor == "mag")
+        registry.retire_calibration(mag_id, "magnetometer damaged on the line", retired_by="qa")
+        refit = refit_unit(registry, SERIAL)
+        assert refit.stored and sorted(refit.largest_change) == ["accel", "gyro"]
+        assert sorted(r.sensor for r in refit.results) == ["accel", "gyro"]
+        assert sorted(registry.current_calibration(SERIAL).calibrations) == ["accel", "gyro"]
+        mags = registry.history(SERIAL, sensor="mag")
+        assert [(m.calibration_id, m.retired is not None) for m in mags] == [(mag_id, True)]
+
+
+def test_a_conditional_store_refuses_when_another_session_became_current(
+    tmp_path: Path,
+) -> None:
+    rng = np.random.default_rng(15)
+    fit_job, _ = job(rng)
+    with Registry.open(f"sqlite:///{tmp_path / 'r.sqlite3'}") as registry:
+        registry.ensure_bench(BENCH)
+        registry.ensure_unit(SERIAL)
+        device = registry.ensure_device(BENCH, fit_job.device_id, FINGERPRINT)
+        inputs = _inputs(fit_job, rng)
+        first, _ = _store_session(registry, fit_job, inputs, device.device_id)
+        plan = plan_refit(registry, SERIAL)
+        assert plan.session_id == first
+        second, _ = _store_session(registry, fit_job, inputs, device.device_id)  # meanwhile
+        before = registry.history(SERIAL)
+        with pytest.raises(RefitNotCurrentError, match=second):
+            store_refit(registry, plan, run_fit_job(plan.job))
+        assert registry.history(SERIAL) == before  # nothing stored
+        assert registry.current_calibration(SERIAL).session_id == second
+        # The registry's own precondition, which the refit relies on.
+        records = [r.record for r in registry.history(SERIAL) if r.record.session_id == first]
+        with pytest.raises(CurrentChangedError, match=f"not {first}"):
+            registry.store_calibrations(records, while_current=(SERIAL, first))
+        assert registry.history(SERIAL) == before
+
+
+def test_refit_all_passes_over_a_unit_never_calibrated(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    rng = np.random.default_rng(16)
+    fit_job, _ = job(rng)
+    url = f"sqlite:///{tmp_path / 'r.sqlite3'}"
+    with Registry.open(url) as registry:
+        registry.ensure_bench(BENCH)
+        registry.ensure_unit(SERIAL)
+        registry.ensure_unit("NEVER-CALIBRATED")  # named by a session that stored nothing
+        device = registry.ensure_device(BENCH, fit_job.device_id, FINGERPRINT)
+        _store_session(registry, fit_job, _inputs(fit_job, rng), device.device_id)
+    assert icocal_main(["refit", "--db", url, "--all", "--dry-run"]) == 0
+    lines = {line.split()[0]: line for line in capsys.readouterr().out.splitlines()[1:]}
+    assert "skipped" in lines["NEVER-CALIBRATED"] and "no calibration" in lines["NEVER-CALIBRATED"]
+    assert "dry-run" in lines[SERIAL]

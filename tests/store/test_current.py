@@ -9,6 +9,7 @@ import pytest
 from icocal.store import (
     CalibrationRetiredError,
     ChipIdentity,
+    CurrentChangedError,
     InvalidCursorError,
     NoCalibrationError,
     Registry,
@@ -187,3 +188,26 @@ def test_session_pages_filter_and_continue_without_repeats(db_url: str) -> None:
             registry.session_page(cursor="not-a-cursor")
         with pytest.raises(UnknownUnitError):
             registry.session_page(serial="SN-404")
+
+
+def test_a_store_made_while_a_session_is_current_is_refused_once_another_is(
+    registry: Registry,
+) -> None:
+    seed(registry)
+    first = _session(registry, "s-1", "SN-1")
+    _store_session(registry, first, 1)
+    again = [
+        calibration(f"s-1/again/{s}", "SN-1", sensor=s, hours=1.5, session_id=first)
+        for s in ("accel", "gyro", "mag")
+    ]
+    # While s-1 is current the conditional store goes through...
+    stored = registry.store_calibrations(again[:1], while_current=("SN-1", first))
+    assert registry.current_calibration("SN-1").calibrations["accel"].calibration_id == stored[0]
+    second = _session(registry, "s-2", "SN-1")
+    _store_session(registry, second, 2)
+    before = registry.history("SN-1")
+    # ... and once s-2 stored, it is refused whole, naming both sessions.
+    with pytest.raises(CurrentChangedError, match="session s-2, not s-1"):
+        registry.store_calibrations(again[1:], while_current=("SN-1", first))
+    assert registry.history("SN-1") == before
+    assert registry.current_calibration("SN-1").session_id == second

@@ -53,7 +53,12 @@ def run(args: argparse.Namespace) -> int:
     from icocal.daemon.errors import DaemonError, NoRawArchiveError  # noqa: PLC0415
     from icocal.daemon.refit import refit_unit  # noqa: PLC0415
     from icocal.settings import SettingsError, load_settings  # noqa: PLC0415
-    from icocal.store import NotFoundError, Registry, RegistryError  # noqa: PLC0415
+    from icocal.store import (  # noqa: PLC0415
+        NoCalibrationError,
+        NotFoundError,
+        Registry,
+        RegistryError,
+    )
 
     try:
         url = args.db or load_settings(args.config).store.url
@@ -75,12 +80,15 @@ def run(args: argparse.Namespace) -> int:
         for serial, session_id in targets:
             try:
                 done = refit_unit(registry, serial, session_id, dry_run=args.dry_run)
-            except NoRawArchiveError as exc:
+            except (NoRawArchiveError, NoCalibrationError) as exc:
+                # --all passes over units with nothing to refit: no archive, or never
+                # calibrated (a unit is made when a session names it, before any fit).
                 if args.all:
                     print(f"{serial:<20} {'-':<36} {'skipped':<10} {exc}")
                     continue
                 refused += 1
-                print(f"{serial:<20} {session_id or '-':<36} {'refused':<10} {exc.code}: {exc}")
+                code = getattr(exc, "code", type(exc).__name__)
+                print(f"{serial:<20} {session_id or '-':<36} {'refused':<10} {code}: {exc}")
                 continue
             except (DaemonError, RegistryError) as exc:
                 refused += 1

@@ -30,7 +30,7 @@ from icocal.daemon.fit_records import DeviceRecordFacts, calibration_records
 from icocal.daemon.fitjob import FitJob, SensorOutcome, run_fit_job
 from icocal.daemon.sessions.model import SensorResult
 from icocal.quality import FitFailure
-from icocal.store import CalibrationSet, NoCalibrationError, Registry
+from icocal.store import CalibrationSet, CurrentChangedError, NoCalibrationError, Registry
 from icocal.vocabulary import Sensor
 
 
@@ -120,13 +120,20 @@ def store_refit(
 ) -> UnitRefit:
     """Blocking (one write transaction, none for a dry run)."""
     made = calibration_records(plan.job, outcomes, plan.facts, datetime.now(UTC))
+    # Only the sensors in force are refitted into force: a calibration an administrator
+    # retired stays withdrawn (its sensor is fitted, neither stored nor reported).
+    in_force = set(plan.source.calibrations)
+    made = [(record, result) for record, result in made if result.sensor in in_force]
     results = tuple(result for _, result in made)
     if not dry_run:
-        # Checked again: a session that stored for the unit since the plan is newer.
-        current = _current_session(registry, plan.serial)
-        if current not in (None, plan.session_id):
-            raise RefitNotCurrentError(plan.serial, plan.session_id, current)
-        ids = registry.store_calibrations([record for record, _ in made])
+        # Checked again inside the write: a session that stored for the unit since the
+        # plan is newer, and the refit must not land over it.
+        try:
+            ids = registry.store_calibrations(
+                [record for record, _ in made], while_current=(plan.serial, plan.session_id)
+            )
+        except CurrentChangedError as exc:
+            raise RefitNotCurrentError(plan.serial, plan.session_id, exc.current) from exc
         results = tuple(
             replace(result, calibration_id=i) for result, i in zip(results, ids, strict=True)
         )

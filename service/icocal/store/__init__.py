@@ -11,6 +11,7 @@ See docs/registry.md for the schema, URLs and guarantees.
 from icocal.store.backend import StartupCheck
 from icocal.store.errors import (
     CalibrationRetiredError,
+    CurrentChangedError,
     IdempotencyConflictError,
     InvalidCursorError,
     InvalidRecordError,
@@ -68,6 +69,7 @@ __all__ = [
     "CalibrationRetiredError",
     "CalibrationSet",
     "ChipIdentity",
+    "CurrentChangedError",
     "Device",
     "FaceCapture",
     "IdempotencyConflictError",

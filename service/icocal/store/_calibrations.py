@@ -15,6 +15,7 @@ from icocal.store._entities import get_bench, get_device, get_session, get_unit
 from icocal.store._sql import insert_or_ignore
 from icocal.store.errors import (
     CalibrationRetiredError,
+    CurrentChangedError,
     IdempotencyConflictError,
     InvalidRecordError,
     NoCalibrationError,
@@ -234,6 +235,20 @@ def _per_sensor(rows: list[sa.Row[Any]]) -> dict[Sensor, StoredCalibration]:
     for row in rows:
         found[row.sensor] = to_stored(row)
     return {s: found[s] for s in SENSORS if s in found}
+
+
+def require_current_session(c: sa.Connection, serial: str, session_id: str) -> None:
+    """Inside a write: CurrentChangedError unless the unit's current calibration is that
+    session's (or it has none). The unit's row is locked first on PostgreSQL, where a
+    session storing for the unit meanwhile (its rows take a key-share lock on it) waits
+    for this transaction; SQLite's writes are serial (BEGIN IMMEDIATE) already."""
+    c.execute(sa.select(units.c.unit_id).where(units.c.serial == serial).with_for_update())
+    try:
+        found = current(c, serial).session_id
+    except NoCalibrationError:
+        return
+    if found != session_id:
+        raise CurrentChangedError(serial, session_id, found)
 
 
 def current(c: sa.Connection, serial: str) -> CalibrationSet:

@@ -12,6 +12,7 @@ Hierarchy (every class names the offending value in its message)::
     ├── IdempotencyConflictError    same idempotency key, different content
     ├── SerialBoundElsewhereError   a session puts a bound serial on another chip
     ├── CalibrationRetiredError     retiring a calibration that is already retired
+    ├── CurrentChangedError         a write made on condition of the unit's current session
     └── NotFoundError (also LookupError)
         ├── UnknownBenchError, UnknownDeviceError, UnknownUnitError, UnknownSessionError
         ├── UnknownCalibrationError, UnknownRawArchiveError
@@ -102,6 +103,20 @@ class CalibrationRetiredError(RegistryError):
     def __init__(self, calibration_id: int, reason: str) -> None:
         self.calibration_id = calibration_id
         super().__init__(f"calibration {calibration_id} is already retired ({reason})")
+
+
+class CurrentChangedError(RegistryError):
+    """A write made only while a unit's current calibration is from one session found
+    another session current (one that stored for the unit in between)."""
+
+    def __init__(self, serial: str, expected: str, current: str | None) -> None:
+        super().__init__(
+            f"unit {serial!r}: its current calibration is from session {current}, "
+            f"not {expected}; nothing was stored"
+        )
+        self.serial = serial
+        self.expected = expected
+        self.current = current
 
 
 class NotFoundError(RegistryError, LookupError):

@@ -293,7 +293,11 @@ class Registry:
             return _calibrations.store(c, record, self._clock())
 
     def store_calibrations(
-        self, records: Sequence[CalibrationRecord], *, archive: RawArchiveRequest | None = None
+        self,
+        records: Sequence[CalibrationRecord],
+        *,
+        archive: RawArchiveRequest | None = None,
+        while_current: tuple[str, str] | None = None,
     ) -> list[int]:
         """Store several (one unit's results of a session) in one transaction: a reader
         sees all of them or none, so a unit is never current with half a session.
@@ -302,11 +306,18 @@ class Registry:
         transaction: calibrations are never stored without the archive asked for. It is
         compressed first, outside the transaction; over the cap, RawArchiveTooLargeError
         and nothing is stored.
+
+        `while_current` (serial, session_id): store only while the unit's current
+        calibration is that session's (or it has none), checked in the same transaction,
+        else CurrentChangedError and nothing is stored (a refit must not land over a
+        session that stored since it was planned).
         """
         encoded = None
         if archive is not None:
             encoded = raw_archive.encode(archive.arrays, self.raw_archive_cap_bytes)
         with self._write() as c:
+            if while_current is not None:
+                _calibrations.require_current_session(c, *while_current)
             now = self._clock()
             ids = [_calibrations.store(c, record, now) for record in records]
             if archive is not None and encoded is not None:
