@@ -86,6 +86,12 @@ def test_device_absent_at_start_up_is_retried_until_it_answers() -> None:
     assert driver.reinitialisations == 1
     assert sum(sizes[-50:]) >= 490  # streaming since it came back
     assert len(bench.delivered_truth(dev).t) == driver.samples
+    # Its samples keep the timeline it would have had from the start: the last one is
+    # stamped about now (since the failed start), not 1 s behind the other devices.
+    last = driver.read_block()
+    bench.clock.advance(0.02)
+    last = driver.read_block()
+    assert abs(last.t[-1] - (bench.clock.now() - start)) < 0.01
 
 
 def test_power_cycle_without_errors_is_caught_by_the_health_check() -> None:

@@ -82,6 +82,10 @@ class Mpu9255:
         self.reinitialisations = 0
         # stream state
         self._index = 0
+        # When the very first initialise() failed: the sample clock counts from then, so a
+        # device that comes up late keeps its neighbours' timeline (holds are matched
+        # across devices by time) instead of starting at 0 seconds later.
+        self._first_failure: float | None = None
         self._last_drain = 0.0
         self._last_frame = 0.0
         self._last_health = 0.0
@@ -188,6 +192,8 @@ class Mpu9255:
         try:
             self._configure()
         except HardwareError as exc:
+            if not self._initialised and self._first_failure is None:
+                self._first_failure = self._time.now()
             self._mark_faulty(str(exc))
             raise
         self.status = "ok"
@@ -238,6 +244,9 @@ class Mpu9255:
         now = self._time.now()
         if self._initialised:  # a re-initialisation: the samples in between are lost
             self._skip_lost(now)
+        elif self._first_failure is not None:  # the first success, after failures
+            self._index = max(0, round((now - self._first_failure) * cfg.rate_hz))
+            self._gap = True
         self._last_drain = self._last_frame = self._last_health = now
         self._initialised = True
 
