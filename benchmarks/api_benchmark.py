@@ -1,21 +1,27 @@
 """Latency of GET /v1/units/{serial}/calibration under load while 8 simulated devices acquire.
 
     .venv/bin/python benchmarks/api_benchmark.py [--rate 500] [--seconds 15]
+        [--db sqlite] [--db postgresql://postgres@127.0.0.1:5432/test] [--unit-cache-s 0]
 
-Starts `icocal serve --simulate 8 --speed 1` as a subprocess on a temporary state
-directory, stores one calibration per sensor for a unit through the registry,
-and offers an open-loop load (requests scheduled at a fixed rate, bounded in
-count and in flight) from httpx async clients on loopback. Latency is measured
-from each request's scheduled start, so a server that falls behind is charged for
-the queueing it causes. Phases, in one run:
+For each registry backend named with --db (default: SQLite only), stores a realistic
+calibration of every sensor for 400 units (benchmarks/unit_fleet.py: real fit reports,
+provenance, chip bindings; about 21 kB of JSON per unit), starts
+`icocal serve --simulate 8 --speed 1` on it as a subprocess, starts a session on all 8
+devices and offers an open-loop load (requests scheduled at a fixed rate, bounded in
+flight) from a small HTTP/1.1 client on loopback. Latency is measured from each
+request's scheduled start, so a server that falls behind is charged for the queueing it
+causes. The daemon's unit cache is off (server.unit_cache_s = 0) unless --unit-cache-s
+says otherwise, so every fetch reads the registry and builds the document. Phases, each
+while the session collects (segmenters in their worker process):
 
-- health, collecting: GET /v1/health (the named baseline: no database, no export)
-- calibration, idle: the target endpoint with acquisition running, no session
-- calibration, collecting: the target endpoint while a session on all 8 devices
-  collects (segmenters in their worker process) - the issue's target case
+- health: GET /v1/health, the named baseline (no database, no export)
+- 1 unit: the same unit fetched again and again
+- 400 units: every unit once per pass, each pass in a new shuffled order - the
+  production line's case (issue 15 part 6)
 
-FIFO overflows are the change of icocal_fifo_overflows_total over each phase.
-Targets (issue 6): p99 < 25 ms at 500 requests/s, 0 FIFO overflows.
+A PostgreSQL URL gets a fresh schema (search_path through libpq options), dropped at
+the end. FIFO overflows are the change of icocal_fifo_overflows_total over each phase.
+Targets: p99 < 25 ms at 500 requests/s on both backends, 0 FIFO overflows.
 """
 
 from __future__ import annotations
@@ -24,11 +30,10 @@ import argparse
 import asyncio
 import contextlib
 import os
-import platform
 import re
+import secrets
 import signal
 import socket
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -40,31 +45,37 @@ from pathlib import Path
 
 import httpx
 import numpy as np
+import sqlalchemy as sa
+from machine import describe  # run as a script: benchmarks/ is on the path
+from sqlalchemy.pool import NullPool
+from unit_fleet import seed_registry, unit_serials
 
 from icocal import __version__
-from icocal.calibration.models import PARAMETER_NAMES
-from icocal.quality import FieldFitQuality, GyroBiasQuality, Quality
-from icocal.store import CalibrationRecord, Provenance, Registry, as_matrix3, as_vector3
-from icocal.vocabulary import SENSORS, Sensor
+from icocal.store.backend import parse_url
 
-SERIAL = "BENCH-0001"
 DEVICES = 8
-TARGET_P99_MS = 25.0  # issue 6, "Shown by"
+TARGET_P99_MS = 25.0  # issue 15 part 6
 # Requests in flight at most: beyond this, scheduled requests wait (and are charged for it).
 CONNECTIONS = 16
-SERIALS = 400  # units of the many-units phase: most fetches miss the one-second cache
+UNITS = 400
+BASELINE = "health"
 
 
 @dataclass(frozen=True)
 class PhaseResult:
     name: str
+    backend: str
     requests: int
     errors: int
     seconds: float
     p50_ms: float
+    p95_ms: float
     p99_ms: float
     max_ms: float
     overflows: int
+    # The daemon process's CPU over the phase per request: acquisition's share included
+    # (the health phase shows it), so differences between phases are the endpoints' cost.
+    cpu_ms_per_request: float
 
     @property
     def throughput(self) -> float:
@@ -78,83 +89,50 @@ def free_port() -> int:
         return port
 
 
-def unit_serials(count: int) -> list[str]:
-    return [SERIAL] + [f"BENCH-{i:04d}" for i in range(2, count + 1)]
-
-
-def seed_registry(url: str, serials: list[str]) -> None:
-    """One accepted calibration per sensor for each serial, as finished sessions would leave."""
-    with Registry.open(url) as registry:
-        registry.ensure_bench("benchmark")
-        for serial in serials:
-            registry.ensure_unit(serial)
-            _seed_unit(registry, serial)
-
-
-def _quality(sensor: Sensor) -> Quality:
-    """A plausible report of each shape, so documents are the size real ones are."""
-    if sensor == "gyro":
-        return GyroBiasQuality(
-            faces=20,
-            bias_rad_s=(-0.1, 0.2, -0.05),
-            face_scatter_rms_rad_s=0.001,
-            standard_errors=(1e-4, 1e-4, 1e-4),
-        )
-    return FieldFitQuality(
-        sensor=sensor,
-        model="full",
-        method="robust",
-        reference=9.80665 if sensor == "accel" else 48.0,
-        kappa=2.0,
-        n_samples=20,
-        residual_rms=0.001,
-        magnitude_error_rms_pct=0.01,
-        magnitude_error_max_pct=0.03,
-        outlier_fraction=0.0,
-        effective_sample_count=20.0,
-        condition_number=12.0,
-        standard_errors=dict.fromkeys(PARAMETER_NAMES["full"], 1e-4),
-        outer_iterations=2,
-        lm_iterations=8,
-        weights_settled=True,
-    )
-
-
-def _seed_unit(registry: Registry, serial: str) -> None:
-    # One session per unit, as the daemon stores them: the unit's current calibration is
-    # the whole of its latest session (a record without a session stands alone).
-    session = registry.create_session("benchmark", {}, session_id=f"bench-{serial}")
-    registry.store_calibrations(
-        [
-            CalibrationRecord(
-                idempotency_key=f"bench/{serial}/{sensor}",
-                serial=serial,
-                sensor=sensor,
-                model="full" if sensor != "gyro" else "bias",
-                K=as_matrix3(np.eye(3) * 1.01),
-                b=as_vector3(np.array([0.1, -0.2, 0.05])),
-                accepted=True,
-                reasons=(),
-                quality=_quality(sensor),
-                provenance=Provenance(
-                    software_version=__version__,
-                    bench_id="benchmark",
-                    fixture_id="default",
-                    device_fingerprint="bench",
-                    input_digest="0" * 64,
-                ),
-                calibrated_at=datetime.now(UTC),
-                session_id=session.session_id,
-            )
-            for sensor in SENSORS
-        ]
-    )
+@contextlib.contextmanager
+def postgres_schema(url: str) -> Iterator[str]:
+    """A fresh schema on the server at `url`, as a registry URL whose search_path is it."""
+    parsed = parse_url(url)
+    schema = f"icocal_bench_{secrets.token_hex(4)}"
+    engine = sa.create_engine(parsed, poolclass=NullPool)
+    try:
+        with engine.begin() as connection:
+            connection.execute(sa.text(f"CREATE SCHEMA {schema}"))
+        scoped = parsed.update_query_dict({"options": f"-csearch_path={schema}"})
+        yield scoped.render_as_string(hide_password=False)
+    finally:
+        with engine.begin() as connection:
+            connection.execute(sa.text(f"DROP SCHEMA IF EXISTS {schema} CASCADE"))
+        engine.dispose()
 
 
 @contextlib.contextmanager
-def daemon(state_dir: Path, port: int) -> Iterator[str]:
+def registry_url(db: str, state_dir: Path) -> Iterator[tuple[str, str]]:
+    """(backend name, registry URL) for one --db value: "sqlite" or a PostgreSQL URL."""
+    if db == "sqlite":
+        yield "sqlite", f"sqlite:///{state_dir / 'registry.sqlite3'}"
+        return
+    with postgres_schema(db) as url:
+        yield "postgresql", url
+
+
+@dataclass(frozen=True)
+class Daemon:
+    url: str
+    pid: int
+
+    def cpu_seconds(self) -> float:
+        """User + system CPU of the daemon's process, all its threads (not its workers)."""
+        fields = Path(f"/proc/{self.pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+@contextlib.contextmanager
+def daemon(state_dir: Path, port: int, store_url: str, unit_cache_s: float) -> Iterator[Daemon]:
     env = {k: v for k, v in os.environ.items() if not k.startswith("ICOCAL_")}
     env["ICOCAL_STATE_DIR"] = str(state_dir)
+    env["ICOCAL_STORE__URL"] = store_url
+    env["ICOCAL_SERVER__UNIT_CACHE_S"] = f"{unit_cache_s:g}"
     command = [sys.executable, "-m", "icocal", "serve", "--simulate", str(DEVICES)]
     command += ["--speed", "1", "--port", str(port), "--log-level", "warning"]
     process = subprocess.Popen(command, env=env)
@@ -170,7 +148,7 @@ def daemon(state_dir: Path, port: int) -> Iterator[str]:
             if time.monotonic() > deadline:
                 raise RuntimeError("daemon did not come up within 60 s")
             time.sleep(0.2)
-        yield url
+        yield Daemon(url, process.pid)
     finally:
         process.send_signal(signal.SIGTERM)
         try:
@@ -247,23 +225,40 @@ async def offer_load(
     return plan.latencies, plan.errors
 
 
-def run_phase(url: str, name: str, paths: list[str], rate: float, seconds: float) -> PhaseResult:
-    before = overflow_total(url)
+def run_phase(
+    server: Daemon, name: str, backend: str, paths: list[str], *, rate: float, seconds: float
+) -> PhaseResult:
+    before = overflow_total(server.url)
+    cpu_before = server.cpu_seconds()
     t0 = time.perf_counter()
-    latencies, errors = asyncio.run(offer_load(url, paths, rate, seconds))
+    latencies, errors = asyncio.run(offer_load(server.url, paths, rate, seconds))
     elapsed = time.perf_counter() - t0
-    overflows = overflow_total(url) - before
+    cpu = server.cpu_seconds() - cpu_before
+    overflows = overflow_total(server.url) - before
     ms = np.array(latencies) * 1000.0
+    p50, p95, p99 = np.percentile(ms, [50, 95, 99])
     return PhaseResult(
         name,
+        backend,
         len(latencies),
         errors,
         elapsed,
-        float(statistics.median(ms)),
-        float(np.percentile(ms, 99)),
+        float(p50),
+        float(p95),
+        float(p99),
         float(ms.max()),
         overflows,
+        cpu * 1000.0 / max(len(latencies), 1),
     )
+
+
+def distinct_unit_paths(serials: list[str], count: int, seed: int) -> list[str]:
+    """Enough passes to cover `count` requests: every unit once per pass, each pass shuffled."""
+    rng = np.random.default_rng(seed)
+    paths: list[str] = []
+    while len(paths) < count:
+        paths += [f"/v1/units/{serials[i]}/calibration" for i in rng.permutation(len(serials))]
+    return paths[:count]
 
 
 def start_session(url: str) -> str:
@@ -281,76 +276,90 @@ def start_session(url: str) -> str:
 
 
 def print_table(results: list[PhaseResult], rate: float) -> None:
-    print(f"\noffered load {rate:g} requests/s, {DEVICES} simulated devices at speed 1")
+    print(f"\noffered load {rate:g} requests/s, {DEVICES} simulated devices at speed 1, collecting")
     header = (
-        f"{'phase':<26}{'requests':>9}{'errors':>7}{'req/s':>8}"
-        f"{'p50 ms':>10}{'p99 ms':>10}{'max ms':>10}{'FIFO ovf':>9}"
+        f"{'phase':<11}{'backend':<12}{'requests':>9}{'req/s':>7}{'p50 ms':>8}{'p95 ms':>8}"
+        f"{'p99 ms':>8}{'max ms':>8}{'errors':>7}{'FIFO ovf':>9}{'p99/health':>11}"
+        f"{'CPU ms/req':>11}"
     )
     print(header)
     print("-" * len(header))
+    baseline = {r.backend: r for r in results if r.name == BASELINE}
     for r in results:
+        ratio = r.p99_ms / baseline[r.backend].p99_ms
         print(
-            f"{r.name:<26}{r.requests:>9}{r.errors:>7}{r.throughput:>8.0f}"
-            f"{r.p50_ms:>10.1f}{r.p99_ms:>10.1f}{r.max_ms:>10.1f}{r.overflows:>9}"
+            f"{r.name:<11}{r.backend:<12}{r.requests:>9}{r.throughput:>7.0f}{r.p50_ms:>8.1f}"
+            f"{r.p95_ms:>8.1f}{r.p99_ms:>8.1f}{r.max_ms:>8.1f}{r.errors:>7}{r.overflows:>9}"
+            f"{ratio:>11.2f}{r.cpu_ms_per_request:>11.2f}"
         )
-    by = {r.name: r for r in results}
-    target, idle, health = (
-        by["calibration, collecting"],
-        by["calibration, idle"],
-        by["health, collecting"],
-    )
-    print(
-        f"\np99 ratio calibration/health (both collecting): {target.p99_ms / health.p99_ms:.2f}"
-        f"; p50 ratio {target.p50_ms / health.p50_ms:.2f}"
-    )
-    print(
-        f"p99 ratio calibration collecting/idle: {target.p99_ms / idle.p99_ms:.2f}"
-        f"; p50 ratio {target.p50_ms / idle.p50_ms:.2f}"
-    )
-    verdict = "met" if target.p99_ms < TARGET_P99_MS else "MISSED"
-    print(f"target p99 < {TARGET_P99_MS:g} ms at {rate:g}/s: {verdict} ({target.p99_ms:.2f} ms)")
+    for r in results:
+        if r.name == f"{UNITS} units":
+            verdict = "met" if r.p99_ms < TARGET_P99_MS and r.errors == 0 else "MISSED"
+            print(
+                f"target p99 < {TARGET_P99_MS:g} ms, {UNITS} distinct units, {r.backend}: "
+                f"{verdict} ({r.p99_ms:.1f} ms)"
+            )
     total_overflows = sum(r.overflows for r in results)
     print(f"target 0 FIFO overflows during load: {'met' if total_overflows == 0 else 'MISSED'}")
+
+
+def run_backend(
+    db: str, state: Path, serials: list[str], args: argparse.Namespace
+) -> list[PhaseResult]:
+    with registry_url(db, state) as (backend, store_url):
+        t0 = time.perf_counter()
+        seed_registry(store_url, serials)
+        print(f"{backend}: {len(serials)} units stored in {time.perf_counter() - t0:.1f} s")
+        count = int(args.rate * args.seconds)
+        one = f"/v1/units/{serials[0]}/calibration"
+        phases = [
+            (BASELINE, ["/v1/health"]),
+            ("1 unit", [one]),
+            (f"{UNITS} units", distinct_unit_paths(serials, count, seed=len(serials))),
+        ]
+        with daemon(state, free_port(), store_url, args.unit_cache_s) as server:
+            url = server.url
+            time.sleep(2.0)  # let acquisition settle past start-up
+            response = httpx.get(url + one, timeout=10)
+            assert response.status_code == 200, response.text
+            assert response.json()["serial"] == serials[0]
+            session_id = start_session(url)
+            results = [
+                run_phase(server, n, backend, p, rate=args.rate, seconds=args.seconds)
+                for n, p in phases
+            ]
+            state_now = httpx.get(f"{url}/v1/sessions/{session_id}").json()["state"]
+            httpx.post(f"{url}/v1/sessions/{session_id}/cancel", timeout=30)
+        print(f"{backend}: session still {state_now} at the end of the load (then cancelled)")
+    return results
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rate", type=float, default=500.0, help="offered requests per second")
     parser.add_argument("--seconds", type=float, default=15.0, help="length of each phase")
-    args = parser.parse_args()
-    print(
-        f"icocal {__version__}, {platform.node()}, {platform.machine()}, "
-        f"{os.cpu_count()} CPUs, Python {platform.python_version()}, "
-        f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC"
+    parser.add_argument(
+        "--db",
+        action="append",
+        help='"sqlite" (default) or a PostgreSQL URL; repeat for both',
     )
-    with tempfile.TemporaryDirectory(prefix="icocal-bench-") as tmp:
-        state = Path(tmp)
-        serials = unit_serials(SERIALS)
-        seed_registry(f"sqlite:///{state / 'registry.sqlite3'}", serials)
-        rng = np.random.default_rng(0)
-        many = [f"/v1/units/{s}/calibration" for s in rng.choice(serials, 4096)]
-        with daemon(state, free_port()) as url:
-            time.sleep(2.0)  # let acquisition settle past start-up
-            path = f"/v1/units/{SERIAL}/calibration"
-            assert httpx.get(url + path).status_code == 200
-            results = [run_phase(url, "calibration, idle", [path], args.rate, args.seconds)]
-            session_id = start_session(url)
-            results.append(
-                run_phase(url, "health, collecting", ["/v1/health"], args.rate, args.seconds)
-            )
-            results.append(
-                run_phase(url, "calibration, collecting", [path], args.rate, args.seconds)
-            )
-            results.append(
-                run_phase(url, f"{SERIALS} units, collecting", many, args.rate, args.seconds)
-            )
-            state_now = httpx.get(f"{url}/v1/sessions/{session_id}").json()["state"]
-            httpx.post(f"{url}/v1/sessions/{session_id}/cancel", timeout=30)
-            devices = httpx.get(f"{url}/v1/devices").json()
-            counters = {d["id"]: d["counters"]["fifo_overflows"] for d in devices}
+    parser.add_argument(
+        "--unit-cache-s",
+        type=float,
+        default=0.0,
+        help="the daemon's server.unit_cache_s (default 0: every fetch reads the registry)",
+    )
+    args = parser.parse_args()
+    print(f"icocal {__version__}, {describe()}, {datetime.now(UTC):%Y-%m-%d %H:%M} UTC")
+    print("load average at start: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
+    print(f"unit cache: server.unit_cache_s = {args.unit_cache_s:g}")
+    results: list[PhaseResult] = []
+    serials = unit_serials(UNITS)
+    for db in args.db or ["sqlite"]:
+        with tempfile.TemporaryDirectory(prefix="icocal-bench-") as tmp:
+            results += run_backend(db, Path(tmp), serials, args)
     print_table(results, args.rate)
-    print(f"session still {state_now} at the end of the load (then cancelled)")
-    print(f"per-device FIFO overflow counters since start-up: {counters}")
+    print("load average at end: {:.2f} {:.2f} {:.2f}".format(*os.getloadavg()))
     return 0
 
 
