@@ -11,15 +11,15 @@ symbols and include guard carry the serial (format 1 used icocal_accel_offset, .
 from __future__ import annotations
 
 import dataclasses
-import json
 import re
 from collections.abc import Mapping
 from typing import Any, Literal
 
+import pydantic_core
 import yaml
 
 from icocal.quality import quality_json
-from icocal.store import CalibrationSet, Provenance, StoredCalibration
+from icocal.store import AcquisitionSetup, CalibrationSet, Provenance, StoredCalibration
 from icocal.vocabulary import Sensor
 
 FORMAT_VERSION = 2
@@ -31,6 +31,9 @@ MEDIA_TYPES: dict[ExportFormat, str] = {
     "c": "text/x-chdr",
 }
 _UNITS = {"accel": "m/s^2", "gyro": "rad/s", "mag": "uT"}
+_PROVENANCE_FIELDS = tuple(f.name for f in dataclasses.fields(Provenance))
+_ACQUISITION_FIELDS = tuple(f.name for f in dataclasses.fields(AcquisitionSetup))
+_SCALARS = frozenset({str, int, float, bool, type(None)})
 
 
 def sensor_entry(stored: StoredCalibration) -> dict[str, Any]:
@@ -55,12 +58,22 @@ def sensor_entry(stored: StoredCalibration) -> dict[str, Any]:
         "provenance": provenance_dict(rec.provenance),
         # The same facts as provenance.acquisition, where firmware authors look first:
         # ranges, DLPF, rates, axis frame, magnetometer remap and ASA; null if unknown.
-        "acquisition": None if acquisition is None else dataclasses.asdict(acquisition),
+        "acquisition": _acquisition_dict(acquisition),
     }
 
 
+def _acquisition_dict(acquisition: AcquisitionSetup | None) -> dict[str, Any] | None:
+    if acquisition is None:
+        return None
+    return {name: getattr(acquisition, name) for name in _ACQUISITION_FIELDS}
+
+
 def provenance_dict(provenance: Provenance) -> dict[str, Any]:
-    return dataclasses.asdict(provenance)
+    """`dataclasses.asdict` of the provenance, without its deep copy (a fifth of a fetch's
+    document building): every member is immutable but the acquisition setup."""
+    out = {name: getattr(provenance, name) for name in _PROVENANCE_FIELDS}
+    out["acquisition"] = _acquisition_dict(provenance.acquisition)
+    return out
 
 
 def unit_document(serial: str, calibrations: Mapping[Sensor, StoredCalibration]) -> dict[str, Any]:
@@ -73,9 +86,22 @@ def unit_document(serial: str, calibrations: Mapping[Sensor, StoredCalibration])
     }
 
 
+def _sorted_keys(value: Any) -> Any:
+    """A copy of a JSON-ready tree with every object's keys in sorted order."""
+    if type(value) is dict:
+        return {k: v if type(v) in _SCALARS else _sorted_keys(v) for k, v in sorted(value.items())}
+    if type(value) is list or type(value) is tuple:
+        return [v if type(v) in _SCALARS else _sorted_keys(v) for v in value]
+    return value
+
+
 def render(document: Mapping[str, Any], fmt: ExportFormat) -> str:
     if fmt == "json":
-        return json.dumps(document, indent=2, sort_keys=True) + "\n"
+        # Sorted keys and a two-space indent, as json.dumps(indent=2, sort_keys=True)
+        # wrote them; pydantic-core's encoder does it 5x faster than json's, whose C
+        # encoder is skipped whenever an indent is asked for. Numbers are the same
+        # doubles, only spelt differently where an exponent is involved (0.00001, not 1e-05).
+        return pydantic_core.to_json(_sorted_keys(dict(document)), indent=2).decode() + "\n"
     if fmt == "yaml":
         return yaml.safe_dump(dict(document), sort_keys=True)
     if fmt == "c":

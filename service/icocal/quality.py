@@ -16,6 +16,7 @@ same definition that produces it.
 
 from __future__ import annotations
 
+import json
 from typing import Any, Literal
 
 from pydantic import BaseModel, ConfigDict, TypeAdapter, ValidationError
@@ -105,11 +106,12 @@ class FitFailure(_Record):
 
 Quality = FieldFitQuality | GyroBiasQuality | FitFailure
 _QUALITY: TypeAdapter[Quality] = TypeAdapter(Quality)
-_SHAPES: tuple[type[FieldFitQuality | GyroBiasQuality | FitFailure], ...] = (
-    FieldFitQuality,
-    GyroBiasQuality,
-    FitFailure,
+_Shape = tuple[type[FieldFitQuality | GyroBiasQuality | FitFailure], frozenset[str]]
+_SHAPES: tuple[_Shape, ...] = tuple(
+    (model, frozenset(model.model_fields))
+    for model in (FieldFitQuality, GyroBiasQuality, FitFailure)
 )
+_GYRO_FIRST: tuple[_Shape, ...] = (_SHAPES[1], _SHAPES[0], _SHAPES[2])
 
 
 def quality_from_json(data: object) -> Quality:
@@ -117,19 +119,36 @@ def quality_from_json(data: object) -> Quality:
     return _QUALITY.validate_python(data)
 
 
-def stored_quality(data: object) -> Quality:
+def stored_quality(data: object, sensor: str | None = None) -> Quality:
     """The record a row of the registry holds, ignoring keys this version does not know.
 
     Benches of different versions share one registry (PostgreSQL), so a row may carry a
     key a newer icocal added; an older bench must still serve that unit. Writes stay
     strict (`quality_from_json`); only this read drops what it does not know. The
-    shapes are tried most specific first, so a fit's report is never read as a failure.
+    shapes are tried most specific first, so a fit's report is never read as a failure;
+    a gyroscope's report is tried as one first, since no field fit can take it (its
+    `sensor` is "gyro").
+
+    `data` may be the row's JSON text, with the row's `sensor`: then the shape that sensor's
+    reports have is parsed and checked in one pass by pydantic-core, with no Python dicts
+    in between (a fetch's largest cost before). Whatever that shape takes exactly, the
+    tolerant order above takes the same way; anything else (a newer key, a failure) is
+    parsed and goes that way.
     """
-    if isinstance(data, dict):
-        for model in _SHAPES:
-            known = {k: v for k, v in data.items() if k in model.model_fields}
+    if isinstance(data, str | bytes):
+        if sensor is not None:
+            model = GyroBiasQuality if sensor == "gyro" else FieldFitQuality
             try:
-                return model.model_validate(known)
+                return model.model_validate_json(data)
+            except ValidationError:
+                pass
+        data = json.loads(data)
+    if isinstance(data, dict):
+        shapes = _GYRO_FIRST if data.get("sensor") == "gyro" else _SHAPES
+        for shape, names in shapes:
+            known = {k: v for k, v in data.items() if k in names}
+            try:
+                return shape.model_validate(known)
             except ValidationError:
                 continue
     return quality_from_json(data)  # raises, naming what does not fit

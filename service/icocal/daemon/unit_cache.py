@@ -56,10 +56,17 @@ class UnitDocumentCache:
             return rendered[fmt]
 
     def put(
-        self, serial: str, document: Mapping[str, Any], fmt: ExportFormat, generation: int
+        self,
+        serial: str,
+        document: Mapping[str, Any],
+        fmt: ExportFormat,
+        generation: int,
+        body: str | None = None,
     ) -> str:
-        """Render `document`; keep it if no store of the unit happened since `generation`."""
-        body = render(document, fmt)
+        """Keep `document` and its rendering in `fmt` (`body`, rendered here if not given)
+        if no store of the unit happened since `generation`; the rendering is returned."""
+        if body is None:
+            body = render(document, fmt)
         if self.enabled:
             with self._lock:
                 if self._generation[serial] != generation:

@@ -101,8 +101,15 @@ def store(c: sa.Connection, record: CalibrationRecord, now: datetime) -> int:
     )
 
 
+# The quality report as the JSON text it is stored as, for `stored_quality` to parse and
+# check in one pass rather than have SQLAlchemy json.loads it first (CAST is a no-op on
+# SQLite; PostgreSQL's driver would decode a JSON column itself).
+_QUALITY_TEXT = sa.cast(calibrations.c.quality, sa.Text).label("quality")
+_COLUMNS = [c for c in calibrations.c if c.name != "quality"]
+
+
 def _select() -> sa.Select[Any]:
-    return sa.select(calibrations, units.c.serial).join(
+    return sa.select(*_COLUMNS, _QUALITY_TEXT, units.c.serial).join(
         units, units.c.unit_id == calibrations.c.unit_id
     )
 
@@ -111,18 +118,43 @@ def _one(c: sa.Connection, *where: Any) -> sa.Row[Any] | None:
     return c.execute(_select().where(*where)).one_or_none()
 
 
+_RECORD_FIELDS = tuple(f.name for f in dataclasses.fields(CalibrationRecord))
+
+
+def _vector(value: Any) -> Any:
+    return None if value is None else (float(value[0]), float(value[1]), float(value[2]))
+
+
+def _read_back(**values: Any) -> CalibrationRecord:
+    """A record from a row, without `CalibrationRecord.__post_init__`'s checks.
+
+    The row was checked when it was stored, and its quality is parsed by
+    `stored_quality` just before; the checks' second pydantic round trip and numpy
+    passes cost more than the rest of a fetch. What `__post_init__` normalises (tuples
+    of floats, a bool, a UTC time) the caller hands over normalised, so a record read
+    back compares equal to the one stored.
+    """
+    if set(values) != set(_RECORD_FIELDS):  # a field added to the record but not read here
+        raise AssertionError(f"row fields {sorted(values)} != record fields {_RECORD_FIELDS}")
+    record = object.__new__(CalibrationRecord)
+    for name, value in values.items():
+        object.__setattr__(record, name, value)
+    return record
+
+
 def to_stored(row: sa.Row[Any]) -> StoredCalibration:
-    record = CalibrationRecord(
+    k = row.k_matrix
+    record = _read_back(
         idempotency_key=row.idempotency_key,
         serial=row.serial,
         sensor=row.sensor,
         model=row.model,
-        K=row.k_matrix,
-        b=row.b_vector,
-        gyro_bias=row.gyro_bias,
+        K=(_vector(k[0]), _vector(k[1]), _vector(k[2])),
+        b=_vector(row.b_vector),
+        gyro_bias=_vector(row.gyro_bias),
         accepted=bool(row.accepted),
         reasons=tuple(row.reasons),
-        quality=stored_quality(row.quality),
+        quality=stored_quality(row.quality, row.sensor),
         provenance=Provenance(
             software_version=row.software_version,
             bench_id=row.bench_id,
@@ -135,7 +167,7 @@ def to_stored(row: sa.Row[Any]) -> StoredCalibration:
             mounting=row.mounting,
             acquisition=AcquisitionSetup.from_json(row.acquisition),
         ),
-        calibrated_at=row.calibrated_at,
+        calibrated_at=row.calibrated_at,  # UtcDateTime hands back aware UTC
         session_id=row.session_id,
         device_id=row.device_id,
     )
@@ -206,14 +238,40 @@ def by_session(c: sa.Connection, session_id: str) -> list[StoredCalibration]:
     return [to_stored(r) for r in c.execute(query.order_by(calibrations.c.calibration_id))]
 
 
-# The session of the unit's newest calibration in force: the unit's current session.
-_NEWEST_IN_FORCE = (
-    sa.select(calibrations.c.calibration_id, calibrations.c.session_id)
-    .join(units, units.c.unit_id == calibrations.c.unit_id)
-    .where(units.c.serial == sa.bindparam("serial"), _IN_FORCE)
-    .order_by(*_NEWEST_FIRST)
-    .limit(1)
-)
+def _newest_in_force() -> sa.CTE:
+    """The unit's newest calibration in force, and its session: the current session."""
+    return (
+        sa.select(calibrations.c.calibration_id, calibrations.c.session_id, calibrations.c.unit_id)
+        .join(units, units.c.unit_id == calibrations.c.unit_id)
+        .where(units.c.serial == sa.bindparam("serial"), _IN_FORCE)
+        .order_by(*_NEWEST_FIRST)
+        .limit(1)
+        .cte("newest")
+    )
+
+
+def _current_set_query() -> sa.Select[Any]:
+    """Every calibration in force of the unit's current session, oldest first, in one
+    statement (one consistent snapshot on both backends, so no explicit transaction is
+    needed). A newest calibration stored outside any session stands alone: its NULL
+    session matches nothing, so only its own id does."""
+    newest = _newest_in_force()
+    return (
+        _select()
+        .join(newest, newest.c.unit_id == calibrations.c.unit_id)
+        .where(
+            _IN_FORCE,
+            sa.or_(
+                calibrations.c.session_id == newest.c.session_id,
+                calibrations.c.calibration_id == newest.c.calibration_id,
+            ),
+        )
+        .order_by(*_OLDEST_FIRST)
+    )
+
+
+# Built once: constructing a statement costs more than SQLite takes to run it.
+_CURRENT_SET = _current_set_query()
 _OF_SESSION = (
     _select()
     .where(
@@ -227,25 +285,22 @@ _OF_SESSION = (
 
 def _per_sensor(rows: list[sa.Row[Any]]) -> dict[Sensor, StoredCalibration]:
     """Oldest first in, the newest of each sensor out (a session stores one per sensor)."""
-    found: dict[Sensor, StoredCalibration] = {}
+    newest: dict[Sensor, sa.Row[Any]] = {}
     for row in rows:
-        found[row.sensor] = to_stored(row)
-    return {s: found[s] for s in SENSORS if s in found}
+        newest[row.sensor] = row
+    return {s: to_stored(newest[s]) for s in SENSORS if s in newest}
 
 
 def current(c: sa.Connection, serial: str) -> CalibrationSet:
     """The unit's current calibration: everything its latest session with a verdict for it
     stored, accepted or not (the caller decides what a failure means), never mixed."""
     require_text("serial", serial)
-    newest = c.execute(_NEWEST_IN_FORCE, {"serial": serial}).one_or_none()
-    if newest is None:
+    rows = list(c.execute(_CURRENT_SET, {"serial": serial}))
+    if not rows:
         get_unit(c, serial)
         raise NoCalibrationError(f"unit {serial!r} has no calibration", serial)
-    if newest.session_id is None:  # stored outside any session: it stands alone
-        alone = to_stored(_one_row(c, newest.calibration_id))
-        return CalibrationSet(serial, "current", None, {alone.sensor: alone})
-    rows = list(c.execute(_OF_SESSION, {"serial": serial, "session_id": newest.session_id}))
-    return CalibrationSet(serial, "current", newest.session_id, _per_sensor(rows))
+    # Every row is of the one session (or is the one row that stands alone).
+    return CalibrationSet(serial, "current", rows[0].session_id, _per_sensor(rows))
 
 
 def of_session(c: sa.Connection, serial: str, session_id: str) -> CalibrationSet:

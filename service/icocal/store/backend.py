@@ -29,7 +29,14 @@ from sqlalchemy.exc import ArgumentError
 from icocal.store.errors import RegistryCorruptError, RegistryError, UnsupportedDatabaseError
 
 WRITE_OPTION = "icocal_write"  # execution option: this connection's transactions write
+# Execution option: this connection runs reads of one statement each, with no BEGIN.
+SINGLE_STATEMENT_OPTION = "icocal_single_statement"
 DEFAULT_BUSY_TIMEOUT_MS = 10_000
+# Connections kept open: as many as the daemon's threads that may read at once (asyncio's
+# default executor, which runs every registry call, has min(32, CPUs + 4) threads). With
+# fewer, each read beyond the pool opens a connection and closes it again: a TCP connect
+# and login on PostgreSQL, a file open and three PRAGMAs on SQLite, per request.
+POOL_SIZE = min(32, (os.cpu_count() or 1) + 4)
 _BOOT_ID = Path("/proc/sys/kernel/random/boot_id")
 
 
@@ -70,14 +77,30 @@ def create_engine(url: URL, busy_timeout_ms: int = DEFAULT_BUSY_TIMEOUT_MS) -> E
     connect_args: dict[str, Any] = {}
     if "connect_timeout" not in url.query:
         connect_args["connect_timeout"] = 10
-    return sa.create_engine(url, pool_pre_ping=True, connect_args=connect_args)
+    return sa.create_engine(url, pool_pre_ping=True, pool_size=POOL_SIZE, connect_args=connect_args)
+
+
+def single_statement(engine: Engine) -> Engine:
+    """The engine for reads that are one SELECT each, outside any explicit transaction.
+
+    One statement sees one snapshot on both backends (SQLite holds its read lock for the
+    statement, PostgreSQL takes a snapshot per statement), so BEGIN and COMMIT would only
+    add two round trips. SQLite connections already leave transactions to the "begin"
+    listener, which skips them; psycopg needs autocommit, or it sends BEGIN itself.
+    SQLAlchemy's AUTOCOMMIT is not used on SQLite: switching it back runs a PRAGMA.
+    """
+    if engine.dialect.name == "sqlite":
+        return engine.execution_options(**{SINGLE_STATEMENT_OPTION: True})
+    return engine.execution_options(isolation_level="AUTOCOMMIT")
 
 
 def _sqlite_engine(url: URL, busy_timeout_ms: int) -> Engine:
     folder = Path(url.database or "").resolve().parent
     if not folder.is_dir():
         raise RegistryError(f"folder {folder} for the SQLite registry does not exist")
-    engine = sa.create_engine(url, connect_args={"timeout": busy_timeout_ms / 1000})
+    engine = sa.create_engine(
+        url, pool_size=POOL_SIZE, connect_args={"timeout": busy_timeout_ms / 1000}
+    )
 
     @event.listens_for(engine, "connect")
     def _on_connect(dbapi_connection: Any, _record: Any) -> None:
@@ -91,7 +114,10 @@ def _sqlite_engine(url: URL, busy_timeout_ms: int) -> Engine:
 
     @event.listens_for(engine, "begin")
     def _on_begin(connection: sa.Connection) -> None:
-        writes = connection.get_execution_options().get(WRITE_OPTION, False)
+        options = connection.get_execution_options()
+        if options.get(SINGLE_STATEMENT_OPTION, False):
+            return  # one SELECT alone is its own read transaction (one snapshot)
+        writes = options.get(WRITE_OPTION, False)
         connection.exec_driver_sql("BEGIN IMMEDIATE" if writes else "BEGIN")
 
     raw = engine.raw_connection()

@@ -299,9 +299,11 @@ class AcquisitionSetup:
             return None
         if not isinstance(data, dict):
             raise InvalidRecordError(f"acquisition must be an object, got {data!r}")
-        names = {f.name for f in dataclasses.fields(cls)}
         # A member a later version adds must not make this version's reads fail.
-        return cls(**{k: v for k, v in data.items() if k in names})
+        return cls(**{k: v for k, v in data.items() if k in _ACQUISITION_FIELDS})
+
+
+_ACQUISITION_FIELDS = frozenset(f.name for f in dataclasses.fields(AcquisitionSetup))
 
 
 @dataclass(frozen=True)

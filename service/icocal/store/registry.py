@@ -29,6 +29,7 @@ from icocal.store.backend import (
     check_sqlite_start,
     create_engine,
     parse_url,
+    single_statement,
 )
 from icocal.store.errors import RegistryError
 from icocal.store.migrate import current_revision, head_revision, upgrade_engine
@@ -68,6 +69,7 @@ class Registry:
     ) -> None:
         self._engine = engine
         self._writer = engine.execution_options(**{WRITE_OPTION: True})
+        self._single_statement = single_statement(engine)
         self._marker = marker
         self._clock = clock
         self.startup = startup
@@ -158,6 +160,12 @@ class Registry:
     @contextmanager
     def _read(self) -> Iterator[sa.Connection]:
         with self._engine.connect() as connection, connection.begin():
+            yield connection
+
+    @contextmanager
+    def _read_statement(self) -> Iterator[sa.Connection]:
+        """A connection for reads of one SQL statement (`backend.single_statement`)."""
+        with self._single_statement.connect() as connection:
             yield connection
 
     @contextmanager
@@ -298,7 +306,7 @@ class Registry:
 
         NoCalibrationError for a unit without one, UnknownUnitError for an unknown serial.
         """
-        with self._read() as c:
+        with self._read_statement() as c:
             return _calibrations.current(c, serial)
 
     def session_calibration(self, serial: str, session_id: str) -> CalibrationSet:

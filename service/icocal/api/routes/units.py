@@ -138,13 +138,18 @@ async def get_unit_calibration(
     body = cache.get(serial, format) if current else None
     if body is None:
         generation = cache.generation(serial)
-        chosen = await asyncio.to_thread(_choose, registry, serial, session, mix)
-        _refuse_failed(chosen)
-        document = calibration_set_document(chosen)
+
+        def fetch() -> tuple[dict[str, Any], str]:
+            # Query, document and rendering in one worker-thread hop: none of it runs on
+            # the event loop, which keeps serving other requests meanwhile.
+            chosen = _choose(registry, serial, session, mix)
+            _refuse_failed(chosen)
+            document = calibration_set_document(chosen)
+            return document, render(document, format)
+
+        document, body = await asyncio.to_thread(fetch)
         if current:
-            body = cache.put(serial, document, format, generation)
-        else:
-            body = render(document, format)
+            cache.put(serial, document, format, generation, body)
     filename = f"{serial}-calibration.{'h' if format == 'c' else format}"
     return Response(
         body,
