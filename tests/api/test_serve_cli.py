@@ -93,6 +93,7 @@ def test_serve_answers_health_and_stops_cleanly_on_sigterm(tmp_path: Path) -> No
         health = httpx.get(f"http://127.0.0.1:{port}/v1/health").json()
         assert health["resources"] == [
             "registry",
+            "read_threads",
             "unit_cache",
             "workers",
             "hardware",

@@ -11,6 +11,7 @@ from fastapi import Depends, Request
 from icocal.api.state import AppState
 from icocal.daemon.bench import HardwareBench
 from icocal.daemon.metrics import Metrics
+from icocal.daemon.read_threads import ReadThreads
 from icocal.daemon.sessions.lifecycle import SessionManager
 from icocal.daemon.unit_cache import UnitDocumentCache
 from icocal.daemon.workers import WorkerPool
@@ -56,6 +57,7 @@ WorkersDep = Annotated[WorkerPool, Depends(resource_dependency("workers", Worker
 SessionsDep = Annotated[SessionManager, Depends(resource_dependency("sessions", SessionManager))]
 BenchDep = Annotated[HardwareBench, Depends(resource_dependency("hardware", HardwareBench))]
 RegistryDep = Annotated[Registry, Depends(resource_dependency("registry", Registry))]
+ReadThreadsDep = Annotated[ReadThreads, Depends(resource_dependency("read_threads", ReadThreads))]
 UnitCacheDep = Annotated[
     UnitDocumentCache, Depends(resource_dependency("unit_cache", UnitDocumentCache))
 ]

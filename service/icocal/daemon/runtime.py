@@ -1,5 +1,6 @@
 """What the daemon runs on, built here and nowhere else: the resources, opened in order
-and released in reverse: registry (migrations), unit document cache, the MQTT publisher
+and released in reverse: registry (migrations), the threads for the line's registry
+reads, unit document cache, the MQTT publisher
 (when [mqtt] names a broker), worker processes, hardware (buses and probing),
 acquisition, sessions.
 
@@ -32,6 +33,7 @@ from icocal.daemon.fitjob import run_fit_job
 from icocal.daemon.metrics import Metrics
 from icocal.daemon.notify import READY, STOPPING, notify
 from icocal.daemon.publish import Publisher
+from icocal.daemon.read_threads import ReadThreads
 from icocal.daemon.sessions.lifecycle import Fit, References, SessionManager
 from icocal.daemon.unit_cache import UnitDocumentCache
 from icocal.daemon.workers import WorkerPool
@@ -227,6 +229,15 @@ async def open_acquisition(runtime: Runtime) -> AsyncIterator[Acquisition]:
 
 
 @asynccontextmanager
+async def open_read_threads(runtime: Runtime) -> AsyncIterator[ReadThreads]:
+    threads = ReadThreads()
+    try:
+        yield threads
+    finally:
+        await asyncio.to_thread(threads.close)
+
+
+@asynccontextmanager
 async def open_unit_cache(runtime: Runtime) -> AsyncIterator[UnitDocumentCache]:
     yield UnitDocumentCache(runtime.settings.server.unit_cache_s)
 
@@ -292,6 +303,7 @@ def daemon_runtime(settings: Settings, *, fit: Fit = run_fit_job) -> Sequence[Re
     publishing = [Resource("mqtt", open_publisher)] if settings.mqtt.enabled else []
     return [
         Resource("registry", open_registry),
+        Resource("read_threads", open_read_threads),
         Resource("unit_cache", open_unit_cache),
         *publishing,
         Resource("workers", open_worker_pool),

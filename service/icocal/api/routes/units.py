@@ -10,7 +10,7 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Path, Query, Response
 
 from icocal.api.auth import AdminDep, ReaderDep
-from icocal.api.deps import RegistryDep, UnitCacheDep
+from icocal.api.deps import ReadThreadsDep, RegistryDep, UnitCacheDep
 from icocal.api.domain_errors import (
     CalibrationFailedProblemError,
     CalibrationNotFoundProblemError,
@@ -114,6 +114,7 @@ async def get_unit_calibration(
     _: ReaderDep,
     registry: RegistryDep,
     cache: UnitCacheDep,
+    threads: ReadThreadsDep,
     format: Annotated[Literal["json", "yaml", "c"], Query(description="Export format")] = "json",
     session: Annotated[
         str | None,
@@ -140,14 +141,14 @@ async def get_unit_calibration(
         generation = cache.generation(serial)
 
         def fetch() -> tuple[dict[str, Any], str]:
-            # Query, document and rendering in one worker-thread hop: none of it runs on
-            # the event loop, which keeps serving other requests meanwhile.
+            # Query, document and rendering in one hop to the read threads: none of it
+            # runs on the event loop, which keeps serving other requests meanwhile.
             chosen = _choose(registry, serial, session, mix)
             _refuse_failed(chosen)
             document = calibration_set_document(chosen)
             return document, render(document, format)
 
-        document, body = await asyncio.to_thread(fetch)
+        document, body = await threads.run(fetch)
         if current:
             cache.put(serial, document, format, generation, body)
     filename = f"{serial}-calibration.{'h' if format == 'c' else format}"
