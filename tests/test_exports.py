@@ -177,3 +177,30 @@ def test_a_calibration_without_a_recorded_setup_says_so() -> None:
     doc = unit_document("OLD-1", {"accel": old})
     assert doc["sensors"]["accel"]["acquisition"] is None
     assert "acquisition setup not recorded" in render(doc, "c")
+
+
+def _keys_sorted_everywhere(value: Any) -> bool:
+    if isinstance(value, dict):
+        return list(value) == sorted(value) and all(
+            _keys_sorted_everywhere(v) for v in value.values()
+        )
+    if isinstance(value, list):
+        return all(_keys_sorted_everywhere(v) for v in value)
+    return True
+
+
+def test_the_json_document_is_the_document_with_sorted_keys_and_a_two_space_indent() -> None:
+    doc = document("SN-0001", 3)
+    # Numbers JSON spells with an exponent, which the renderer spells out: same doubles.
+    doc["sensors"]["accel"]["b"] = [1e-05, -2.5e-12, 1e16]
+    text = render(doc, "json")
+    read = json.loads(text, object_pairs_hook=dict)
+    assert read == json.loads(json.dumps(doc))  # every value, tuples as lists
+    assert read["sensors"]["accel"]["b"] == [1e-05, -2.5e-12, 1e16]
+    assert _keys_sorted_everywhere(read)
+    lines = text.splitlines()
+    assert lines[0] == "{" and lines[1].startswith('  "') and text.endswith("}\n")
+    # Laid out as json.dumps(indent=2, sort_keys=True) lays it out, line for line.
+    expected = json.dumps(doc, indent=2, sort_keys=True).splitlines()
+    assert len(lines) == len(expected)
+    assert [len(x) - len(x.lstrip()) for x in lines] == [len(x) - len(x.lstrip()) for x in expected]
