@@ -118,7 +118,8 @@ def _one(c: sa.Connection, *where: Any) -> sa.Row[Any] | None:
     return c.execute(_select().where(*where)).one_or_none()
 
 
-_RECORD_FIELDS = tuple(f.name for f in dataclasses.fields(CalibrationRecord))
+# Each field's default, or MISSING where the record has none (as its constructor fills them).
+_RECORD_DEFAULTS = {f.name: f.default for f in dataclasses.fields(CalibrationRecord)}
 
 
 def _vector(value: Any) -> Any:
@@ -134,11 +135,14 @@ def _read_back(**values: Any) -> CalibrationRecord:
     of floats, a bool, a UTC time) the caller hands over normalised, so a record read
     back compares equal to the one stored.
     """
-    if set(values) != set(_RECORD_FIELDS):  # a field added to the record but not read here
-        raise AssertionError(f"row fields {sorted(values)} != record fields {_RECORD_FIELDS}")
     record = object.__new__(CalibrationRecord)
-    for name, value in values.items():
+    for name, default in _RECORD_DEFAULTS.items():
+        value = values.pop(name, default)
+        if value is dataclasses.MISSING:
+            raise TypeError(f"CalibrationRecord needs {name!r}, which to_stored does not read")
         object.__setattr__(record, name, value)
+    if values:
+        raise TypeError(f"CalibrationRecord has no field {', '.join(sorted(values))}")
     return record
 
 
