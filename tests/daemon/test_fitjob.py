@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -145,6 +146,8 @@ def test_a_full_gyro_model_without_turns_says_so_and_keeps_the_bias() -> None:
     assert isinstance(quality, GyroScaleQuality) and quality.transitions_used == 0
     data = quality_json(quality)
     assert quality_from_json(data) == quality == stored_quality(data)
+    # The fetch's fast path (the row's JSON text and its sensor) reads it as the K report.
+    assert stored_quality(json.dumps(data), "gyro") == quality
 
 
 def test_the_gyro_k_stands_or_falls_with_the_accelerometer() -> None:
