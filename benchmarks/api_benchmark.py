@@ -32,10 +32,6 @@ import contextlib
 import os
 import re
 import secrets
-import signal
-import socket
-import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Iterator
@@ -46,7 +42,8 @@ from pathlib import Path
 import httpx
 import numpy as np
 import sqlalchemy as sa
-from machine import describe  # run as a script: benchmarks/ is on the path
+from daemon_process import free_port, running_daemon  # run as a script: benchmarks/ on path
+from machine import describe
 from sqlalchemy.pool import NullPool
 from unit_fleet import seed_registry, unit_serials
 
@@ -80,13 +77,6 @@ class PhaseResult:
     @property
     def throughput(self) -> float:
         return (self.requests - self.errors) / self.seconds
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
 
 
 @contextlib.contextmanager
@@ -129,33 +119,10 @@ class Daemon:
 
 @contextlib.contextmanager
 def daemon(state_dir: Path, port: int, store_url: str, unit_cache_s: float) -> Iterator[Daemon]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ICOCAL_")}
-    env["ICOCAL_STATE_DIR"] = str(state_dir)
-    env["ICOCAL_STORE__URL"] = store_url
-    env["ICOCAL_SERVER__UNIT_CACHE_S"] = f"{unit_cache_s:g}"
-    command = [sys.executable, "-m", "icocal", "serve", "--simulate", str(DEVICES)]
-    command += ["--speed", "1", "--port", str(port), "--log-level", "warning"]
-    process = subprocess.Popen(command, env=env)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            if process.poll() is not None:
-                raise RuntimeError(f"daemon exited with {process.returncode}")
-            with contextlib.suppress(httpx.HTTPError):
-                if httpx.get(f"{url}/v1/health", timeout=1).status_code == 200:
-                    break
-            if time.monotonic() > deadline:
-                raise RuntimeError("daemon did not come up within 60 s")
-            time.sleep(0.2)
+    env = {"ICOCAL_STORE__URL": store_url, "ICOCAL_SERVER__UNIT_CACHE_S": f"{unit_cache_s:g}"}
+    serve = ["--simulate", str(DEVICES), "--speed", "1"]
+    with running_daemon(state_dir, serve, env=env, port=port) as (url, process):
         yield Daemon(url, process.pid)
-    finally:
-        process.send_signal(signal.SIGTERM)
-        try:
-            process.wait(30)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
 
 
 def overflow_total(url: str) -> int:

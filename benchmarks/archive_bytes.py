@@ -17,9 +17,6 @@ import argparse
 import contextlib
 import json
 import os
-import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import time
@@ -29,6 +26,7 @@ from pathlib import Path
 
 import httpx
 
+from benchmarks.daemon_process import running_daemon
 from benchmarks.machine import describe
 from icocal.daemon.fit_archive import floats_per_face, raw_bytes_bound
 from icocal.hardware import DriverConfig
@@ -37,41 +35,13 @@ from icocal.store import Registry
 from icocal.store.raw_archive import DEFAULT_CAP_BYTES
 
 
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
 @contextlib.contextmanager
 def daemon(state_dir: Path, devices: int, speed: float) -> Iterator[str]:
-    port = free_port()
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ICOCAL_")}
-    env["ICOCAL_STATE_DIR"] = str(state_dir)
-    command = [sys.executable, "-m", "icocal", "serve", "--simulate", str(devices)]
-    command += ["--speed", str(speed), "--port", str(port), "--log-level", "warning"]
-    process = subprocess.Popen(command, env=env)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            if process.poll() is not None:
-                raise RuntimeError(f"daemon exited with {process.returncode}")
-            with contextlib.suppress(httpx.HTTPError):
-                if httpx.get(f"{url}/v1/health", timeout=1).status_code == 200:
-                    break
-            if time.monotonic() > deadline:
-                raise RuntimeError("daemon did not come up within 60 s")
-            time.sleep(0.2)
+    with running_daemon(state_dir, ["--simulate", str(devices), "--speed", str(speed)]) as (
+        url,
+        _,
+    ):
         yield url
-    finally:
-        process.send_signal(signal.SIGTERM)
-        try:
-            process.wait(30)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
 
 
 def run_session(url: str) -> str:

@@ -30,9 +30,7 @@ import contextlib
 import os
 import platform
 import re
-import signal
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -43,7 +41,8 @@ from pathlib import Path
 
 import httpx
 import numpy as np
-from api_benchmark import free_port, offer_load
+from api_benchmark import offer_load
+from daemon_process import running_daemon
 
 from icocal import __version__
 
@@ -98,33 +97,9 @@ class Daemon:
 
 @contextlib.contextmanager
 def daemon(state_dir: Path, devices: int, *, realtime: bool) -> Iterator[Daemon]:
-    env = {k: v for k, v in os.environ.items() if not k.startswith("ICOCAL_")}
-    env["ICOCAL_STATE_DIR"] = str(state_dir)
-    port = free_port()
-    command = [sys.executable, "-m", "icocal", "serve", "--simulate", str(devices)]
-    command += ["--realtime"] if realtime else ["--speed", "1"]
-    command += ["--port", str(port), "--log-level", "warning"]
-    process = subprocess.Popen(command, env=env)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 120
-        while True:
-            if process.poll() is not None:
-                raise RuntimeError(f"daemon exited with {process.returncode}")
-            with contextlib.suppress(httpx.HTTPError):
-                if httpx.get(f"{url}/v1/health", timeout=1).status_code == 200:
-                    break
-            if time.monotonic() > deadline:
-                raise RuntimeError("daemon did not come up within 120 s")
-            time.sleep(0.2)
-        yield Daemon(url, process)
-    finally:
-        process.send_signal(signal.SIGTERM)
-        try:
-            process.wait(60)
-        except subprocess.TimeoutExpired:
-            process.kill()
-            process.wait()
+    serve = ["--simulate", str(devices), *(["--realtime"] if realtime else ["--speed", "1"])]
+    with running_daemon(state_dir, serve, ready_timeout_s=120, stop_timeout_s=60) as (url, p):
+        yield Daemon(url, p)
 
 
 def start_session(

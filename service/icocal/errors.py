@@ -44,7 +44,10 @@ The whole tree, in one place (httpx writes its hierarchy out the same way)::
     │   ├── SessionNotFoundError
     │   ├── SessionStateError
     │   ├── InvalidSessionRequestError
-    │   └── NoFieldReferenceError              mag requested, no Earth-field reference
+    │   ├── NoFieldReferenceError              mag requested, no Earth-field reference
+    │   ├── NoRawArchiveError                  a refit of a session that archived no fit inputs
+    │   ├── RefitNotCurrentError               storing the refit would put an old session current
+    │   └── RawArchiveFormatError              an archive that is not a fit's inputs
     ├── WorkerError                            icocal.daemon.workers: the worker machinery
     │   ├── WorkerCrashedError
     │   ├── JobTimeoutError
@@ -62,7 +65,9 @@ The whole tree, in one place (httpx writes its hierarchy out the same way)::
     │   │   ├── DeviceBusyProblemError, DeviceUnavailableProblemError
     │   │   ├── SessionStateProblemError, SerialBoundElsewhereProblemError
     │   │   ├── LatestCalibrationFailedProblemError, CalibrationFailedProblemError
-    │   │   └── CalibrationRetiredProblemError
+    │   │   ├── CalibrationRetiredProblemError
+    │   │   └── NoRawArchiveProblemError, RefitNotCurrentProblemError,
+    │   │       RawArchiveUnusableProblemError
     │   ├── InvalidError                       422
     │   │   ├── InvalidSessionProblemError, NoFieldReferenceProblemError
     │   │   └── InvalidSerialProblemError, InvalidCursorProblemError
