@@ -256,7 +256,14 @@ def soak(seconds: float) -> int:
         stop.set()
         loader.join()
         overflows = d.metrics()[1] - overflows0
+        # Stored: the unit's history holds the session's calibrations. Served: the fetch
+        # answers 200 (a stored calibration whose verdict failed answers 409 instead).
         missing = [
+            s
+            for s in serials
+            if not httpx.get(f"{d.url}/v1/units/{s}/calibrations", timeout=30).json()
+        ]
+        refused = [
             s
             for s in serials
             if httpx.get(f"{d.url}/v1/units/{s}/calibration", timeout=30).status_code != 200
@@ -269,6 +276,7 @@ def soak(seconds: float) -> int:
     print(f"{'sessions':<34}{len(states)}")
     print(f"{'completed':<34}{states.count('completed')}")
     print(f"{'units without a stored calibration':<34}{len(missing)}")
+    print(f"{'units stored but refused (verdict)':<34}{len(refused)}")
     print(f"{'API requests / errors':<34}{requests} / {errors}")
     print(f"{'FIFO overflows':<34}{overflows:.0f}")
     print(f"{'RSS MiB (after 5 min, end)':<34}{warm[0]:.1f}, {warm[-1]:.1f}" if warm else "")
