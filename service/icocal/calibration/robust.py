@@ -24,6 +24,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -32,6 +33,7 @@ from icocal.calibration import evidence, small_linalg
 from icocal.calibration.initial import quadric_to_theta
 from icocal.calibration.lm import LmOutcome, levenberg_marquardt
 from icocal.calibration.models import FloatArray, parameter_count
+from icocal.calibration.moving_offset import moving_offset_segment, segment_bounds
 from icocal.calibration.normal_equations import (
     NormalEquations,
     geometric_residuals,
@@ -260,6 +262,7 @@ def robust_loop(
             )
             result.lm_iterations += result.outcome.iterations
             result.residuals = None
+        result = without_moving_offsets(problem, result, settings, False)
         return geometric_refinement(problem, result, settings)
     cost = first_cost
     if not small:
@@ -310,7 +313,101 @@ def robust_loop(
         return robust_weights(problem.on_used(scaled), settings.kappa)
 
     result = iterate(problem, settings, result, cost=cost, rule=rule, capped=True)
+    result = without_moving_offsets(problem, result, settings, True)
     return geometric_refinement(problem, result, settings)
+
+
+def without_moving_offsets(
+    problem: Problem, result: LoopResult, settings: LoopSettings, reweight: bool
+) -> LoopResult:
+    """Drop the stretches of samples whose offset moved (icocal.calibration.moving_offset)
+    and refit without them.
+
+    Round by round, the segment furthest above its bound gets weight 0 and LM refits
+    from the last fit (the moment sums updated from that segment's rows alone),
+    until no segment is above its bound. K is refitted each round: a drift that K
+    partly absorbed (few orientations, as in a session's holds) then stops making
+    the clean segments look shifted once its worst stretch is gone. With
+    ``reweight`` (the loop found outliers) the re-weighting continues afterwards,
+    the dropped samples kept at 0 and left out of the weights' median and MAD. At
+    most a minority of the segments may go: if more would have to, the fit is not
+    one that a few moved stretches explain (K is off, or outliers were kept), and
+    ``result`` is returned as it came, as it is when a refit fails. Above
+    SMALL_SAMPLE_LIMIT samples only, and only for a converged fit."""
+    if problem.n_used <= SMALL_SAMPLE_LIMIT or not result.outcome.converged:
+        return result
+    bounds = segment_bounds(problem.x.shape[0])
+    if bounds is None:
+        return result
+    most = (bounds.shape[0] - 2) // 2  # a minority of the segments
+    outer = result.weights
+    if float(outer.min()) < OUTLIER_WEIGHT:  # (as the Sampson step counts them)
+        outer = np.where(outer >= OUTLIER_WEIGHT, outer, 0.0)
+    tested = problem.prior_times(outer)
+    del outer
+    weights: FloatArray | None = None  # the outer weights, once a segment is dropped
+    dropped = np.zeros(problem.x.shape[0], dtype=bool)
+    gone = np.zeros(bounds.shape[0] - 1, dtype=bool)
+    cost: WeightedCost | None = None
+    outcome = result.outcome
+    lm_iterations = 0
+    segments = 0
+    while True:
+        segment = moving_offset_segment(problem.x, outcome.theta, problem.model, tested, gone)
+        if segment is None:
+            break
+        if segments == most:
+            return result
+        gone[segment] = True
+        rows = slice(int(bounds[segment]), int(bounds[segment + 1]))
+        if weights is None:
+            weights = np.array(result.weights)
+            tested = np.array(tested)
+            cost = problem.cost_for(problem.prior_times(weights))
+        assert cost is not None
+        moved = np.arange(rows.start, rows.stop)
+        change = -problem.prior_times(weights)[rows]
+        weights[rows] = 0.0
+        tested[rows] = 0.0
+        dropped[rows] = True
+        cost = cost.reweighted(problem.prior_times(weights), moved, change)
+        outcome = problem.lm(outcome.theta, cost, problem.max_iterations)
+        lm_iterations += outcome.iterations
+        segments += 1
+        if not outcome.converged:
+            return result
+    if weights is None or cost is None:
+        return result
+    refit = dataclasses.replace(
+        result,
+        outcome=outcome,
+        weights=weights,
+        outer_iterations=result.outer_iterations + 1,
+        lm_iterations=result.lm_iterations + lm_iterations,
+        history=list(result.history),
+        residuals=problem.residuals(outcome.theta),
+    )
+    if settings.record:
+        assert refit.residuals is not None
+        refit.history.append((outcome.theta, refit.residuals, weights))
+    if not reweight:
+        return refit
+    kept = problem.on_used(~dropped)
+    root_prior = None if problem.plain else np.sqrt(problem.on_used(problem.prior))
+
+    def masked(
+        theta: FloatArray, residuals: FloatArray, w: FloatArray, fitted: WeightedCost
+    ) -> FloatArray:
+        # robust_loop's rule for large N on the kept samples alone: the dropped ones
+        # carry the moving offset and would widen the median and MAD.
+        scaled = problem.on_used(residuals)[kept]
+        if root_prior is not None:
+            scaled *= root_prior[kept]
+        out = np.zeros(kept.shape[0])
+        out[kept] = robust_weights(scaled, settings.kappa)
+        return out
+
+    return iterate(problem, settings, refit, cost=cost, rule=masked, capped=True)
 
 
 # Sampson steps at most, and the largest parameter change (normalised units: K is
@@ -417,11 +514,6 @@ def geometric_refinement(
             break
     if refined is None:
         return result
-    result.outcome = refined
-    result.residuals = None
-    if settings.record:
-        result.history.append((refined.theta, problem.residuals(refined.theta), result.weights))
-    return result
     result.outcome = refined
     result.residuals = None
     if settings.record:

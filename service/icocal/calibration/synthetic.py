@@ -224,3 +224,26 @@ def soft_iron_model(rng: np.random.Generator, reference: float, cross: float = 0
     K[0, 2] = K[2, 0] = off[1]
     K[1, 2] = K[2, 1] = off[2]
     return SensorModel(K, rng.uniform(-0.5, 0.5, 3) * reference, "full")
+
+
+def held_directions(
+    rng: np.random.Generator, holds: int, per_hold: int, per_turn: int
+) -> FloatArray:
+    """Directions in a session's time order: ``holds`` rests at random orientations of
+    ``per_hold`` samples each (one direction), joined by turns of ``per_turn`` samples
+    along the great circle to the next rest (the fixture rolled over by hand). What
+    a session's magnetometer records, in the order it hands the samples to the fit."""
+    rests = random_directions(holds, rng)
+    parts: list[FloatArray] = []
+    for i in range(holds):
+        parts.append(np.repeat(rests[i : i + 1], per_hold, axis=0))
+        if i + 1 < holds and per_turn:
+            a, b = rests[i], rests[i + 1]
+            angle = float(np.arccos(np.clip(a @ b, -1.0, 1.0)))
+            if angle < 1e-9:
+                parts.append(np.repeat(a[None], per_turn, axis=0))
+                continue
+            s = np.linspace(0.0, 1.0, per_turn + 2)[1:-1, None]
+            arc = (np.sin((1.0 - s) * angle) * a + np.sin(s * angle) * b) / np.sin(angle)
+            parts.append(arc)
+    return np.concatenate(parts)

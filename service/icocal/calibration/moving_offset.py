@@ -1,0 +1,214 @@
+"""Is the offset moving in time? A segment-wise test on the time-ordered samples.
+
+A field offset that drifts over part of a recording (a vehicle parking beside the
+bench, a magnetised tool put down on it) cannot be seen by a fit that treats the
+samples as exchangeable: along one direction it changes |x| only for the samples
+that point along it, so sample by sample it looks like noise, and the fit takes
+its mean into the bias (benchmarks.fit: 6-18x the likelihood limit's error with
+the last 30 % drifting to 8x the noise). It shows in the samples' time order: a
+stretch of consecutive samples shares one shift of the bias.
+
+The test (``moving_offset_rows``): split the samples, in the order given (the
+session hands them in time order, icocal.segmentation.mag_buffer), into S
+consecutive segments; in each, with K fixed at the fit, the signed distances
+d_k = eps_k / |grad f_k| are to first order n_k . beta + noise, n_k the unit
+normal of the ellipsoid at sample k and beta the segment's bias shift. So each
+segment gives three sums, A = sum w n n^T, g = sum w n d and the sandwich
+B = sum w^2 r^2 n n^T (r the residual about the segment's own shift: noise of
+any size or shape is measured, not assumed). A segment s is compared with the
+common shift of the others, c = A_rest^-1 g_rest: its score u = g_s - A_s c
+has covariance C = B_s + A_s A_rest^-1 B_rest A_rest^-1 A_s, and u^T C^+ u is a
+Hotelling-type statistic with as many degrees of freedom as C has directions.
+A segment of one hold (one orientation, as a session records them) constrains
+the shift along its normal only: C then has rank 1 and the test has one degree
+of freedom, so it is neither blind there nor falsely sure about the other two.
+Bound: the F quantile of Hotelling's T^2 at ALPHA / S (Bonferroni over the
+segments). Like the generalised ESD test at small N (icocal.calibration.evidence),
+it runs in rounds: the segment furthest above its bound is dropped, the others'
+common shift recomputed without it, and the test repeated, so a drift that
+pulled the whole fit's bias does not hide (every clean segment then shows the
+pull's opposite; the drifted ones show more). At most a minority of segments is
+dropped: the offset the majority shares is the calibration's.
+
+On samples in no particular order every segment is a random draw of the whole
+set and the test fires in about ALPHA of clean sets (measured: tests/calibration).
+"""
+
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+from numpy.typing import NDArray
+
+from icocal.calibration.evidence import ALPHA
+from icocal.calibration.models import K_ENTRIES, FloatArray, k_from_theta
+from icocal.vocabulary import ModelKind
+
+BoolArray = NDArray[np.bool_]
+
+# Segments at most, and the fewest rows one may have (design choices, measured on
+# benchmarks.fit's drift scenario: more and shorter segments locate the start of a
+# drift better, fewer and longer ones see a smaller shift; 32 and 64 rows balance
+# the two at N = 2 000, and at N = 20 000 the segments are 625 rows long). Below
+# MIN_SEGMENTS segments there is no majority to compare against: no test.
+MAX_SEGMENTS = 32
+MIN_SEGMENT_ROWS = 64
+MIN_SEGMENTS = 5
+# A direction of a segment's score covariance counts when its eigenvalue is at
+# least this share of the largest: a single hold's samples share one normal to
+# within the noise, and the other two directions hold only rounding and noise.
+RANK_TOLERANCE = 1e-2
+
+
+@lru_cache(maxsize=512)
+def t2_bound(dof: int, rows: int, segments: int, alpha: float = ALPHA) -> float:
+    """Quantile at 1 - alpha / segments of dof F(dof, rows - dof): the statistic of a shift in
+    dof directions with the noise variance estimated from the segment's rows."""
+    if rows <= dof + 1:
+        return math.inf
+    # Imported here: only fits of more than MIN_SEGMENTS x MIN_SEGMENT_ROWS samples
+    # need it (as evidence.t_bound does for small N).
+    from scipy.special import fdtri  # noqa: PLC0415
+
+    return dof * float(fdtri(dof, rows - dof, 1.0 - alpha / segments))
+
+
+def segment_bounds(n: int) -> NDArray[np.intp] | None:
+    """Row boundaries of the segments (S + 1 of them), or None when n is too small."""
+    count = min(MAX_SEGMENTS, n // MIN_SEGMENT_ROWS)
+    if count < MIN_SEGMENTS:
+        return None
+    bounds: NDArray[np.intp] = np.linspace(0, n, count + 1).astype(np.intp)
+    return bounds
+
+
+def segment_sums(
+    x: FloatArray,
+    theta: FloatArray,
+    kind: ModelKind,
+    weights: FloatArray,
+    bounds: NDArray[np.intp],
+) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.intp]]:
+    """(A, g, B, rows) per segment: (S, 3, 3), (S, 3), (S, 3, 3), (S,) (module doc).
+
+    x: normalised samples, theta: the fit there, weights: per sample (0: not used).
+    One pass over the samples, a segment at a time (a segment's few arrays are the
+    only working memory)."""
+    n_k = len(K_ENTRIES[kind])
+    K = k_from_theta(theta[:n_k], kind)
+    M = K.T @ K  # f = u^T M u, grad f = 2 M u (M symmetric)
+    b = theta[n_k:]
+    count = bounds.shape[0] - 1
+    A = np.zeros((count, 3, 3))
+    g = np.zeros((count, 3))
+    B = np.zeros((count, 3, 3))
+    rows = np.zeros(count, dtype=np.intp)
+    for s in range(count):
+        sl = slice(int(bounds[s]), int(bounds[s + 1]))
+        w = weights[sl]
+        u = x[sl] + b
+        v = u @ M
+        eps = 1.0 - np.einsum("ij,ij->i", u, v)
+        norm = np.sqrt(np.einsum("ij,ij->i", v, v))
+        np.maximum(norm, 1e-300, out=norm)
+        v /= norm[:, None]  # the unit normals n
+        eps /= 2.0 * norm  # the signed distances d
+        wn = v * w[:, None]
+        A[s] = wn.T @ v
+        g[s] = wn.T @ eps
+        shift = np.linalg.lstsq(A[s], g[s], rcond=RANK_TOLERANCE)[0]
+        r = eps - v @ shift
+        used = int(np.count_nonzero(w)) if w.strides[0] else sl.stop - sl.start
+        # The segment's noise variance from its residuals about its own shift (three
+        # fitted numbers), times the sum of w^2 n n^T: cov(g) for noise of one size
+        # within the segment, whatever its size there (a disturbed stretch is noisier).
+        variance = float(w @ (r * r)) / max(used - 3, 1)
+        wn *= w[:, None]
+        B[s] = variance * (wn.T @ v)
+        rows[s] = used
+    return A, g, B, rows
+
+
+def _statistics(
+    A: FloatArray, g: FloatArray, B: FloatArray, active: BoolArray
+) -> tuple[FloatArray, NDArray[np.intp]]:
+    """(statistic, degrees of freedom) of each active segment against the other active
+    ones (0, 0 for the inactive); the S small systems batched (stacked 3 x 3 inverses
+    and eigen-decompositions)."""
+    count = A.shape[0]
+    index = np.flatnonzero(active)
+    A_s, g_s, B_s = A[index], g[index], B[index]
+    A_rest = A_s.sum(axis=0) - A_s
+    B_rest = B_s.sum(axis=0) - B_s
+    t2 = np.zeros(count)
+    dofs = np.zeros(count, dtype=np.intp)
+    try:
+        inverse = np.linalg.inv(A_rest)
+    except np.linalg.LinAlgError:  # the others together miss a direction: no test
+        return t2, dofs
+    c = np.einsum("sij,sj->si", inverse, g_s.sum(axis=0) - g_s)  # the others' shift
+    score = g_s - np.einsum("sij,sj->si", A_s, c)
+    spread = A_s @ inverse
+    C = B_s + spread @ B_rest @ np.swapaxes(spread, 1, 2)
+    values, vectors = np.linalg.eigh(C)
+    largest = np.maximum(values[:, -1:], 1e-300)
+    keep = (values > RANK_TOLERANCE * largest) & (values > 0.0)
+    projected = np.einsum("sji,sj->si", vectors, score)
+    safe = np.where(keep, values, 1.0)
+    t2[index] = np.where(keep, projected * projected / safe, 0.0).sum(axis=1)
+    dofs[index] = keep.sum(axis=1)
+    return t2, dofs
+
+
+def moving_offset_segment(
+    x: FloatArray,
+    theta: FloatArray,
+    kind: ModelKind,
+    weights: FloatArray,
+    gone: BoolArray | None = None,
+) -> int | None:
+    """The segment to drop next (an index into segment_bounds), or None.
+
+    x: normalised samples in time order, theta: the fit, weights: the fit's weight
+    per sample (prior x outer; 0 for samples it does not use: a segment left with
+    too few is not tested). gone: the segments dropped so far, whose weights the
+    caller has set to 0. The caller drops the segment, refits and asks again
+    (icocal.calibration.robust.without_moving_offsets): with K refitted each round, a
+    drift that K partly absorbed (few orientations, as in a session's holds) stops
+    making the clean segments look shifted.
+
+    Which segment: a neighbour in time of a dropped one, if one is above the bound
+    for the at most two neighbours of each dropped stretch (an offset that moved
+    over one stretch likely moved over the next as well: that is a family of a few
+    tests, not of all S, so the smaller shift where a drift begins is found),
+    otherwise the segment furthest above its bound for all S segments."""
+    bounds = segment_bounds(x.shape[0])
+    if bounds is None:
+        return None
+    count = bounds.shape[0] - 1
+    A, g, B, rows = segment_sums(x, theta, kind, weights, bounds)
+    active = rows > MIN_SEGMENT_ROWS // 2
+    if gone is not None:
+        active &= ~gone
+    if np.count_nonzero(active) < MIN_SEGMENTS:
+        return None
+    t2, dofs = _statistics(A, g, B, active)
+    if gone is not None and gone.any():
+        beside = np.zeros(count, dtype=bool)
+        beside[:-1] |= gone[1:]
+        beside[1:] |= gone[:-1]
+        beside &= active
+        candidates = np.flatnonzero(beside)
+        excess = [
+            t2[s] / t2_bound(int(dofs[s]), int(rows[s]), candidates.size) if dofs[s] else 0.0
+            for s in candidates.tolist()
+        ]
+        if excess and max(excess) > 1.0:
+            return int(candidates[int(np.argmax(excess))])
+    excess_all = np.zeros(count)
+    for s in np.flatnonzero(active & (dofs > 0)).tolist():
+        excess_all[s] = t2[s] / t2_bound(int(dofs[s]), int(rows[s]), count)
+    worst = int(np.argmax(excess_all))
+    return worst if excess_all[worst] > 1.0 else None

@@ -1,0 +1,131 @@
+"""The moving-offset test (icocal.calibration.moving_offset) against synthetic truth.
+
+A drift of the offset over the last part of a recording is found from the samples'
+time order, in random order on the sphere (benchmarks.fit's scenario) and hold by
+hold (a session's order); the fit without the drifted stretch comes out as good as
+a fit given only the undrifted samples. The same samples in another order, clean
+sets and clean sessions do not make it fire (beyond its 1 % false-alarm rate).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from icocal.calibration import SensorModel, fit
+from icocal.calibration import moving_offset as mo
+from icocal.calibration import synthetic as syn
+from icocal.calibration.models import theta_from
+
+REF = 32.0  # uT
+NOISE = 0.6  # uT
+DRIFT = 8.0 * NOISE  # benchmarks.fit_oracle's drift scenario
+
+
+def _error(model: SensorModel, truth: SensorModel) -> float:
+    return syn.magnitude_error_vs_truth(model, truth, REF)
+
+
+def _fires(raw: np.ndarray, model: SensorModel) -> bool:
+    """Does the test find a moved segment at ``model`` (every sample weight 1)?"""
+    centre = np.median(raw, axis=0)
+    x = (raw - centre) / REF
+    theta = theta_from(model.K, (model.b + centre) / REF, model.kind)
+    return mo.moving_offset_segment(x, theta, model.kind, np.ones(raw.shape[0])) is not None
+
+
+def _sphere_with_drift(seed: int, n: int) -> tuple[np.ndarray, np.ndarray, SensorModel]:
+    rng = np.random.default_rng(seed)
+    data = syn.sphere_set(syn.random_model(rng, "full", REF), REF, n, NOISE, rng)
+    raw, inlier = syn.add_drift(data.raw, DRIFT, rng)
+    return raw, inlier, data.truth
+
+
+def _held(seed: int, drift: bool) -> tuple[np.ndarray, np.ndarray, SensorModel]:
+    """40 holds of 40 samples at one orientation each, 60-sample turns between them."""
+    rng = np.random.default_rng(seed)
+    truth = syn.random_model(rng, "full", REF)
+    raw = syn.simulate(truth, REF, syn.held_directions(rng, 40, 40, 60), NOISE, rng)
+    inlier = np.ones(raw.shape[0], dtype=bool)
+    if drift:
+        raw, inlier = syn.add_drift(raw, DRIFT, rng)
+    return raw, inlier, truth
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_drift_in_time_order_is_dropped_and_the_fit_is_as_good_as_without_it(
+    seed: int,
+) -> None:
+    raw, inlier, truth = _sphere_with_drift(seed, 4000)
+    undrifted = fit(raw[inlier], sensor="mag", reference=REF, model="full")
+    plain_lm = fit(raw, sensor="mag", reference=REF, model="full", method="lm")
+    result = fit(raw, sensor="mag", reference=REF, model="full")
+    dropped = result.weights == 0.0
+    # What it dropped is the drift: rows from the last 30 %, and most of them.
+    assert dropped[: round(0.65 * raw.shape[0])].sum() == 0
+    assert dropped[~inlier].mean() > 0.7
+    # Without the drift the fit is within 25 % of the fit on the undrifted samples
+    # alone (issue 16's bar; plain LM with the drift: several times that).
+    assert _error(result.model, truth) < 1.25 * _error(undrifted.model, truth)
+    assert _error(plain_lm.model, truth) > 3.0 * _error(undrifted.model, truth)
+    assert result.quality.outlier_fraction >= dropped.mean()
+
+
+def test_the_same_samples_in_another_order_do_not_fire() -> None:
+    """Shuffled, the drifted samples are spread over every segment: no segment moved."""
+    raw, _, _ = _sphere_with_drift(1, 4000)
+    assert _fires(raw, fit(raw, sensor="mag", reference=REF, model="full", method="lm").model)
+    shuffled = raw[np.random.default_rng(0).permutation(raw.shape[0])]
+    lm = fit(shuffled, sensor="mag", reference=REF, model="full", method="lm")
+    assert not _fires(shuffled, lm.model)
+
+
+def test_false_alarms_on_clean_sets_stay_near_one_percent() -> None:
+    rng = np.random.default_rng(16)
+    fired = 0
+    for _ in range(150):
+        data = syn.sphere_set(syn.random_model(rng, "full", REF), REF, 1500, NOISE, rng)
+        lm = fit(data.raw, sensor="mag", reference=REF, model="full", method="lm")
+        fired += _fires(data.raw, lm.model)
+    # ALPHA = 1 %: 1.5 expected; 5 or more has a probability of 2 % at that rate.
+    assert fired <= 4
+
+
+def test_clean_sessions_hold_by_hold_do_not_fire() -> None:
+    """A segment of one hold sees the bias along its one direction only; the test
+    gives it one degree of freedom there, and clean holds do not look moved."""
+    fired = 0
+    for seed in range(20):
+        raw, _, _ = _held(seed, drift=False)
+        result = fit(raw, sensor="mag", reference=REF, model="full")
+        fired += bool((result.weights == 0.0).any())
+    assert fired <= 2
+
+
+@pytest.mark.parametrize("seed", [0, 2, 4])
+def test_a_drift_over_the_last_holds_is_found_hold_by_hold(seed: int) -> None:
+    raw, inlier, truth = _held(seed, drift=True)
+    undrifted = fit(raw[inlier], sensor="mag", reference=REF, model="full")
+    plain_lm = fit(raw, sensor="mag", reference=REF, model="full", method="lm")
+    result = fit(raw, sensor="mag", reference=REF, model="full")
+    assert (result.weights[~inlier] == 0.0).mean() > 0.6
+    assert _error(result.model, truth) < 1.3 * _error(undrifted.model, truth)
+    assert _error(plain_lm.model, truth) > 3.0 * _error(undrifted.model, truth)
+
+
+def test_the_direct_accumulation_and_the_history_agree_with_the_moment_sums() -> None:
+    raw, _, _ = _sphere_with_drift(2, 3000)
+    moments = fit(raw, sensor="mag", reference=REF, model="full")
+    direct = fit(raw, sensor="mag", reference=REF, model="full", accumulation="direct")
+    recorded = fit(raw, sensor="mag", reference=REF, model="full", record_history=True)
+    np.testing.assert_allclose(direct.model.K, moments.model.K, atol=1e-9)
+    np.testing.assert_allclose(direct.model.b, moments.model.b, atol=1e-7)
+    np.testing.assert_array_equal(direct.weights == 0.0, moments.weights == 0.0)
+    np.testing.assert_allclose(recorded.model.b, moments.model.b, atol=1e-12)
+    assert (recorded.history[-1].weights == 0.0).any()
+
+
+def test_too_few_samples_for_segments_are_not_tested() -> None:
+    assert mo.segment_bounds(mo.MIN_SEGMENTS * mo.MIN_SEGMENT_ROWS - 1) is None
+    bounds = mo.segment_bounds(200_000)
+    assert bounds is not None and bounds.shape[0] == mo.MAX_SEGMENTS + 1
