@@ -4,7 +4,7 @@ A drift of the offset over the last part of a recording is found from the sample
 time order, in random order on the sphere (benchmarks.fit's scenario) and hold by
 hold (a session's order); the fit without the drifted stretch comes out as good as
 a fit given only the undrifted samples. The same samples in another order, clean
-sets and clean sessions do not make it fire (beyond its 1 % false-alarm rate).
+sets and clean sessions do not make it fire (beyond its 0.1 % false-alarm rate).
 """
 
 from __future__ import annotations
@@ -80,15 +80,15 @@ def test_the_same_samples_in_another_order_do_not_fire() -> None:
     assert not _fires(shuffled, lm.model)
 
 
-def test_false_alarms_on_clean_sets_stay_near_one_percent() -> None:
+def test_false_alarms_on_clean_sets_stay_rare() -> None:
     rng = np.random.default_rng(16)
     fired = 0
     for _ in range(150):
         data = syn.sphere_set(syn.random_model(rng, "full", REF), REF, 1500, NOISE, rng)
         lm = fit(data.raw, sensor="mag", reference=REF, model="full", method="lm")
         fired += _fires(data.raw, lm.model)
-    # ALPHA = 1 %: 1.5 expected; 5 or more has a probability of 2 % at that rate.
-    assert fired <= 4
+    # ALPHA = 0.1 %: 0.15 expected; 3 or more has a probability of 1 % even at 1 %.
+    assert fired <= 2
 
 
 def test_clean_sessions_hold_by_hold_do_not_fire() -> None:
@@ -99,7 +99,7 @@ def test_clean_sessions_hold_by_hold_do_not_fire() -> None:
         raw, _, _ = _held(seed, drift=False)
         result = fit(raw, sensor="mag", reference=REF, model="full")
         fired += bool((result.weights == 0.0).any())
-    assert fired <= 2
+    assert fired <= 1
 
 
 @pytest.mark.parametrize("seed", [0, 2, 4])
