@@ -324,7 +324,9 @@ def fit(
 ) -> FitResult:
     """Fit calibrated = K (raw + b) so that |calibrated| = reference for every sample.
 
-    raw: (N, 3) samples in physical units. method: ``lm`` (plain LM), ``paper``
+    raw: (N, 3) samples in physical units, in time order where there is one (the
+    robust method tests consecutive stretches for a moving offset; samples in no
+    particular order only leave that test nothing to find). method: ``lm`` (plain LM), ``paper``
     (IWLMA, eq. 21-24, mean/std weights), ``robust`` (keeps LM's fit unless its
     residuals show outliers, then a robust start and median/MAD weights with a
     flat-topped kernel; see icocal.calibration.robust). Outer iteration 1 is plain LM;

@@ -57,6 +57,12 @@ BoolArray = NDArray[np.bool_]
 MAX_SEGMENTS = 32
 MIN_SEGMENT_ROWS = 64
 MIN_SEGMENTS = 5
+# Rows of a segment the sums read at most: longer segments are read at a stride
+# (every k-th sample, time order kept). With 1 024 rows a segment's shift is known
+# to 5 % of the noise per axis, far below what moves a fit; reading all 6 250 rows
+# of a 200 000-sample set's segments cost 10 ms a test (measured under load 5),
+# more than a tenth of the whole robust fit.
+MAX_SEGMENT_ROWS = 1024
 # Family-wise false-alarm probability over the segments of a clean set (design
 # choice, a tenth of the outlier tests' evidence.ALPHA: a false alarm drops a
 # segment of a clean set and moves its fit, measured on benchmarks.fit's clean sets
@@ -103,7 +109,9 @@ def segment_sums(
 
     x: normalised samples, theta: the fit there, weights: per sample (0: not used).
     One pass over the samples, a segment at a time (a segment's few arrays are the
-    only working memory)."""
+    only working memory). B = s^2 sum w^2 n n^T with s^2 the segment's residual
+    variance about its own shift beta = A^+ g, from the sums alone: the weighted
+    residual sum of squares is sum w d^2 - g . beta, so no second pass is needed."""
     n_k = len(K_ENTRIES[kind])
     K = k_from_theta(theta[:n_k], kind)
     M = K.T @ K  # f = u^T M u, grad f = 2 M u (M symmetric)
@@ -111,32 +119,53 @@ def segment_sums(
     count = bounds.shape[0] - 1
     A = np.zeros((count, 3, 3))
     g = np.zeros((count, 3))
-    B = np.zeros((count, 3, 3))
+    A2 = np.zeros((count, 3, 3))  # sum w^2 n n^T
+    squares = np.zeros(count)  # sum w d^2
     rows = np.zeros(count, dtype=np.intp)
+    unit = weights.strides[0] == 0 and float(weights[0]) == 1.0
+
+    stride = max(1, -(-int(bounds[1] - bounds[0]) // MAX_SEGMENT_ROWS))
     for s in range(count):
-        sl = slice(int(bounds[s]), int(bounds[s + 1]))
-        w = weights[sl]
+        sl = slice(int(bounds[s]), int(bounds[s + 1]), stride)
         u = x[sl] + b
-        v = u @ M
-        eps = 1.0 - np.einsum("ij,ij->i", u, v)
-        norm = np.sqrt(np.einsum("ij,ij->i", v, v))
-        np.maximum(norm, 1e-300, out=norm)
-        v /= norm[:, None]  # the unit normals n
-        eps /= 2.0 * norm  # the signed distances d
-        wn = v * w[:, None]
-        A[s] = wn.T @ v
-        g[s] = wn.T @ eps
-        shift = np.linalg.lstsq(A[s], g[s], rcond=RANK_TOLERANCE)[0]
-        r = eps - v @ shift
-        used = int(np.count_nonzero(w)) if w.strides[0] else sl.stop - sl.start
-        # The segment's noise variance from its residuals about its own shift (three
-        # fitted numbers), times the sum of w^2 n n^T: cov(g) for noise of one size
-        # within the segment, whatever its size there (a disturbed stretch is noisier).
-        variance = float(w @ (r * r)) / max(used - 3, 1)
-        wn *= w[:, None]
-        B[s] = variance * (wn.T @ v)
-        rows[s] = used
+        v = u @ M  # half the gradient; n = v / |v|
+        size = np.einsum("ij,ij->i", v, v)  # |v|^2
+        d = np.einsum("ij,ij->i", u, v)
+        np.subtract(1.0, d, out=d)
+        np.maximum(size, 1e-300, out=size)
+        root = np.sqrt(size)
+        d /= 2.0 * root  # the signed distances
+        if unit:
+            w_over = 1.0 / size
+            A[s] = (v * w_over[:, None]).T @ v
+            g[s] = v.T @ (d / root)
+            squares[s] = float(d @ d)
+            rows[s] = d.shape[0]
+        else:
+            w = weights[sl]
+            A[s] = (v * (w / size)[:, None]).T @ v
+            g[s] = v.T @ (w * d / root)
+            squares[s] = float(w @ (d * d))
+            rows[s] = int(np.count_nonzero(w))
+            A2[s] = (v * (w * w / size)[:, None]).T @ v
+    if unit:
+        A2 = A  # (w^2 = w = 1)
+    # Each segment's own shift, its residual variance (three fitted numbers), and B.
+    shifts = np.einsum("sij,sj->si", _pseudo_inverse(A), g)
+    residual = np.maximum(squares - np.einsum("si,si->s", g, shifts), 0.0)
+    variance = residual / np.maximum(rows - 3, 1)
+    B = variance[:, None, None] * A2
     return A, g, B, rows
+
+
+def _pseudo_inverse(A: FloatArray) -> FloatArray:
+    """Stacked pseudo-inverses of symmetric 3 x 3 matrices, directions below
+    RANK_TOLERANCE of the largest left out (a single hold's segment: one direction)."""
+    values, vectors = np.linalg.eigh(A)
+    keep = values > RANK_TOLERANCE * np.maximum(values[:, -1:], 1e-300)
+    inverse_values = np.where(keep, 1.0 / np.where(keep, values, 1.0), 0.0)
+    out: FloatArray = (vectors * inverse_values[:, None, :]) @ np.swapaxes(vectors, 1, 2)
+    return out
 
 
 def _statistics(

@@ -1,6 +1,6 @@
 """The robust default: test for outliers first, start robustly, then re-weight.
 
-``robust`` differs from ``paper`` (Peng et al. 2022, eq. 21-24) in five ways:
+``robust`` differs from ``paper`` (Peng et al. 2022, eq. 21-24) in six ways:
 
 1. it first asks whether the plain LM fit's residuals show outliers at all
    (icocal.calibration.evidence) and keeps LM's fit when they do not, so clean
@@ -19,7 +19,12 @@
    (icocal.calibration.outer.iterate);
 5. above SMALL_SAMPLE_LIMIT samples, clean or not, it ends at the minimum of
    Sampson's cost, the first-order geometric distance (geometric_refinement):
-   the paper's cost counts directions of large scale more than the noise warrants.
+   the paper's cost counts directions of large scale more than the noise warrants;
+6. before that step, also clean or not, it asks whether the offset moved over
+   stretches of the recording, taking the samples in the order given as time
+   order (icocal.calibration.moving_offset), and refits without the stretches
+   that moved (without_moving_offsets): a drift looks like noise sample by
+   sample, and only the order shows it.
 """
 
 from __future__ import annotations
