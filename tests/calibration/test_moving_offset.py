@@ -129,3 +129,29 @@ def test_too_few_samples_for_segments_are_not_tested() -> None:
     assert mo.segment_bounds(mo.MIN_SEGMENTS * mo.MIN_SEGMENT_ROWS - 1) is None
     bounds = mo.segment_bounds(200_000)
     assert bounds is not None and bounds.shape[0] == mo.MAX_SEGMENTS + 1
+
+
+@pytest.mark.parametrize(("along", "found"), [(True, True), (False, False)])
+def test_a_one_hold_segment_sees_the_shift_along_its_direction_only(
+    along: bool, found: bool
+) -> None:
+    """32 holds of 128 samples, one segment each; hold 20's offset moves by 1.5 uT.
+    Along the hold's direction that is 28 sigma of its mean; across it, |x| moves by
+    1.5^2 / 64 uT only, under the noise: a test that treated the segment as if it
+    saw all three axes would be falsely sure either way."""
+    rng = np.random.default_rng(5)
+    truth = syn.random_model(rng, "full", REF)
+    directions = syn.held_directions(rng, 32, 128, 0)
+    raw = syn.simulate(truth, REF, directions, NOISE, rng)
+    hold = slice(20 * 128, 21 * 128)
+    # The ellipsoid's normal there: grad |K (raw + b)|^2 = 2 K^T K (raw + b).
+    normal = truth.K.T @ truth.K @ (truth.invert(REF * directions[hold][:1])[0] + truth.b)
+    normal /= np.linalg.norm(normal)
+    across = np.cross(normal, [1.0, 0.0, 0.0])
+    across /= np.linalg.norm(across)
+    raw[hold] += 1.5 * (normal if along else across)
+    centre = np.median(raw, axis=0)
+    x = (raw - centre) / REF
+    theta = theta_from(truth.K, (truth.b + centre) / REF, "full")
+    segment = mo.moving_offset_segment(x, theta, "full", np.ones(raw.shape[0]))
+    assert (segment == 20) if found else (segment is None)

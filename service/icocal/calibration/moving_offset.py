@@ -8,27 +8,31 @@ its mean into the bias (benchmarks.fit: 6-18x the likelihood limit's error with
 the last 30 % drifting to 8x the noise). It shows in the samples' time order: a
 stretch of consecutive samples shares one shift of the bias.
 
-The test (``moving_offset_rows``): split the samples, in the order given (the
+The test (``moving_offset_segment``): split the samples, in the order given (the
 session hands them in time order, icocal.segmentation.mag_buffer), into S
 consecutive segments; in each, with K fixed at the fit, the signed distances
 d_k = eps_k / |grad f_k| are to first order n_k . beta + noise, n_k the unit
 normal of the ellipsoid at sample k and beta the segment's bias shift. So each
-segment gives three sums, A = sum w n n^T, g = sum w n d and the sandwich
-B = sum w^2 r^2 n n^T (r the residual about the segment's own shift: noise of
-any size or shape is measured, not assumed). A segment s is compared with the
-common shift of the others, c = A_rest^-1 g_rest: its score u = g_s - A_s c
-has covariance C = B_s + A_s A_rest^-1 B_rest A_rest^-1 A_s, and u^T C^+ u is a
-Hotelling-type statistic with as many degrees of freedom as C has directions.
-A segment of one hold (one orientation, as a session records them) constrains
-the shift along its normal only: C then has rank 1 and the test has one degree
-of freedom, so it is neither blind there nor falsely sure about the other two.
-Bound: the F quantile of Hotelling's T^2 at ALPHA / S (Bonferroni over the
-segments). Like the generalised ESD test at small N (icocal.calibration.evidence),
-it runs in rounds: the segment furthest above its bound is dropped, the others'
-common shift recomputed without it, and the test repeated, so a drift that
-pulled the whole fit's bias does not hide (every clean segment then shows the
-pull's opposite; the drifted ones show more). At most a minority of segments is
-dropped: the offset the majority shares is the calibration's.
+segment gives A = sum w n n^T, g = sum w n d, its own shift beta = A^+ g and its
+own noise variance s^2 about it (noise of any size is measured per segment, not
+assumed: a disturbed stretch is noisier), hence cov(g) = B = s^2 sum w^2 n n^T. A
+segment is compared with the common shift of the others, c = A_rest^-1 g_rest:
+its score u = g_s - A_s c has covariance C = B_s + A_s A_rest^-1 B_rest A_rest^-1
+A_s, and u^T C^+ u, with s^2 estimated from the segment's rows, is dof times an
+F(dof, rows - dof) variable, dof the directions C has. A segment of one hold (one
+orientation, as a session records them) constrains the shift along its normal
+only: C then has rank 1 and the test has one degree of freedom, so it is neither
+blind there nor falsely sure about the other two. Bound: that F quantile at
+1 - ALPHA / S (Bonferroni over the segments).
+
+Like the generalised ESD test at small N (icocal.calibration.evidence) it runs in
+rounds (icocal.calibration.robust.without_moving_offsets): the segment furthest
+above its bound is dropped, the fit redone without it (K as well), and the test
+repeated, so a drift that pulled the whole fit does not hide (every clean segment
+then shows the pull's opposite; the drifted ones show more). The time neighbours
+of a dropped stretch are tested first, against the bound for those few tests. At
+most a minority of segments is dropped: the offset the majority shares is the
+calibration's.
 
 On samples in no particular order every segment is a random draw of the whole
 set, and on clean sets the test fires in fewer than ALPHA of them (measured on
