@@ -155,3 +155,16 @@ def test_a_one_hold_segment_sees_the_shift_along_its_direction_only(
     theta = theta_from(truth.K, (truth.b + centre) / REF, "full")
     segment = mo.moving_offset_segment(x, theta, "full", np.ones(raw.shape[0]))
     assert (segment == 20) if found else (segment is None)
+
+
+def test_prior_weights_of_one_size_drop_the_same_segments() -> None:
+    """Prior weights are inverse variances: all 2 is the same set, and the test (its
+    noise variance per weight-1 sample) finds the same stretches."""
+    raw, _, _ = _sphere_with_drift(3, 4000)
+    unit = fit(raw, sensor="mag", reference=REF, model="full")
+    doubled = fit(
+        raw, sensor="mag", reference=REF, model="full", sample_weights=np.full(4000, 2.0)
+    )
+    assert (unit.weights == 0.0).any()
+    np.testing.assert_array_equal(doubled.weights == 0.0, unit.weights == 0.0)
+    np.testing.assert_allclose(doubled.model.b, unit.model.b, atol=1e-6)

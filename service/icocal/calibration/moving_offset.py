@@ -125,6 +125,7 @@ def segment_sums(
     g = np.zeros((count, 3))
     A2 = np.zeros((count, 3, 3))  # sum w^2 n n^T
     squares = np.zeros(count)  # sum w d^2
+    totals = np.zeros(count)  # sum w
     rows = np.zeros(count, dtype=np.intp)
     unit = weights.strides[0] == 0 and float(weights[0]) == 1.0
 
@@ -145,19 +146,28 @@ def segment_sums(
             g[s] = v.T @ (d / root)
             squares[s] = float(d @ d)
             rows[s] = d.shape[0]
+            totals[s] = float(rows[s])
         else:
             w = weights[sl]
             A[s] = (v * (w / size)[:, None]).T @ v
             g[s] = v.T @ (w * d / root)
             squares[s] = float(w @ (d * d))
             rows[s] = int(np.count_nonzero(w))
+            totals[s] = float(w.sum())
             A2[s] = (v * (w * w / size)[:, None]).T @ v
     if unit:
         A2 = A  # (w^2 = w = 1)
     # Each segment's own shift, its residual variance (three fitted numbers), and B.
+    # The variance is the weighted mean square, sum w r^2 / sum w, corrected for the
+    # three fitted numbers: the noise variance of a sample of weight 1 whether the
+    # weights down-weight samples of one noise (the outer loop's) or are inverse
+    # variances (prior weights: a face mean over twice the samples); B = s^2 sum
+    # w^2 n n^T is then cov(g) in both (in the second exactly where a segment's
+    # weights are equal).
     shifts = np.einsum("sij,sj->si", _pseudo_inverse(A), g)
     residual = np.maximum(squares - np.einsum("si,si->s", g, shifts), 0.0)
-    variance = residual / np.maximum(rows - 3, 1)
+    dof_share = np.maximum(rows - 3, 1) / np.maximum(rows, 1)
+    variance = residual / np.maximum(totals * dof_share, 1e-300)
     B = variance[:, None, None] * A2
     return A, g, B, rows
 
