@@ -162,9 +162,7 @@ def test_prior_weights_of_one_size_drop_the_same_segments() -> None:
     noise variance per weight-1 sample) finds the same stretches."""
     raw, _, _ = _sphere_with_drift(3, 4000)
     unit = fit(raw, sensor="mag", reference=REF, model="full")
-    doubled = fit(
-        raw, sensor="mag", reference=REF, model="full", sample_weights=np.full(4000, 2.0)
-    )
+    doubled = fit(raw, sensor="mag", reference=REF, model="full", sample_weights=np.full(4000, 2.0))
     assert (unit.weights == 0.0).any()
     np.testing.assert_array_equal(doubled.weights == 0.0, unit.weights == 0.0)
     np.testing.assert_allclose(doubled.model.b, unit.model.b, atol=1e-6)
