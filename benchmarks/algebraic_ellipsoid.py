@@ -1,15 +1,17 @@
 """The hobby-tool baseline: an algebraic least-squares ellipsoid with 2-sigma rejection.
 
-What tools such as Magneto (sailboatinstruments.blogspot.com, 2011) and the
-Arduino/Python scripts derived from it do: fit the general quadric
+What hobby calibration tools do, in its plainest form: fit the general quadric
 
     a x^2 + b y^2 + c z^2 + 2 f y z + 2 g x z + 2 h x y + 2 p x + 2 q y + 2 r z = 1
 
 by ordinary least squares (its algebraic residual, not a geometric one), read the
 centre and the shape matrix off it, reject the samples whose algebraic residual
 lies more than 2 standard deviations from the mean residual, and refit on the rest
-(once, as Magneto does; or until the kept set stops changing). The calibration is
-then calibrated = M^(1/2) (x - centre), with |calibrated| = 1 on the fitted
+(once, as with Magneto's 2-sigma rejection option; or until the kept set stops
+changing). Magneto itself (sailboatinstruments.blogspot.com, 2011) solves the
+ellipsoid-specific constrained form of the same algebraic fit (Li and Griffiths,
+2004); many Arduino and Python scripts use this unconstrained one. The calibration
+is calibrated = M^(1/2) (x - centre), with |calibrated| = 1 on the fitted
 ellipsoid: its field magnitude is 1.
 
 The fit runs on samples shifted to their mean and divided by their RMS distance

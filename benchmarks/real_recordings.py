@@ -264,6 +264,77 @@ def planar_refusals(rec: Recording) -> list[Refusal]:
     return out
 
 
+def robust_dropped_share(data: FloatArray, sensor: FieldSensor) -> float:
+    """Share of the samples that robust's fit of all of ``data`` gives weight < 0.5."""
+    _, _, weights = icocal_fitter("robust", sensor)(data)
+    return float(np.mean(weights < 0.5))
+
+
+def sweep_directions(n: int, rng: np.random.Generator, step: float = 0.08) -> FloatArray:
+    """A hand sweep: unit vectors moving on the sphere with a smoothly turning heading
+    (about 4.6 degrees a sample), as a hand-rotated recording visits directions."""
+    u = np.array([0.0, 0.0, 1.0])
+    heading = rng.normal(size=3)
+    out = np.empty((n, 3))
+    for i in range(n):
+        heading = 0.9 * heading + 0.45 * rng.normal(size=3)
+        heading -= heading.dot(u) * u
+        u = u + step * heading / max(float(np.linalg.norm(heading)), 1e-12)
+        u /= np.linalg.norm(u)
+        out[i] = u
+    return out
+
+
+def ar1_noise(n: int, rho: float, sigma: float, rng: np.random.Generator) -> FloatArray:
+    """(n, 3) noise of standard deviation sigma, correlated from sample to sample by rho."""
+    e = np.empty((n, 3))
+    e[0] = rng.normal(scale=sigma, size=3)
+    innovations = rng.normal(scale=sigma * math.sqrt(1.0 - rho * rho), size=(n, 3))
+    for i in range(1, n):
+        e[i] = rho * e[i - 1] + innovations[i]
+    return e
+
+
+def correlated_noise_check() -> None:
+    """Why robust drops so much of two recordings: its moving-offset test on samples whose
+    time order is kept or shuffled, and on simulated sweeps with correlated noise."""
+    print("Moving-offset false alarms (share of samples robust gives weight < 0.5):")
+    print()
+    rng = np.random.default_rng(0)
+    for name in ("qmc5883l_suarez_filtered", "qmc5883l_suarez_noisy", "jremington_calibrate3_mag"):
+        rec = next(r for r in RECORDINGS if r.name == name)
+        data = load_recording(name)
+        n = data.shape[0]
+        ordered = [
+            robust_dropped_share(np.delete(data, held, axis=0), rec.sensor)
+            for held in folds(data, "time")
+        ]
+        shuffled = [
+            robust_dropped_share(data[rng.permutation(n)[: n * 4 // 5]], rec.sensor)
+            for _ in range(FOLDS)
+        ]
+        print(
+            f"- {name}: 4/5 time-block sets in time order "
+            f"{' / '.join(f'{100 * v:.1f}' for v in ordered)} %; "
+            f"random 4/5 in shuffled order {' / '.join(f'{100 * v:.1f}' for v in shuffled)} %"
+        )
+    # Simulated sweeps: 32 uT field, 0.6 uT noise (AK8963), mild soft and hard iron.
+    for misfit, rho in ((0.0, 0.0), (0.1, 0.0), (0.0, 0.5), (0.0, 0.8)):
+        shares = []
+        for seed in range(8):
+            g = np.random.default_rng(200 + seed)
+            u = sweep_directions(2000, g)
+            field = 32.0 * u
+            # a non-ellipsoidal distortion (a cubic term on x) the model cannot absorb
+            field[:, 0] += misfit * 32.0 * (u[:, 0] ** 3 - 0.6 * u[:, 0])
+            raw = field @ np.diag([1.05, 0.97, 1.0]) + np.array([20.0, -10.0, 5.0])
+            shares.append(robust_dropped_share(raw + ar1_noise(2000, rho, 0.6, g), "mag"))
+        print(
+            f"- simulated sweep, N 2000, cubic misfit {misfit:.2f}, noise lag-1 correlation "
+            f"{rho}: {' / '.join(f'{100 * v:.1f}' for v in shares)} % (seeds 200-207)"
+        )
+
+
 def covariance_ratio(data: FloatArray) -> float:
     values = np.linalg.eigvalsh(np.cov(data.T))
     return float(values[0] / values[-1])
@@ -360,6 +431,8 @@ def main(argv: list[str] | None = None) -> int:
                 "    alg 2s once: returns a calibration without complaint, K eigenvalues "
                 f"{', '.join(f'{v:.3g}' for v in k)} (ratio {k[-1] / k[0]:.3g})"
             )
+    print()
+    correlated_noise_check()
     end = dt.datetime.now(dt.UTC)
     print()
     print(f"# done {end:%H:%M:%S} UTC, {(end - start).total_seconds():.1f} s")
