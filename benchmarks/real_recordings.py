@@ -28,7 +28,9 @@ Two fold schemes, both reported:
 
 The nearly planar recordings are fitted whole and on every time-block training
 set; robust and paper must refuse them (InsufficientPoseDiversityError), and the
-refusal's message is printed.
+refusal's message is printed. Last, a diagnostic of robust's moving-offset test on
+these recordings (time order against shuffled order) and on simulated hand sweeps
+with noise correlated from sample to sample (docs/calibration.md, issue 16 part 1).
 """
 
 from __future__ import annotations

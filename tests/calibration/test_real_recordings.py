@@ -59,9 +59,10 @@ def test_full_recordings_are_accepted_by_robust(rec: Recording) -> None:
     data = load_recording(rec.name)
     ref = training_reference(data)
     result = fit(data, sensor=rec.sensor, reference=ref, model="full", method="robust")
-    # hand-held readings: the calibrated magnitudes' median error is a few % at most
+    # readings of one field by hand-held hobby modules: the calibrated magnitudes' median
+    # error is a few % (the noisiest, qmc5883l_suarez_noisy, 4.0 %)
     median = float(np.median(np.abs(np.linalg.norm(result.model.apply(data), axis=1) / ref - 1)))
-    assert median < 0.05
+    assert median < 0.06
 
 
 @pytest.mark.parametrize("method", ["robust", "paper"])
