@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from icocal.calibration import CalibrationError, fit
+from icocal.calibration.errors import InsufficientPoseDiversityError
 from icocal.calibration.synthetic import random_directions, random_model, simulate, sphere_set
 
 
@@ -103,3 +104,22 @@ def test_one_outer_iteration_with_outliers_still_gives_a_converged_fit() -> None
     result = fit(data.raw, sensor="mag", reference=32.0, model="full", max_outer=1)
     assert result.quality.outer_iterations == 1
     assert np.max(np.abs(result.model.K - data.truth.K)) < 0.2  # LM's fit, finished
+
+
+@pytest.mark.parametrize(("axis", "name"), [(0, "x"), (1, "y"), (2, "z")])
+def test_planar_refusal_names_the_axis_the_sensor_was_turned_about(axis: int, name: str) -> None:
+    # A magnetometer turned about one sensor axis only: every sample has the same
+    # component along that axis, and the refusal names it and what is missing.
+    rng = np.random.default_rng(40 + axis)
+    angle = rng.uniform(0.0, 2.0 * np.pi, 400)
+    samples = np.empty((400, 3))
+    others = [i for i in range(3) if i != axis]
+    samples[:, others[0]] = 28.0 * np.cos(angle) + 4.0
+    samples[:, others[1]] = 28.0 * np.sin(angle) - 3.0
+    samples[:, axis] = 18.0
+    samples += rng.normal(0.0, 0.3, samples.shape)
+    with pytest.raises(InsufficientPoseDiversityError) as caught:
+        fit(samples, sensor="mag", reference=33.3, model="full", method="robust")
+    message = str(caught.value)
+    assert f"turned about its {name} axis only" in message
+    assert f"missing are orientations with the {name} axis pointing along or against" in message

@@ -166,3 +166,63 @@ def test_prior_weights_of_one_size_drop_the_same_segments() -> None:
     assert (unit.weights == 0.0).any()
     np.testing.assert_array_equal(doubled.weights == 0.0, unit.weights == 0.0)
     np.testing.assert_allclose(doubled.model.b, unit.model.b, atol=1e-6)
+
+
+def _ar1(rng: np.random.Generator, n: int, rho: float, sd: float) -> np.ndarray:
+    """(n, 3) AR(1) noise of lag-1 correlation rho and standard deviation sd per axis."""
+    shocks = rng.normal(0.0, sd * np.sqrt(1.0 - rho * rho), (n, 3))
+    out = np.empty((n, 3))
+    out[0] = rng.normal(0.0, sd, 3)
+    for k in range(1, n):
+        out[k] = rho * out[k - 1] + shocks[k]
+    return out
+
+
+def _hand_sweep(seed: int, n: int, rho: float) -> tuple[np.ndarray, SensorModel]:
+    """A smooth sweep over the sphere (a spiral from pole to pole, as a hand turns a
+    module), with serially correlated noise and no offset moving."""
+    rng = np.random.default_rng(seed)
+    truth = syn.random_model(rng, "full", REF)
+    z = np.linspace(-0.98, 0.98, n)
+    phi = 24.0 * np.pi * z + rng.uniform(0.0, 2.0 * np.pi)
+    ring = np.sqrt(1.0 - z * z)
+    directions = np.column_stack([ring * np.cos(phi), ring * np.sin(phi), z])
+    raw = syn.simulate(truth, REF, directions, 0.0, rng) + _ar1(rng, n, rho, NOISE)
+    return raw, truth
+
+
+@pytest.mark.parametrize("seed", [200, 201, 202, 203])
+def test_serially_correlated_noise_is_not_taken_for_a_moving_offset(seed: int) -> None:
+    # Hand-held recordings have residuals correlated from sample to sample (0.77 on a
+    # real AK8963 recording, benchmarks.real_recordings); without the allowance for it
+    # the test dropped up to 48 % of such sweeps at rho 0.8.
+    raw, _ = _hand_sweep(seed, 2000, 0.8)
+    plain = fit(raw, sensor="mag", reference=REF, model="full", method="lm")
+    assert not _fires(raw, plain.model)
+    robust = fit(raw, sensor="mag", reference=REF, model="full", method="robust")
+    assert float(np.mean(robust.weights < 0.5)) < 0.05
+
+
+def test_serial_inflation_matches_an_ar1_process() -> None:
+    # For AR(1) residuals the allowance is (1 + rho) / (1 - rho) from their lag-1 sums.
+    rng = np.random.default_rng(5)
+    for rho in (0.0, 0.5, 0.8):
+        r = _ar1(rng, 50_000, rho, 1.0)[:, 0]
+        inflation = mo.serial_inflation(float(r[:-1] @ r[1:]), float(r @ r))
+        expected = (1.0 + rho) / (1.0 - rho)
+        assert inflation == pytest.approx(expected, rel=0.08, abs=0.03)
+    assert mo.serial_inflation(-5.0, 10.0) == 1.0  # negative correlation: no allowance
+    assert mo.serial_inflation(1.0, 0.0) == 1.0
+
+
+def test_a_drift_is_still_found_in_a_correlated_hand_sweep() -> None:
+    # The allowance widens the bound by the correlation, not past a drift of 8x the
+    # noise: the drifted stretch is still dropped.
+    raw, truth = _hand_sweep(210, 4000, 0.5)
+    rng = np.random.default_rng(211)
+    drifted, inlier = syn.add_drift(raw, 3.0 * DRIFT, rng)
+    undrifted = fit(drifted[inlier], sensor="mag", reference=REF, model="full")
+    robust = fit(drifted, sensor="mag", reference=REF, model="full")
+    plain = fit(drifted, sensor="mag", reference=REF, model="full", method="lm")
+    assert _error(robust.model, truth) < 1.5 * _error(undrifted.model, truth)
+    assert _error(plain.model, truth) > 2.0 * _error(undrifted.model, truth)

@@ -78,8 +78,13 @@ def test_planar_recording_is_refused_naming_the_plane(rec: Recording, method: st
             method=method,  # type: ignore[arg-type]
         )
     message = str(caught.value)
-    assert "samples lie close to one plane" in message
-    assert "add poses that tilt the sensor out of that plane" in message
+    # Both recordings are a compass turned level: the plane's normal is the module's z
+    # axis, tilted about 15 degrees, and the refusal says which orientations are missing
+    # (at the whole recording the 505-sample one has a ratio just above the limit and
+    # is refused by the conditioning test, which names the near plane the same way).
+    assert "close to one plane" in message
+    assert "turned about its z axis only" in message
+    assert "missing are orientations with the z axis pointing along or against" in message
 
 
 def test_algebraic_baseline_recovers_an_ellipsoid_and_rejects_a_spike() -> None:

@@ -123,12 +123,68 @@ def _validated_input(
     return data, prior, used, largest
 
 
-def _planar_error(ratio: float) -> InsufficientPoseDiversityError:
+def _planar_error(ratio: float, normal: FloatArray) -> InsufficientPoseDiversityError:
     return InsufficientPoseDiversityError(
         "samples lie close to one plane (covariance eigenvalue ratio "
-        f"{ratio:.2g} < {PLANAR_COVARIANCE_RATIO:g}); "
+        f"{ratio:.2g} < {PLANAR_COVARIANCE_RATIO:g}); {_missing_orientations(normal)}; "
         "add poses that tilt the sensor out of that plane"
     )
+
+
+_AXES = ("x", "y", "z")
+# A plane normal within about 25 degrees of a sensor axis is named as that axis
+# (cos 25 deg = 0.906): the operator's instruction is then "turn that axis".
+_NAMED_AXIS_COSINE = 0.9
+
+
+def _missing_orientations(normal: FloatArray) -> str:
+    """Which orientations a nearly planar set lacks, in the sensor's own axes.
+
+    Samples in one plane all have about the same component along its normal n: the
+    sensor was turned about n only, so no sample has the measured field (or gravity)
+    along +n or -n, or anywhere between those and the plane's circle."""
+    n = normal / float(np.linalg.norm(normal))
+    largest = int(np.argmax(np.abs(n)))
+    if n[largest] < 0:
+        n = -n
+    direction = f"({n[0]:+.2f}, {n[1]:+.2f}, {n[2]:+.2f}) in the sensor's axes"
+    if abs(float(n[largest])) >= _NAMED_AXIS_COSINE:
+        axis = _AXES[largest]
+        return (
+            f"the sensor was turned about its {axis} axis only (plane normal {direction}): "
+            f"missing are orientations with the {axis} axis pointing along or against "
+            "the measured field or gravity"
+        )
+    return (
+        f"the sensor was turned about one axis only, plane normal {direction}: missing are "
+        "orientations with that direction pointing along or against the measured field "
+        "or gravity"
+    )
+
+
+def _covariance(G: FloatArray) -> FloatArray:
+    """The samples' covariance from the moment sums (see _check_not_planar)."""
+    mean = G[0, 1:4] / G[0, 0]
+    cov: FloatArray = G[1:4, 1:4] / G[0, 0] - mean[:, None] * mean
+    return cov
+
+
+# A set whose covariance ratio is below this, but above the planar limit, is named as
+# nearly planar when the conditioning test refuses it (design choice: twice the limit;
+# a 45-degree cap gives 0.03 and is not a plane, see PLANAR_COVARIANCE_RATIO).
+_NEARLY_PLANAR_RATIO = 2 * PLANAR_COVARIANCE_RATIO
+
+
+def _nearly_planar_hint(G: FloatArray) -> str | None:
+    """The missing orientations of a nearly planar set, or None if it is not one."""
+    values, vectors = small_linalg.eigh(_covariance(G))
+    if values[-1] > 0.0 and values[0] < _NEARLY_PLANAR_RATIO * values[-1]:
+        ratio = max(float(values[0]), 0.0) / float(values[-1])
+        return (
+            f"the samples are close to one plane (covariance eigenvalue ratio {ratio:.2g}): "
+            + _missing_orientations(vectors[:, 0])
+        )
+    return None
 
 
 def _diversity_error(stage: str, cond: float) -> InsufficientPoseDiversityError:
@@ -159,25 +215,32 @@ def _check_not_planar(G: FloatArray) -> None:
     is at least det C / (trace C)^3; when that bound passes with a margin (a sphere's
     or the icosahedron's samples: about 1/27 against 1e-2) the outcome is decided
     and no eigen-decomposition is needed; otherwise it decides as before."""
-    mean = G[0, 1:4] / G[0, 0]
-    cov = G[1:4, 1:4] / G[0, 0] - mean[:, None] * mean
+    cov = _covariance(G)
     (a, d, e), (_, b, f), (_, _, c) = cov.tolist()  # (upper triangle: C is symmetric)
     trace = a + b + c
     det = a * (b * c - f * f) - d * (d * c - e * f) + e * (d * f - b * e)
     if trace > 0.0 and det > PLANAR_COVARIANCE_RATIO * (1.0 + _BOUND_MARGIN) * trace**3:
         return
-    values = small_linalg.eigvalsh(cov)
+    values, vectors = small_linalg.eigh(cov)
     if not values[0] > PLANAR_COVARIANCE_RATIO * values[-1]:
         # (all samples equal: every eigenvalue 0, ratio 0 rather than 0 / 0)
         ratio = max(values[0], 0.0) / values[-1] if values[-1] > 0.0 else 0.0
-        raise _planar_error(ratio)
+        raise _planar_error(ratio, vectors[:, 0])
 
 
-def _check_diversity(normal: NormalEquations, stage: str, cond: float | None = None) -> float:
+def _check_diversity(
+    normal: NormalEquations, stage: str, G: FloatArray, cond: float | None = None
+) -> float:
+    """The condition number, or the refusal; G: the start's moment sums, for naming the
+    missing orientations of a nearly planar set."""
     if cond is None:
         cond = equilibrated_condition(normal.gamma)
     if not cond <= DIVERSITY_CONDITION_LIMIT:
-        raise _diversity_error(stage, cond)
+        error = _diversity_error(stage, cond)
+        hint = _nearly_planar_hint(G)
+        if hint is not None:
+            error = InsufficientPoseDiversityError(f"{error}; {hint}")
+        raise error
     return cond
 
 
@@ -250,7 +313,7 @@ def _numpy_core(req: _Request) -> _Core:
         start = sphere_start(x if all_used else x[used], prior[used], model)
     first_cost = problem.cost_for(prior, start_sums)
     normal0 = first_cost.evaluate(start)
-    _check_diversity(normal0, "at the starting point")
+    _check_diversity(normal0, "at the starting point", start_sums.G)
     first = levenberg_marquardt(
         start,
         first_cost.evaluate,
@@ -272,13 +335,13 @@ def _numpy_core(req: _Request) -> _Core:
         settled, history_raw = result.settled, result.history
         final_eps = result.residuals
     if not outcome.converged:
-        _check_diversity(outcome.normal, "after the iteration limit")
+        _check_diversity(outcome.normal, "after the iteration limit", start_sums.G)
         raise _no_convergence_error(max_iterations, outer_iterations)
     # (a real array: dot products over a stride-0 view sum in another order)
     final_w = _writable(problem.prior_times(outer_w))
     total = float(final_w.sum())
     condition, se = condition_and_standard_errors(outcome.normal, total)
-    _check_diversity(outcome.normal, "at the solution", condition)
+    _check_diversity(outcome.normal, "at the solution", start_sums.G, condition)
     if final_eps is None:
         final_eps = problem.residuals(outcome.theta)
     inlier = used & (outer_w >= OUTLIER_WEIGHT)

@@ -78,6 +78,10 @@ ALPHA = 1e-3
 # least this share of the largest: a single hold's samples share one normal to
 # within the noise, and the other two directions hold only rounding and noise.
 RANK_TOLERANCE = 1e-2
+# Largest lag-1 correlation the variance allowance takes (serial_inflation): 0.95
+# inflates the variance 39-fold, beyond which a segment of 64 rows holds less than
+# two independent samples and is better not tested at all than tested on a guess.
+MAX_SERIAL_CORRELATION = 0.95
 
 
 @lru_cache(maxsize=512)
@@ -108,8 +112,10 @@ def segment_sums(
     kind: ModelKind,
     weights: FloatArray,
     bounds: NDArray[np.intp],
-) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.intp]]:
-    """(A, g, B, rows) per segment: (S, 3, 3), (S, 3), (S, 3, 3), (S,) (module doc).
+) -> tuple[FloatArray, FloatArray, FloatArray, NDArray[np.intp], float]:
+    """(A, g, B, rows) per segment: (S, 3, 3), (S, 3), (S, 3, 3), (S,) (module doc), and
+    the variance inflation for the residuals' serial correlation (serial_inflation),
+    already applied to B; a segment's rows count as rows / inflation independent ones.
 
     x: normalised samples, theta: the fit there, weights: per sample (0: not used).
     One pass over the samples, a segment at a time (a segment's few arrays are the
@@ -127,6 +133,12 @@ def segment_sums(
     squares = np.zeros(count)  # sum w d^2
     totals = np.zeros(count)  # sum w
     rows = np.zeros(count, dtype=np.intp)
+    # Lag-1 sums of each segment's rows read, for the residuals' serial correlation
+    # (serial_inflation): sum z_k z_k+1, sum (n_k z_k+1 + n_k+1 z_k), sum n_k n_k+1^T,
+    # with z = sqrt(w) d and n the sqrt(w)-scaled unit normals.
+    lag_dd = np.zeros(count)
+    lag_nd = np.zeros((count, 3))
+    lag_nn = np.zeros((count, 3, 3))
     unit = weights.strides[0] == 0 and float(weights[0]) == 1.0
 
     stride = max(1, -(-int(bounds[1] - bounds[0]) // MAX_SEGMENT_ROWS))
@@ -147,6 +159,8 @@ def segment_sums(
             squares[s] = float(d @ d)
             rows[s] = d.shape[0]
             totals[s] = float(rows[s])
+            z = d
+            normals = v / root[:, None]
         else:
             w = weights[sl]
             A[s] = (v * (w / size)[:, None]).T @ v
@@ -155,6 +169,12 @@ def segment_sums(
             rows[s] = int(np.count_nonzero(w))
             totals[s] = float(w.sum())
             A2[s] = (v * (w * w / size)[:, None]).T @ v
+            root_w = np.sqrt(w)
+            z = root_w * d
+            normals = v * (root_w / root)[:, None]
+        lag_dd[s] = float(z[:-1] @ z[1:])
+        lag_nd[s] = normals[:-1].T @ z[1:] + normals[1:].T @ z[:-1]
+        lag_nn[s] = normals[:-1].T @ normals[1:]
     if unit:
         A2 = A  # (w^2 = w = 1)
     # Each segment's own shift, its residual variance (three fitted numbers), and B.
@@ -168,8 +188,34 @@ def segment_sums(
     residual = np.maximum(squares - np.einsum("si,si->s", g, shifts), 0.0)
     dof_share = np.maximum(rows - 3, 1) / np.maximum(rows, 1)
     variance = residual / np.maximum(totals * dof_share, 1e-300)
-    B = variance[:, None, None] * A2
-    return A, g, B, rows
+    # Residuals about each segment's own shift, r = d - n . beta, lag-1 products summed
+    # from the sums above: sum r_k r_k+1 = lag_dd - beta . lag_nd + beta^T lag_nn beta.
+    lagged = (
+        lag_dd
+        - np.einsum("si,si->s", shifts, lag_nd)
+        + np.einsum("si,sij,sj->s", shifts, lag_nn, shifts)
+    )
+    inflation = serial_inflation(float(lagged.sum()), float(residual.sum()))
+    B = (variance * inflation)[:, None, None] * A2
+    return A, g, B, rows, inflation
+
+
+def serial_inflation(lagged: float, squares: float) -> float:
+    """How much serial correlation inflates the variance of a segment's sums.
+
+    With residuals correlated from one sample to the next (a hand-held recording:
+    a model error that varies smoothly with the direction, swept smoothly; measured
+    lag-1 correlation 0.77 on a real AK8963 recording, benchmarks.real_recordings,
+    against 0 for the simulator's independent noise), a sum of n of them varies as
+    one of about n (1 - rho) / (1 + rho) independent ones (the AR(1) approximation),
+    so the test would take smooth model error for moving offsets. rho is pooled over
+    the segments, about each segment's own shift (a shifted segment's residuals
+    then stay uncorrelated); negative values are taken as 0, and rho is capped at
+    MAX_SERIAL_CORRELATION."""
+    if squares <= 0.0:
+        return 1.0
+    rho = min(max(lagged / squares, 0.0), MAX_SERIAL_CORRELATION)
+    return (1.0 + rho) / (1.0 - rho)
 
 
 def _pseudo_inverse(A: FloatArray) -> FloatArray:
@@ -239,8 +285,11 @@ def moving_offset_segment(
     if bounds is None:
         return None
     count = bounds.shape[0] - 1
-    A, g, B, rows = segment_sums(x, theta, kind, weights, bounds)
+    A, g, B, rows, inflation = segment_sums(x, theta, kind, weights, bounds)
     active = rows > MIN_SEGMENT_ROWS // 2
+    # The F bound's denominator degrees of freedom: the independent samples a segment's
+    # rows are worth (at least 2, so a strongly correlated set is tested conservatively).
+    independent = np.maximum((rows / inflation).astype(np.intp), 2)
     if gone is not None:
         active &= ~gone
     if np.count_nonzero(active) < MIN_SEGMENTS:
@@ -253,13 +302,13 @@ def moving_offset_segment(
         beside &= active
         candidates = np.flatnonzero(beside)
         excess = [
-            t2[s] / t2_bound(int(dofs[s]), int(rows[s]), candidates.size) if dofs[s] else 0.0
+            t2[s] / t2_bound(int(dofs[s]), int(independent[s]), candidates.size) if dofs[s] else 0.0
             for s in candidates.tolist()
         ]
         if excess and max(excess) > 1.0:
             return int(candidates[int(np.argmax(excess))])
     excess_all = np.zeros(count)
     for s in np.flatnonzero(active & (dofs > 0)).tolist():
-        excess_all[s] = t2[s] / t2_bound(int(dofs[s]), int(rows[s]), count)
+        excess_all[s] = t2[s] / t2_bound(int(dofs[s]), int(independent[s]), count)
     worst = int(np.argmax(excess_all))
     return worst if excess_all[worst] > 1.0 else None
