@@ -11,13 +11,19 @@ symbols and include guard carry the serial (format 1 used icocal_accel_offset, .
 from __future__ import annotations
 
 import dataclasses
+import functools
+import hashlib
+import json
 import re
+import sys
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any, Literal
 
 import pydantic_core
 import yaml
 
+import icocal
 from icocal.quality import FieldFitQuality, quality_json
 from icocal.store import AcquisitionSetup, CalibrationSet, Provenance, StoredCalibration
 from icocal.vocabulary import Sensor
@@ -294,3 +300,62 @@ def calibration_set_document(chosen: CalibrationSet) -> dict[str, Any]:
     document["selection"] = chosen.selection
     document["session_id"] = chosen.session_id
     return document
+
+
+def refusal(chosen: CalibrationSet) -> dict[str, Any] | None:
+    """What a fetch of `chosen` says instead of parameters when a sensor's verdict is a
+    failure (the problem's detail and extension members), None when all are accepted.
+    A failed verdict is never served as parameters to flash."""
+    failures = chosen.failures
+    if not failures:
+        return None
+    listed = "; ".join(f"{s}: {', '.join(r)}" for s, r in failures.items())
+    if chosen.selection == "current":
+        detail = (
+            f"unit {chosen.serial!r}: its latest calibration (session {chosen.session_id}) "
+            f"failed ({listed}); an earlier accepted one is reachable with ?session=ID "
+            "(see /calibrations)"
+        )
+    else:
+        detail = f"unit {chosen.serial!r}: session {chosen.session_id} failed ({listed})"
+    extensions: dict[str, Any] = {
+        "serial": chosen.serial,
+        "session_id": chosen.session_id,
+        "failures": {s: list(r) for s, r in failures.items()},
+        "calibration_ids": {s: c.calibration_id for s, c in chosen.calibrations.items()},
+    }
+    return {"detail": detail, "extensions": extensions}
+
+
+# The modules whose code decides the bytes of a stored current document (the document,
+# the quality reports' JSON, the records read back from rows).
+_RENDERING_MODULES = ("icocal.exports", "icocal.quality", "icocal.store.records")
+
+
+@functools.cache
+def renderer_stamp() -> str:
+    """Names the code that renders a current document, stored beside it in the registry:
+    a stored document with another stamp was rendered by other code (a software upgrade,
+    a changed format) and is rendered again instead of served. The package version alone
+    does not change between commits of a source tree, so the modules' text counts too."""
+    digest = hashlib.sha256()
+    for name in _RENDERING_MODULES:
+        module = sys.modules.get(name)
+        source = getattr(module, "__file__", None)
+        try:
+            digest.update(Path(source).read_bytes() if source else name.encode())
+        except OSError:  # no source beside the bytecode: the versions must do
+            digest.update(name.encode())
+    return (
+        f"format {FORMAT_VERSION}; icocal {icocal.__version__}; "
+        f"pydantic-core {pydantic_core.__version__}; {digest.hexdigest()[:16]}"
+    )
+
+
+def current_fetch(chosen: CalibrationSet) -> tuple[int, str]:
+    """The answer to the default fetch (JSON, current) of `chosen`, as the registry keeps it:
+    (200, the document as `render` writes it) or (409, the refusal as JSON)."""
+    refused = refusal(chosen)
+    if refused is not None:
+        return 409, json.dumps(refused)
+    return 200, render(calibration_set_document(chosen), "json")

@@ -29,7 +29,7 @@ def _inspect(db_url: str) -> tuple[set[str], set[str]]:
 
 def test_empty_database_migrates_to_head_matching_the_schema_module(db_url: str) -> None:
     with Registry.open(db_url) as registry:
-        assert registry.schema_revision() == head_revision() == "0006"
+        assert registry.schema_revision() == head_revision() == "0007"
     engine = create_engine(parse_url(db_url))
     try:
         with engine.connect() as connection:

@@ -14,10 +14,12 @@ from __future__ import annotations
 
 import asyncio
 import contextvars
+import functools
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
-from typing import TypeVar
+from typing import ParamSpec, TypeVar
 
+P = ParamSpec("P")
 T = TypeVar("T")
 READ_THREADS = 2
 
@@ -28,11 +30,12 @@ class ReadThreads:
     def __init__(self, threads: int = READ_THREADS) -> None:
         self._executor = ThreadPoolExecutor(threads, thread_name_prefix="icocal-read")
 
-    async def run(self, read: Callable[[], T]) -> T:
-        """`read()` on one of the threads, in the caller's context (as asyncio.to_thread)."""
+    async def run(self, read: Callable[P, T], *args: P.args, **kwargs: P.kwargs) -> T:
+        """`read(*args)` on one of the threads, in the caller's context (as to_thread)."""
         context = contextvars.copy_context()
         loop = asyncio.get_running_loop()
-        return await loop.run_in_executor(self._executor, context.run, read)
+        call = functools.partial(context.run, read, *args, **kwargs)
+        return await loop.run_in_executor(self._executor, call)
 
     def close(self) -> None:
         """Wait for the reads under way, then stop the threads."""

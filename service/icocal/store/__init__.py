@@ -8,6 +8,7 @@
 See docs/registry.md for the schema, URLs and guarantees.
 """
 
+from icocal.store._current_document import CurrentDocument, Renderer
 from icocal.store.backend import StartupCheck
 from icocal.store.errors import (
     CalibrationRetiredError,
@@ -70,6 +71,7 @@ __all__ = [
     "CalibrationSet",
     "ChipIdentity",
     "CurrentChangedError",
+    "CurrentDocument",
     "Device",
     "FaceCapture",
     "IdempotencyConflictError",
@@ -88,6 +90,7 @@ __all__ = [
     "Registry",
     "RegistryCorruptError",
     "RegistryError",
+    "Renderer",
     "Retirement",
     "Selection",
     "SerialBoundElsewhereError",

@@ -20,7 +20,8 @@ import numpy as np
 import sqlalchemy as sa
 from sqlalchemy.engine import Engine
 
-from icocal.store import _calibrations, _entities, _session_list, raw_archive
+from icocal.store import _calibrations, _current_document, _entities, _session_list, raw_archive
+from icocal.store._current_document import CurrentDocument, Renderer
 from icocal.store.backend import (
     DEFAULT_BUSY_TIMEOUT_MS,
     WRITE_OPTION,
@@ -31,7 +32,7 @@ from icocal.store.backend import (
     parse_url,
     single_statement,
 )
-from icocal.store.errors import RegistryError
+from icocal.store.errors import NoCalibrationError, RegistryError, UnknownUnitError
 from icocal.store.migrate import current_revision, head_revision, upgrade_engine
 from icocal.store.outbox import Outbox
 from icocal.store.raw_archive import RawArchiveRequest
@@ -67,6 +68,8 @@ class Registry:
         marker: OpenMarker | None,
         raw_archive_cap_bytes: int,
         clock: Callable[[], datetime],
+        *,
+        renderer: Renderer | None = None,
     ) -> None:
         self._engine = engine
         self._writer = engine.execution_options(**{WRITE_OPTION: True})
@@ -76,6 +79,7 @@ class Registry:
         self.startup = startup
         self.raw_archive_cap_bytes = raw_archive_cap_bytes
         self._closed = False
+        self._renderer = renderer
         # Messages for the plant's MQTT broker (daemon/publish/), in the same database.
         self.outbox = Outbox(self._read, self._write, clock)
 
@@ -87,6 +91,7 @@ class Registry:
         busy_timeout_ms: int = DEFAULT_BUSY_TIMEOUT_MS,
         raw_archive_cap_bytes: int = raw_archive.DEFAULT_CAP_BYTES,
         clock: Callable[[], datetime] = _utc_now,
+        renderer: Renderer | None = None,
     ) -> Registry:
         """Connect, check an SQLite file after an unclean stop, and migrate to the newest schema."""
         parsed = parse_url(url)
@@ -107,7 +112,7 @@ class Registry:
                 marker.remove()
             engine.dispose()
             raise
-        return cls(engine, startup, marker, raw_archive_cap_bytes, clock)
+        return cls(engine, startup, marker, raw_archive_cap_bytes, clock, renderer=renderer)
 
     def close(self) -> None:
         """Release connections and record a clean stop (removes this process's open marker)."""
@@ -128,6 +133,13 @@ class Registry:
         tb: TracebackType | None,
     ) -> None:
         self.close()
+
+    @property
+    def renderer(self) -> Renderer:
+        """What renders the stored current documents (exports' renderer unless given)."""
+        if self._renderer is None:
+            self._renderer = _current_document.default_renderer()
+        return self._renderer
 
     @property
     def backend(self) -> str:
@@ -298,7 +310,11 @@ class Registry:
     def store_calibration(self, record: CalibrationRecord) -> int:
         """Store once per idempotency key; returns the calibration id (also on re-delivery)."""
         with self._write() as c:
-            return _calibrations.store(c, record, self._clock())
+            _current_document.lock_units(c, [record.serial])
+            now = self._clock()
+            new_id = _calibrations.store(c, record, now)
+            self._refresh(c, [record.serial], now)
+            return new_id
 
     def store_calibrations(
         self,
@@ -323,11 +339,14 @@ class Registry:
         encoded = None
         if archive is not None:
             encoded = raw_archive.encode(archive.arrays, self.raw_archive_cap_bytes)
+        serials = [record.serial for record in records]
         with self._write() as c:
+            _current_document.lock_units(c, serials)
             if while_current is not None:
                 _calibrations.require_current_session(c, *while_current)
             now = self._clock()
             ids = [_calibrations.store(c, record, now) for record in records]
+            self._refresh(c, serials, now)
             if archive is not None and encoded is not None:
                 raw_archive.store(
                     c,
@@ -348,6 +367,31 @@ class Registry:
         with self._read_statement() as c:
             return _calibrations.current(c, serial)
 
+    def current_document(self, serial: str) -> CurrentDocument | None:
+        """The unit's current fetch as stored rendered (one indexed SELECT): None when
+        there is none (no calibration, or not rendered since an upgrade to schema 0007).
+        A row whose `renderer` is not `self.renderer.stamp` is another code's rendering."""
+        with self._read_statement() as c:
+            return _current_document.read(c, serial)
+
+    def refresh_current_document(self, serial: str) -> CurrentDocument | None:
+        """Render the unit's current fetch again and keep it (after an upgrade, or for a
+        unit stored before schema 0007); None for a unit without a calibration."""
+        try:
+            self.current_calibration(serial)  # a read first: a GET of a 404 never writes
+        except (NoCalibrationError, UnknownUnitError):
+            return None
+        with self._write() as c:
+            _current_document.lock_units(c, [serial])
+            return _current_document.refresh(
+                c, serial, self.renderer, _calibrations.current, self._clock()
+            )
+
+    def _refresh(self, c: sa.Connection, serials: Sequence[str], now: datetime) -> None:
+        """In a write that changed these units' calibrations: their documents, anew."""
+        for serial in dict.fromkeys(serials):
+            _current_document.refresh(c, serial, self.renderer, _calibrations.current, now)
+
     def session_calibration(self, serial: str, session_id: str) -> CalibrationSet:
         """What one session stored for the unit; NoCalibrationError if nothing."""
         with self._read() as c:
@@ -363,7 +407,12 @@ class Registry:
     ) -> StoredCalibration:
         """Withdraw a calibration: kept in the history with the reason, never current again."""
         with self._write() as c:
-            return _calibrations.retire(c, calibration_id, reason, retired_by, self._clock())
+            serial = _calibrations.get(c, calibration_id).record.serial
+            _current_document.lock_units(c, [serial])
+            now = self._clock()
+            retired = _calibrations.retire(c, calibration_id, reason, retired_by, now)
+            self._refresh(c, [serial], now)
+            return retired
 
     def get_calibration(self, calibration_id: int) -> StoredCalibration:
         with self._read() as c:

@@ -218,3 +218,21 @@ mqtt_outbox = sa.Table(
     sa.Column("created_at", UtcDateTime, nullable=False),
     sa.Index(None, "bench_id", "message_id"),
 )
+
+# Revision 0007: each unit's current fetch as the bytes the API serves (store/
+# _current_document.py), rewritten in every transaction that changes which calibrations
+# are current. `renderer` names the code that rendered it: a row of another renderer (an
+# older software version) is rendered again on its next fetch. No row: not rendered yet
+# (a unit of a registry from before 0007) or no calibration at all.
+current_documents = sa.Table(
+    "current_documents",
+    metadata,
+    sa.Column(
+        "unit_id", sa.Integer, sa.ForeignKey("units.unit_id"), primary_key=True, autoincrement=False
+    ),
+    sa.Column("serial", sa.String(ID_LEN), nullable=False, unique=True),
+    sa.Column("renderer", sa.String(ID_LEN), nullable=False),
+    sa.Column("status", sa.SmallInteger, nullable=False),  # 200 a document, 409 refused
+    sa.Column("body", sa.Text, nullable=False),
+    sa.Column("rendered_at", UtcDateTime, nullable=False),
+)

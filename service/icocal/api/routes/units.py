@@ -4,6 +4,7 @@ chip bindings, and an administrator's retirement of a calibration."""
 from __future__ import annotations
 
 import asyncio
+import json
 import re
 from typing import Annotated, Any, Literal
 
@@ -27,8 +28,8 @@ from icocal.api.schemas import (
 )
 from icocal.api.tokens import ANONYMOUS
 from icocal.api.views import binding_out, calibration_out
-from icocal.exports import MEDIA_TYPES, calibration_set_document, render
-from icocal.store import CalibrationSet, NoCalibrationError, Registry
+from icocal.exports import MEDIA_TYPES, calibration_set_document, refusal, render
+from icocal.store import CalibrationSet, CurrentDocument, NoCalibrationError, Registry
 from icocal.vocabulary import SENSORS
 
 router = APIRouter(tags=["units"])
@@ -53,26 +54,27 @@ def checked_serial(serial: str) -> str:
 
 def _refuse_failed(chosen: CalibrationSet) -> None:
     """A failed verdict is never served as parameters to flash; the problem says which."""
-    failures = chosen.failures
-    if not failures:
+    refused = refusal(chosen)
+    if refused is None:
         return
-    listed = "; ".join(f"{s}: {', '.join(r)}" for s, r in failures.items())
-    extensions: dict[str, Any] = {
-        "serial": chosen.serial,
-        "session_id": chosen.session_id,
-        "failures": {s: list(r) for s, r in failures.items()},
-        "calibration_ids": {s: c.calibration_id for s, c in chosen.calibrations.items()},
-    }
     if chosen.selection == "current":
-        raise LatestCalibrationFailedProblemError(
-            f"unit {chosen.serial!r}: its latest calibration (session {chosen.session_id}) "
-            f"failed ({listed}); an earlier accepted one is reachable with ?session=ID "
-            "(see /calibrations)",
-            **extensions,
-        )
-    raise CalibrationFailedProblemError(
-        f"unit {chosen.serial!r}: session {chosen.session_id} failed ({listed})", **extensions
+        raise LatestCalibrationFailedProblemError(refused["detail"], **refused["extensions"])
+    raise CalibrationFailedProblemError(refused["detail"], **refused["extensions"])
+
+
+def _stored_answer(stored: CurrentDocument) -> Response:
+    """The answer a unit's stored current fetch gives: its bytes, or its refusal."""
+    if stored.status == 409:
+        refused = json.loads(stored.body)
+        raise LatestCalibrationFailedProblemError(refused["detail"], **refused["extensions"])
+    return Response(
+        stored.body, media_type=MEDIA_TYPES["json"], headers=_disposition(stored.serial, "json")
     )
+
+
+def _disposition(serial: str, format: str) -> dict[str, str]:
+    filename = f"{serial}-calibration.{'h' if format == 'c' else format}"
+    return {"Content-Disposition": f'inline; filename="{filename}"'}
 
 
 def _choose(registry: Registry, serial: str, session: str | None, mix: bool) -> CalibrationSet:
@@ -136,6 +138,17 @@ async def get_unit_calibration(
     for it. 409 latest-calibration-failed when that verdict is a failure."""
     checked_serial(serial)
     current = session is None and not mix
+    if current and format == "json":
+        # The line's fetch: the document as the registry keeps it rendered, written in
+        # the transaction that made it current (store/_current_document.py). Cheaper
+        # than the memory cache would be, and current across benches sharing a registry.
+        stored = await threads.run(registry.current_document, serial)
+        if stored is None or stored.renderer != registry.renderer.stamp:
+            # Never rendered (a unit stored before schema 0007) or by other code (an
+            # upgrade): render it now and keep it; None for a unit without a calibration.
+            stored = await threads.run(registry.refresh_current_document, serial)
+        if stored is not None:
+            return _stored_answer(stored)
     body = cache.get(serial, format) if current else None
     if body is None:
         generation = cache.generation(serial)
@@ -151,12 +164,7 @@ async def get_unit_calibration(
         document, body = await threads.run(fetch)
         if current:
             cache.put(serial, document, format, generation, body)
-    filename = f"{serial}-calibration.{'h' if format == 'c' else format}"
-    return Response(
-        body,
-        media_type=MEDIA_TYPES[format],
-        headers={"Content-Disposition": f'inline; filename="{filename}"'},
-    )
+    return Response(body, media_type=MEDIA_TYPES[format], headers=_disposition(serial, format))
 
 
 @router.get("/units/{serial}/calibrations", responses=problem_responses(401, 403, 404, 422, 503))
