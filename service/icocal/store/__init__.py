@@ -9,6 +9,7 @@ See docs/registry.md for the schema, URLs and guarantees.
 """
 
 from icocal.store._current_document import CurrentDocument, Renderer
+from icocal.store._document_reader import DocumentBusyError
 from icocal.store.backend import StartupCheck
 from icocal.store.errors import (
     CalibrationRetiredError,
@@ -73,6 +74,7 @@ __all__ = [
     "CurrentChangedError",
     "CurrentDocument",
     "Device",
+    "DocumentBusyError",
     "FaceCapture",
     "IdempotencyConflictError",
     "InvalidCursorError",

@@ -93,16 +93,3 @@ def refresh(
     changed = {k: upsert.excluded[k] for k in ("renderer", "status", "body", "rendered_at")}
     c.execute(upsert.on_conflict_do_update(index_elements=["unit_id"], set_=changed))
     return CurrentDocument(serial, renderer.stamp, status, body)
-
-
-_READ = sa.select(
-    current_documents.c.renderer, current_documents.c.status, current_documents.c.body
-).where(current_documents.c.serial == sa.bindparam("serial"))
-
-
-def read(c: sa.Connection, serial: str) -> CurrentDocument | None:
-    """The stored current fetch of a unit (one indexed SELECT), None if there is none."""
-    row = c.execute(_READ, {"serial": serial}).one_or_none()
-    if row is None:
-        return None
-    return CurrentDocument(serial, row.renderer, row.status, row.body)

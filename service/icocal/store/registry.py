@@ -22,6 +22,7 @@ from sqlalchemy.engine import Engine
 
 from icocal.store import _calibrations, _current_document, _entities, _session_list, raw_archive
 from icocal.store._current_document import CurrentDocument, Renderer
+from icocal.store._document_reader import DocumentReader
 from icocal.store.backend import (
     DEFAULT_BUSY_TIMEOUT_MS,
     WRITE_OPTION,
@@ -70,6 +71,7 @@ class Registry:
         clock: Callable[[], datetime],
         *,
         renderer: Renderer | None = None,
+        busy_timeout_ms: int = DEFAULT_BUSY_TIMEOUT_MS,
     ) -> None:
         self._engine = engine
         self._writer = engine.execution_options(**{WRITE_OPTION: True})
@@ -80,6 +82,7 @@ class Registry:
         self.raw_archive_cap_bytes = raw_archive_cap_bytes
         self._closed = False
         self._renderer = renderer
+        self._documents = DocumentReader(engine.url, busy_timeout_ms)
         # Messages for the plant's MQTT broker (daemon/publish/), in the same database.
         self.outbox = Outbox(self._read, self._write, clock)
 
@@ -112,13 +115,22 @@ class Registry:
                 marker.remove()
             engine.dispose()
             raise
-        return cls(engine, startup, marker, raw_archive_cap_bytes, clock, renderer=renderer)
+        return cls(
+            engine,
+            startup,
+            marker,
+            raw_archive_cap_bytes,
+            clock,
+            renderer=renderer,
+            busy_timeout_ms=busy_timeout_ms,
+        )
 
     def close(self) -> None:
         """Release connections and record a clean stop (removes this process's open marker)."""
         if self._closed:
             return
         self._closed = True
+        self._documents.close()
         self._engine.dispose()
         if self._marker is not None:
             self._marker.remove()
@@ -367,12 +379,14 @@ class Registry:
         with self._read_statement() as c:
             return _calibrations.current(c, serial)
 
-    def current_document(self, serial: str) -> CurrentDocument | None:
+    def current_document(self, serial: str, *, wait: bool = True) -> CurrentDocument | None:
         """The unit's current fetch as stored rendered (one indexed SELECT): None when
         there is none (no calibration, or not rendered since an upgrade to schema 0007).
-        A row whose `renderer` is not `self.renderer.stamp` is another code's rendering."""
-        with self._read_statement() as c:
-            return _current_document.read(c, serial)
+        A row whose `renderer` is not `self.renderer.stamp` is another code's rendering.
+
+        `wait=False` on SQLite: DocumentBusyError rather than wait for a lock, so the event
+        loop may call it (store/_document_reader.py); PostgreSQL always waits."""
+        return self._documents.read(serial, wait=wait)
 
     def refresh_current_document(self, serial: str) -> CurrentDocument | None:
         """Render the unit's current fetch again and keep it (after an upgrade, or for a

@@ -28,8 +28,15 @@ from icocal.api.schemas import (
 )
 from icocal.api.tokens import ANONYMOUS
 from icocal.api.views import binding_out, calibration_out
+from icocal.daemon.read_threads import ReadThreads
 from icocal.exports import MEDIA_TYPES, calibration_set_document, refusal, render
-from icocal.store import CalibrationSet, CurrentDocument, NoCalibrationError, Registry
+from icocal.store import (
+    CalibrationSet,
+    CurrentDocument,
+    DocumentBusyError,
+    NoCalibrationError,
+    Registry,
+)
 from icocal.vocabulary import SENSORS
 
 router = APIRouter(tags=["units"])
@@ -70,6 +77,20 @@ def _stored_answer(stored: CurrentDocument) -> Response:
     return Response(
         stored.body, media_type=MEDIA_TYPES["json"], headers=_disposition(stored.serial, "json")
     )
+
+
+async def _stored_document(
+    registry: Registry, threads: ReadThreads, serial: str
+) -> CurrentDocument | None:
+    """SQLite: on the event loop (one primary-key SELECT on a connection that never waits
+    costs less than the hop to a thread), on a read thread only if the file is busy.
+    PostgreSQL: on a read thread, as a round trip would block the loop."""
+    if registry.backend == "sqlite":
+        try:
+            return registry.current_document(serial, wait=False)
+        except DocumentBusyError:
+            pass
+    return await threads.run(registry.current_document, serial)
 
 
 def _disposition(serial: str, format: str) -> dict[str, str]:
@@ -142,7 +163,7 @@ async def get_unit_calibration(
         # The line's fetch: the document as the registry keeps it rendered, written in
         # the transaction that made it current (store/_current_document.py). Cheaper
         # than the memory cache would be, and current across benches sharing a registry.
-        stored = await threads.run(registry.current_document, serial)
+        stored = await _stored_document(registry, threads, serial)
         if stored is None or stored.renderer != registry.renderer.stamp:
             # Never rendered (a unit stored before schema 0007) or by other code (an
             # upgrade): render it now and keep it; None for a unit without a calibration.
