@@ -13,6 +13,7 @@ import httpx
 import pytest
 
 from icocal.api.app import create_app
+from icocal.api.tokens import generate_token, hash_token
 from icocal.daemon.read_threads import ReadThreads
 from icocal.daemon.runtime import Resource, Runtime
 from icocal.daemon.unit_cache import UnitDocumentCache
@@ -126,3 +127,42 @@ def test_a_stale_rendering_is_replaced_on_its_first_fetch(db_url: str) -> None: 
             stored = registry.current_document("SN-1")
             assert stored is not None and stored.renderer == registry.renderer.stamp
             assert answer.content == stored.body.encode()
+
+
+def test_tokens_admit_the_stored_answer_exactly_as_the_route_does(db_url: str) -> None:  # noqa: F811
+    tokens = {name: generate_token() for name in ("line", "ops", "root")}
+    scopes = {"line": ["reader"], "ops": ["operator"], "root": ["admin"]}
+    entries = [{"name": n, "sha256": hash_token(t), "scopes": scopes[n]} for n, t in tokens.items()]
+    with Registry.open(db_url) as registry:
+        seed(registry)
+        _store(registry, "S1", 1)
+        expected = registry.current_document("SN-1")
+        assert expected is not None
+        settings = load_settings(auth={"tokens": entries})
+        app = create_app(settings, runtime_factory=_runtime(registry))
+        with live_server(app) as url:
+            path = url + "/v1/units/SN-1/calibration"
+
+            def get(authorization: str | None, **params: str) -> httpx.Response:
+                headers = {} if authorization is None else {"Authorization": authorization}
+                return httpx.get(path, headers=headers, params=params)
+
+            for accepted in (f"Bearer {tokens['line']}", f"bearer  {tokens['root']}"):
+                answer = get(accepted)
+                assert answer.status_code == 200, answer.text
+                assert answer.content == expected.body.encode()
+                assert answer.headers["content-length"] == str(len(answer.content))
+            # Through the route (a query): the same bytes and headers.
+            routed = get(f"Bearer {tokens['line']}", format="json")
+            assert routed.content == answer.content
+            assert {k: v for k, v in routed.headers.items() if k != "date"} == {
+                k: v for k, v in answer.headers.items() if k != "date"
+            }
+            assert answer.headers["api-version"]
+            assert get(None).status_code == 401
+            assert get("Basic dXNlcjpwdw==").status_code == 401
+            assert get(f"Bearer {tokens['line']}x").status_code == 401
+            refused = get(f"Bearer {tokens['ops']}")
+            assert refused.status_code == 403 and refused.json()["code"] == "forbidden"
+            bad = httpx.get(url + "/v1/units/-bad/calibration")
+            assert bad.status_code == 401  # tokens are checked before the serial

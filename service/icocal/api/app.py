@@ -60,6 +60,7 @@ def create_app(settings: Settings, *, runtime_factory: RuntimeFactory | None = N
     app.state.token_verifier = state.verifier
     install_problem_handlers(app)
     install_domain_handlers(app)
+    app.add_middleware(units.LineFetch)  # the line's fetch, before routing (routes/units.py)
     app.add_middleware(BodyLimitMiddleware, max_bytes=settings.server.max_body_bytes)
     app.add_middleware(ApiVersionHeader)  # outermost: every answer carries the version
     app.include_router(system.router, prefix=API_PREFIX)

@@ -9,6 +9,7 @@ import re
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Path, Query, Response
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from icocal.api.auth import AdminDep, ReaderDep
 from icocal.api.deps import ReadThreadsDep, RegistryDep, UnitCacheDep
@@ -26,7 +27,9 @@ from icocal.api.schemas import (
     RetireRequest,
     UnitCalibration,
 )
+from icocal.api.state import AppState
 from icocal.api.tokens import ANONYMOUS
+from icocal.api.versioning import API_PREFIX
 from icocal.api.views import binding_out, calibration_out
 from icocal.daemon.read_threads import ReadThreads
 from icocal.exports import MEDIA_TYPES, calibration_set_document, refusal, render
@@ -241,3 +244,72 @@ async def retire_calibration(
     retired = await asyncio.to_thread(retire)
     cache.invalidate(serial)
     return retired
+
+
+_FETCH_PATH = re.compile(re.escape(API_PREFIX) + r"/units/([^/]+)/calibration")
+_BEARER = re.compile(r"[Bb][Ee][Aa][Rr][Ee][Rr] +(\S+) *")
+_JSON_HEADERS = [(b"content-type", MEDIA_TYPES["json"].encode())]
+
+
+class LineFetch:
+    """ASGI middleware: the production line's fetch (GET .../units/{serial}/calibration,
+    no query) answered with the stored document, before FastAPI's routing and dependency
+    solving, which cost more than the rest of that fetch (docs/api.md).
+
+    Only the ordinary case is answered here: a reader (or no tokens configured), a stored
+    document of this renderer, accepted. Anything else (a query, a missing or refused
+    token, no row, a stale or refused row, a busy file, an error) goes on to the route,
+    which answers exactly as it would have without this; so does every other request.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and scope["method"] == "GET" and not scope["query_string"]:
+            found = _FETCH_PATH.fullmatch(scope["path"])
+            if found is not None and await self._answer(scope, found[1], send):
+                return
+        await self.app(scope, receive, send)
+
+    async def _answer(self, scope: Scope, serial: str, send: Send) -> bool:
+        state = getattr(scope["app"].state, "icocal", None)
+        if not isinstance(state, AppState) or not _SERIAL.fullmatch(serial):
+            return False
+        if state.verifier.enabled and not _reader(state, scope):
+            return False
+        registry = state.resources.get("registry")
+        threads = state.resources.get("read_threads")
+        if not isinstance(registry, Registry) or not isinstance(threads, ReadThreads):
+            return False
+        try:
+            stored = await _stored_document(registry, threads, serial)
+        except Exception:
+            return False
+        if stored is None or stored.status != 200 or stored.renderer != registry.renderer.stamp:
+            return False
+        body = stored.body.encode()
+        headers = [
+            *_JSON_HEADERS,
+            (b"content-length", str(len(body)).encode()),
+            *_disposition_raw(serial),
+        ]
+        await send({"type": "http.response.start", "status": 200, "headers": headers})
+        await send({"type": "http.response.body", "body": body})
+        return True
+
+
+def _reader(state: AppState, scope: Scope) -> bool:
+    """The request carries a bearer token that holds the reader scope (auth.require's test)."""
+    for name, value in scope["headers"]:
+        if name == b"authorization":
+            found = _BEARER.fullmatch(value.decode("latin-1"))
+            if found is None:
+                return False
+            principal = state.verifier.verify(found[1])
+            return principal is not None and principal.allows("reader")
+    return False
+
+
+def _disposition_raw(serial: str) -> list[tuple[bytes, bytes]]:
+    return [(k.lower().encode(), v.encode()) for k, v in _disposition(serial, "json").items()]
