@@ -145,7 +145,12 @@ def main() -> int:
             query = best_ms(registry.current_calibration, serials)
             document = best_ms(calibration_set_document, sets)
             json_ms = best_ms(lambda d: render(d, "json"), documents)
-            stored = best_ms(registry.current_document, serials)
+            # None for a tree from before the stored documents (a "before" run).
+            stored = (
+                best_ms(registry.current_document, serials)
+                if hasattr(registry, "current_document")
+                else None
+            )
             health_app, fetch_app = asyncio.run(_asgi_ms(registry, serials))
     size = len(render(documents[0], "json"))
     print(f"\n{backend}, {len(serials)} units, JSON document {size} bytes")
@@ -156,7 +161,7 @@ def main() -> int:
         ("document", document),
         ("JSON rendering", json_ms),
         ("total, slow path", query + document + json_ms),
-        ("stored document (the line's fetch)", stored),
+        *([("stored document (the line's fetch)", stored)] if stored is not None else []),
         ("request via ASGI: GET /v1/health", health_app),
         ("request via ASGI: the unit's fetch", fetch_app),
     ):
