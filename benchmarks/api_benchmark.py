@@ -11,7 +11,8 @@ devices and offers an open-loop load (requests scheduled at a fixed rate, bounde
 flight) from a small HTTP/1.1 client on loopback. Latency is measured from each
 request's scheduled start, so a server that falls behind is charged for the queueing it
 causes. The daemon's unit cache is off (server.unit_cache_s = 0) unless --unit-cache-s
-says otherwise, so every fetch reads the registry and builds the document. Phases, each
+says otherwise, so every fetch reads the registry (since schema 0007 the JSON fetch reads
+the document the registry keeps rendered; older trees build it per fetch). Phases, each
 while the session collects (segmenters in their worker process):
 
 - health: GET /v1/health, the named baseline (no database, no export)

@@ -1,7 +1,10 @@
 """A short-lived cache of rendered unit documents for the production line's fetches.
 
-A line fetches the same unit's parameters several times while it builds it, and
-the registry answer only changes when a calibration of that unit is stored. This
+Only the `yaml` and `c` exports use it: the default JSON fetch serves the document the
+registry keeps rendered (store/_current_document.py), which costs less than this cache's
+lookup plus its staleness. A line fetches the same unit's parameters several times while
+it builds it, and the registry answer only changes when a calibration of that unit is
+stored. This
 daemon drops a unit's entry the moment it stores one; the time limit bounds how
 stale an entry can be when another bench writes to a shared PostgreSQL registry.
 """
