@@ -10,6 +10,8 @@ import threading
 from datetime import timedelta
 
 import pytest
+import sqlalchemy as sa
+from sqlalchemy.pool import NullPool
 
 from icocal.exports import calibration_set_document, refusal, render
 from icocal.store import (
@@ -271,3 +273,24 @@ def test_concurrent_stores_for_one_unit_leave_the_newest_document(
     newest = max(registry.history("SN-1"), key=lambda c: c.record.calibrated_at)
     assert _session_of(stored) == newest.record.session_id
     assert newest.record.calibrated_at == T0 + timedelta(hours=2 * rounds - 1)
+
+
+@pytest.mark.postgres
+def test_a_connection_the_server_dropped_is_opened_again(db_url: str) -> None:
+    if not db_url.startswith("postgresql"):
+        pytest.skip("PostgreSQL only")
+    with Registry.open(db_url) as registry:
+        seed(registry)
+        _store(registry, _session(registry, "S1"), 1)
+        expected = registry.current_document("SN-1")
+        assert expected is not None
+        # This thread's reader connection (only its server process id is looked at).
+        pid = registry._documents._local.pg.info.backend_pid
+        engine = sa.create_engine(db_url, poolclass=NullPool)
+        try:
+            with engine.begin() as c:  # the server restarting, as far as the reader knows
+                ended = c.execute(sa.text("SELECT pg_terminate_backend(:pid)"), {"pid": pid})
+                assert ended.scalar_one() is True
+        finally:
+            engine.dispose()
+        assert registry.current_document("SN-1") == expected

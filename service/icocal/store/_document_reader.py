@@ -7,9 +7,10 @@ keeps one plain driver connection per thread that reads (the daemon's two read t
 and the event loop for SQLite), runs the one statement on it, and keeps nothing else.
 
 SQLite: a connection that never waits (timeout 0): in WAL mode a reader is not blocked
-by writers, and in the rare case the file is busy (a checkpoint restarting the log)
-`DocumentBusyError` is raised, so the caller can retry where waiting is allowed; this is what lets
-the read run on the event loop. PostgreSQL: autocommit (one statement, one snapshot); a
+by writers, and in the rare case the file is busy (a checkpoint restarting the log, a
+process holding it exclusively) `DocumentBusyError` is raised, so the caller can retry
+where waiting is allowed; this is what lets the read run on the event loop. PostgreSQL:
+autocommit (one statement, one snapshot); a
 connection that the server dropped (a restart) is opened again and the read retried
 once, which is what the pool's pre-ping bought.
 """
@@ -96,8 +97,12 @@ class DocumentReader:
 
         for attempt in (1, 2):
             connection = self._connection("pg")
+            cursor = getattr(self._local, "cursor", None)
+            if cursor is None or cursor.connection is not connection:
+                # Kept: a new cursor per read costs a quarter of psycopg's part of it.
+                cursor = self._local.cursor = connection.cursor()
             try:
-                row = connection.execute(_SQL + "%s", (serial,)).fetchone()
+                row = cursor.execute(_SQL + "%s", (serial,)).fetchone()
             except psycopg.OperationalError:
                 if attempt == 2 or not connection.closed:
                     raise
