@@ -8,6 +8,8 @@
 See docs/registry.md for the schema, URLs and guarantees.
 """
 
+from icocal.store._current_document import CurrentDocument, Renderer
+from icocal.store._document_reader import DocumentBusyError
 from icocal.store.backend import StartupCheck
 from icocal.store.errors import (
     CalibrationRetiredError,
@@ -70,7 +72,9 @@ __all__ = [
     "CalibrationSet",
     "ChipIdentity",
     "CurrentChangedError",
+    "CurrentDocument",
     "Device",
+    "DocumentBusyError",
     "FaceCapture",
     "IdempotencyConflictError",
     "InvalidCursorError",
@@ -88,6 +92,7 @@ __all__ = [
     "Registry",
     "RegistryCorruptError",
     "RegistryError",
+    "Renderer",
     "Retirement",
     "Selection",
     "SerialBoundElsewhereError",

@@ -4,10 +4,12 @@ chip bindings, and an administrator's retirement of a calibration."""
 from __future__ import annotations
 
 import asyncio
+import json
 import re
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Path, Query, Response
+from starlette.types import ASGIApp, Receive, Scope, Send
 
 from icocal.api.auth import AdminDep, ReaderDep
 from icocal.api.deps import ReadThreadsDep, RegistryDep, UnitCacheDep
@@ -25,10 +27,19 @@ from icocal.api.schemas import (
     RetireRequest,
     UnitCalibration,
 )
+from icocal.api.state import AppState
 from icocal.api.tokens import ANONYMOUS
+from icocal.api.versioning import API_PREFIX
 from icocal.api.views import binding_out, calibration_out
-from icocal.exports import MEDIA_TYPES, calibration_set_document, render
-from icocal.store import CalibrationSet, NoCalibrationError, Registry
+from icocal.daemon.read_threads import ReadThreads
+from icocal.exports import MEDIA_TYPES, calibration_set_document, refusal, render
+from icocal.store import (
+    CalibrationSet,
+    CurrentDocument,
+    DocumentBusyError,
+    NoCalibrationError,
+    Registry,
+)
 from icocal.vocabulary import SENSORS
 
 router = APIRouter(tags=["units"])
@@ -53,26 +64,41 @@ def checked_serial(serial: str) -> str:
 
 def _refuse_failed(chosen: CalibrationSet) -> None:
     """A failed verdict is never served as parameters to flash; the problem says which."""
-    failures = chosen.failures
-    if not failures:
+    refused = refusal(chosen)
+    if refused is None:
         return
-    listed = "; ".join(f"{s}: {', '.join(r)}" for s, r in failures.items())
-    extensions: dict[str, Any] = {
-        "serial": chosen.serial,
-        "session_id": chosen.session_id,
-        "failures": {s: list(r) for s, r in failures.items()},
-        "calibration_ids": {s: c.calibration_id for s, c in chosen.calibrations.items()},
-    }
     if chosen.selection == "current":
-        raise LatestCalibrationFailedProblemError(
-            f"unit {chosen.serial!r}: its latest calibration (session {chosen.session_id}) "
-            f"failed ({listed}); an earlier accepted one is reachable with ?session=ID "
-            "(see /calibrations)",
-            **extensions,
-        )
-    raise CalibrationFailedProblemError(
-        f"unit {chosen.serial!r}: session {chosen.session_id} failed ({listed})", **extensions
+        raise LatestCalibrationFailedProblemError(refused["detail"], **refused["extensions"])
+    raise CalibrationFailedProblemError(refused["detail"], **refused["extensions"])
+
+
+def _stored_answer(stored: CurrentDocument) -> Response:
+    """The answer a unit's stored current fetch gives: its bytes, or its refusal."""
+    if stored.status == 409:
+        refused = json.loads(stored.body)
+        raise LatestCalibrationFailedProblemError(refused["detail"], **refused["extensions"])
+    return Response(
+        stored.body, media_type=MEDIA_TYPES["json"], headers=_disposition(stored.serial, "json")
     )
+
+
+async def _stored_document(
+    registry: Registry, threads: ReadThreads, serial: str
+) -> CurrentDocument | None:
+    """SQLite: on the event loop (one primary-key SELECT on a connection that never waits
+    costs less than the hop to a thread), on a read thread only if the file is busy.
+    PostgreSQL: on a read thread, as a round trip would block the loop."""
+    if registry.backend == "sqlite":
+        try:
+            return registry.current_document(serial, wait=False)
+        except DocumentBusyError:
+            pass
+    return await threads.run(registry.current_document, serial)
+
+
+def _disposition(serial: str, format: str) -> dict[str, str]:
+    filename = f"{serial}-calibration.{'h' if format == 'c' else format}"
+    return {"Content-Disposition": f'inline; filename="{filename}"'}
 
 
 def _choose(registry: Registry, serial: str, session: str | None, mix: bool) -> CalibrationSet:
@@ -136,6 +162,17 @@ async def get_unit_calibration(
     for it. 409 latest-calibration-failed when that verdict is a failure."""
     checked_serial(serial)
     current = session is None and not mix
+    if current and format == "json":
+        # The line's fetch: the document as the registry keeps it rendered, written in
+        # the transaction that made it current (store/_current_document.py). Cheaper
+        # than the memory cache would be, and current across benches sharing a registry.
+        stored = await _stored_document(registry, threads, serial)
+        if stored is None or stored.renderer != registry.renderer.stamp:
+            # Never rendered (a unit stored before schema 0007) or by other code (an
+            # upgrade): render it now and keep it; None for a unit without a calibration.
+            stored = await threads.run(registry.refresh_current_document, serial)
+        if stored is not None:
+            return _stored_answer(stored)
     body = cache.get(serial, format) if current else None
     if body is None:
         generation = cache.generation(serial)
@@ -151,12 +188,7 @@ async def get_unit_calibration(
         document, body = await threads.run(fetch)
         if current:
             cache.put(serial, document, format, generation, body)
-    filename = f"{serial}-calibration.{'h' if format == 'c' else format}"
-    return Response(
-        body,
-        media_type=MEDIA_TYPES[format],
-        headers={"Content-Disposition": f'inline; filename="{filename}"'},
-    )
+    return Response(body, media_type=MEDIA_TYPES[format], headers=_disposition(serial, format))
 
 
 @router.get("/units/{serial}/calibrations", responses=problem_responses(401, 403, 404, 422, 503))
@@ -212,3 +244,72 @@ async def retire_calibration(
     retired = await asyncio.to_thread(retire)
     cache.invalidate(serial)
     return retired
+
+
+_FETCH_PATH = re.compile(re.escape(API_PREFIX) + r"/units/([^/]+)/calibration")
+_BEARER = re.compile(r"[Bb][Ee][Aa][Rr][Ee][Rr] +(\S+) *")
+_JSON_HEADERS = [(b"content-type", MEDIA_TYPES["json"].encode())]
+
+
+class LineFetch:
+    """ASGI middleware: the production line's fetch (GET .../units/{serial}/calibration,
+    no query) answered with the stored document, before FastAPI's routing and dependency
+    solving, which cost more than the rest of that fetch (docs/api.md).
+
+    Only the ordinary case is answered here: a reader (or no tokens configured), a stored
+    document of this renderer, accepted. Anything else (a query, a missing or refused
+    token, no row, a stale or refused row, a busy file, an error) goes on to the route,
+    which answers exactly as it would have without this; so does every other request.
+    """
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] == "http" and scope["method"] == "GET" and not scope["query_string"]:
+            found = _FETCH_PATH.fullmatch(scope["path"])
+            if found is not None and await self._answer(scope, found[1], send):
+                return
+        await self.app(scope, receive, send)
+
+    async def _answer(self, scope: Scope, serial: str, send: Send) -> bool:
+        state = getattr(scope["app"].state, "icocal", None)
+        if not isinstance(state, AppState) or not _SERIAL.fullmatch(serial):
+            return False
+        if state.verifier.enabled and not _reader(state, scope):
+            return False
+        registry = state.resources.get("registry")
+        threads = state.resources.get("read_threads")
+        if not isinstance(registry, Registry) or not isinstance(threads, ReadThreads):
+            return False
+        try:
+            stored = await _stored_document(registry, threads, serial)
+        except Exception:
+            return False
+        if stored is None or stored.status != 200 or stored.renderer != registry.renderer.stamp:
+            return False
+        body = stored.body.encode()
+        headers = [
+            *_JSON_HEADERS,
+            (b"content-length", str(len(body)).encode()),
+            *_disposition_raw(serial),
+        ]
+        await send({"type": "http.response.start", "status": 200, "headers": headers})
+        await send({"type": "http.response.body", "body": body})
+        return True
+
+
+def _reader(state: AppState, scope: Scope) -> bool:
+    """The request carries a bearer token that holds the reader scope (auth.require's test)."""
+    for name, value in scope["headers"]:
+        if name == b"authorization":
+            found = _BEARER.fullmatch(value.decode("latin-1"))
+            if found is None:
+                return False
+            principal = state.verifier.verify(found[1])
+            return principal is not None and principal.allows("reader")
+    return False
+
+
+def _disposition_raw(serial: str) -> list[tuple[bytes, bytes]]:
+    return [(k.lower().encode(), v.encode()) for k, v in _disposition(serial, "json").items()]
