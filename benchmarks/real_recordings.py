@@ -31,6 +31,12 @@ set; robust and paper must refuse them (InsufficientPoseDiversityError), and the
 refusal's message is printed. Last, a diagnostic of robust's moving-offset test on
 these recordings (time order against shuffled order) and on simulated hand sweeps
 with noise correlated from sample to sample (docs/calibration.md, issue 16 part 1).
+
+``--steps`` prints instead a diagnostic of why robust trails paper on some rows:
+robust's steps switched off one at a time (inside this process only), the same
+held-out folds scored by the magnitude measure and by the raw-space distance to the
+fitted ellipsoid, and a simulated set like the noisy QMC recording, where the truth
+is known (docs/calibration.md, "Issue 16, part 1", the step-by-step diagnosis).
 """
 
 from __future__ import annotations
@@ -38,6 +44,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import datetime as dt
+import importlib
 import math
 import os
 import statistics
@@ -54,9 +61,13 @@ from icocal.calibration import CalibrationError, InsufficientPoseDiversityError,
 from icocal.calibration import robust as robust_module
 from icocal.calibration.directions import direction_cells
 from icocal.calibration.models import FloatArray
+from icocal.calibration.outer import paper_loop
 from icocal.calibration.validation import DIRECTION_CELLS, FOLD_SEED, K_FOLDS
+from icocal.calibration.weighting import paper_weights
 from icocal.vocabulary import FieldSensor, Method
 
+# (the module: the package re-exports the function ``fit`` under the same name)
+fit_module = importlib.import_module("icocal.calibration.fit")
 RECORDINGS_DIR = Path(__file__).resolve().parent / "recordings"
 README = RECORDINGS_DIR / "README.md"
 FOLDS = K_FOLDS
@@ -152,6 +163,56 @@ def moving_offset_step_disabled() -> Iterator[None]:
         robust_module.without_moving_offsets = original
 
 
+@contextlib.contextmanager
+def replaced(changes: tuple[tuple[Any, str, Any], ...]) -> Iterator[None]:
+    """Replace module attributes (module, name, value) for the duration: a diagnostic of
+    robust's steps (--steps); icocal itself is unchanged."""
+    saved = [(module, name, getattr(module, name)) for module, name, _ in changes]
+    for module, name, value in changes:
+        setattr(module, name, value)
+    try:
+        yield
+    finally:
+        for module, name, value in saved:
+            setattr(module, name, value)
+
+
+def _unchanged(problem: Any, result: Any, *rest: Any) -> Any:
+    return result
+
+
+def _no_outliers(*args: Any, **kwargs: Any) -> tuple[float, None, None]:
+    return 0.0, None, None
+
+
+def _paper_then_sampson(problem: Any, first: Any, cost: Any, settings: Any) -> Any:
+    """paper's loop followed by robust's Sampson steps (a diagnostic)."""
+    result = paper_loop(problem, first, cost, settings)
+    return robust_module.geometric_refinement(problem, result, settings)
+
+
+_R = robust_module
+# Label -> (method, module attributes replaced): robust with one step off at a time.
+STEP_VARIANTS: dict[str, tuple[Method, tuple[tuple[Any, str, Any], ...]]] = {
+    "robust, all steps": ("robust", ()),
+    "no moving-offset test": ("robust", ((_R, "without_moving_offsets", _unchanged),)),
+    "no Sampson steps": ("robust", ((_R, "geometric_refinement", _unchanged),)),
+    "no outlier evidence (so no re-weighting)": ("robust", ((_R, "_evidence", _no_outliers),)),
+    "no least-median start": ("robust", ((_R, "_subsample_start", lambda *a: None),)),
+    "paper's kernel (mean/std) in robust": ("robust", ((_R, "robust_weights", paper_weights),)),
+    "plain LM (all off)": (
+        "robust",
+        (
+            (_R, "_evidence", _no_outliers),
+            (_R, "without_moving_offsets", _unchanged),
+            (_R, "geometric_refinement", _unchanged),
+        ),
+    ),
+    "paper": ("paper", ()),
+    "paper + Sampson steps": ("paper", ((fit_module, "paper_loop", _paper_then_sampson),)),
+}
+
+
 def fitters(sensor: FieldSensor) -> dict[str, Fitter]:
     return {
         "robust": icocal_fitter("robust", sensor),
@@ -192,7 +253,31 @@ class HeldOut:
         return float(np.median(ok)) if ok.size else math.nan
 
 
-def held_out(data: FloatArray, scheme: Scheme, fitter: Fitter) -> HeldOut:
+# A held-out score: (calibration, r, held-out samples) -> one score per sample.
+Score = Callable[[SensorModel, float, FloatArray], FloatArray]
+
+
+def raw_distances(scale: float) -> Score:
+    """Score: the first-order (Sampson) distance of each sample from the fitted ellipsoid
+    ``|K (x + b)| = r`` in raw units, over ``scale`` (one number per recording, the same
+    for every method). Unlike the magnitude score it does not scale the noise by the
+    fit's own gain along the sample's direction (a diagnostic, --steps)."""
+
+    def score(model: SensorModel, r: float, samples: FloatArray) -> FloatArray:
+        c = model.apply(samples)
+        gradient = 2.0 * c @ model.K  # d|c|^2 / d raw, one row per sample
+        out: FloatArray = np.abs((c * c).sum(axis=1) - r * r) / (
+            np.linalg.norm(gradient, axis=1) * scale
+        )
+        return out
+
+    return score
+
+
+def held_out(
+    data: FloatArray, scheme: Scheme, fitter: Fitter, score: Score | None = None
+) -> HeldOut:
+    """Fit on 4/5, score the held-out 1/5 (``score``: the magnitude score by default)."""
     n = data.shape[0]
     scores = np.full(n, math.nan)
     medians: list[float] = []
@@ -207,7 +292,7 @@ def held_out(data: FloatArray, scheme: Scheme, fitter: Fitter) -> HeldOut:
             medians.append(math.nan)
             failures.append(f"{type(exc).__name__}: {exc}")
             continue
-        dev = deviations(model, r, data[held])
+        dev = (score or deviations)(model, r, data[held])
         scores[held] = dev
         medians.append(float(np.median(dev)))
         dropped.append(float(np.mean(weights < 0.5)))
@@ -350,10 +435,165 @@ def _ratio(a: float, b: float) -> str:
     return "-" if math.isnan(a) or math.isnan(b) or b == 0.0 else f"{a / b:.2f}"
 
 
+def step_diagnosis() -> None:
+    """--steps: robust's steps off one at a time, two held-out scores, a simulated check."""
+    recs = [r for r in RECORDINGS if not r.planar]
+    columns = [(r, s) for r in recs for s in SCHEMES]
+    labels = [*STEP_VARIANTS, "alg 2s once"]
+    mag: dict[tuple[str, str, str], HeldOut] = {}
+    raw: dict[tuple[str, str, str], HeldOut] = {}
+    for rec in recs:
+        data = load_recording(rec.name)
+        scale = training_reference(data)
+        for scheme in SCHEMES:
+            for label in labels:
+                changes: tuple[tuple[Any, str, Any], ...]
+                if label == "alg 2s once":
+                    method_fit, changes = algebraic_fitter(until_stable=False), ()
+                else:
+                    method, changes = STEP_VARIANTS[label]
+                    method_fit = icocal_fitter(method, rec.sensor)
+                with replaced(changes):
+                    key = (label, rec.name, scheme)
+                    mag[key] = held_out(data, scheme, method_fit)
+                    raw[key] = held_out(data, scheme, method_fit, raw_distances(scale))
+    head = " | ".join(f"{r.name} {s}" for r, s in columns)
+    for title, table in (
+        ("held-out median | |calibrated| - r | / r, %", mag),
+        ("held-out median raw-space distance to the fitted ellipsoid, % of the raw radius", raw),
+    ):
+        print(f"{title}:")
+        print()
+        print(f"| variant | {head} |")
+        print("|---|" + "---:|" * len(columns))
+        for label in labels:
+            cells = " | ".join(_pct(table[(label, r.name, s)].pooled_median) for r, s in columns)
+            print(f"| {label} | {cells} |")
+        print()
+    print("robust / paper and robust / alg 2s once [95 %], magnitude score and raw distance:")
+    print()
+    print(
+        "| recording | folds | / paper, magnitude | / paper, raw distance | "
+        "/ alg, magnitude | / alg, raw distance |"
+    )
+    print("|---|---|---:|---:|---:|---:|")
+    for rec, scheme in columns:
+        row = []
+        for other in ("paper", "alg 2s once"):
+            for table in (mag, raw):
+                a, b = (
+                    table[("robust, all steps", rec.name, scheme)],
+                    table[(other, rec.name, scheme)],
+                )
+                lo, hi = ratio_interval(a, b)
+                row.append(f"{_ratio(a.pooled_median, b.pooled_median)} [{lo:.2f}, {hi:.2f}]")
+        print(f"| {rec.name} | {scheme} | {' | '.join(row)} |")
+    print()
+    noise_shape()
+    print()
+    simulated_noisy_check()
+
+
+def _robust_sd(values: FloatArray) -> float:
+    return float(1.4826 * np.median(np.abs(values - np.median(values))))
+
+
+def noise_shape() -> None:
+    """Per recording, at paper's fit of the whole set: how anisotropic the calibration is,
+    the residuals' tails and time correlation, and whether the noise is isotropic in raw
+    units (the same spread of the raw distance in every third of the samples, ordered by
+    the fit's gain |K^T u| along their direction) or in calibrated units."""
+    print("Residuals at paper's fit of each whole recording:")
+    print()
+    print(
+        "| recording | K eigenvalue ratio | excess kurtosis | lag-1 correlation | "
+        "robust sd by gain third, magnitude % | the same, raw distance % |"
+    )
+    print("|---|---:|---:|---:|---|---|")
+    for rec in RECORDINGS:
+        if rec.planar:
+            continue
+        data = load_recording(rec.name)
+        reference = training_reference(data)
+        model = fit(
+            data, sensor=rec.sensor, reference=reference, model="full", method="paper"
+        ).model
+        values = np.linalg.eigvalsh(model.K)
+        c = model.apply(data)
+        magnitude = np.linalg.norm(c, axis=1) / reference - 1.0
+        gain = np.linalg.norm((c / np.linalg.norm(c, axis=1)[:, None]) @ model.K, axis=1)
+        distance = magnitude / gain  # first order: the raw-space step along the radius
+        centred = magnitude - magnitude.mean()
+        kurtosis = float(np.mean(centred**4) / np.mean(centred**2) ** 2 - 3.0)
+        lag1 = float(np.corrcoef(magnitude[:-1], magnitude[1:])[0, 1])
+        thirds = np.array_split(np.argsort(gain), 3)
+        spread = [
+            " / ".join(f"{100 * _robust_sd(v[t]):.2f}" for t in thirds)
+            for v in (magnitude, distance)
+        ]
+        print(
+            f"| {rec.name} | {values[-1] / values[0]:.2f} | {kurtosis:.2f} | {lag1:.2f} | "
+            f"{spread[0]} | {spread[1]} |"
+        )
+
+
+def simulated_noisy_check(seeds: int = 10) -> None:
+    """Like qmc5883l_suarez_noisy, with truth: N 2275, soft iron with K eigenvalues 1.45 /
+    1 / 0.66 (ratio 2.2, as fitted there) about random axes, isotropic Gaussian noise on
+    the raw readings of 5 % (and 2 %) of the raw radius; 5 random folds. "truth": the
+    magnitude score of the held-out samples without their noise."""
+    print("Simulated noisy set (truth known), mean over seeds 0-9 of the pooled medians, %:")
+    print()
+    print(
+        "| noise | method | truth: noiseless held-out samples | held-out magnitude | "
+        "held-out raw distance |"
+    )
+    print("|---:|---|---:|---:|---:|")
+    shown = ("robust, all steps", "no Sampson steps", "plain LM (all off)", "paper")
+    for noise in (0.05, 0.02):
+        sums = {label: np.zeros(3) for label in shown}
+        for seed in range(seeds):
+            g = np.random.default_rng(seed)
+            rotation, _ = np.linalg.qr(g.normal(size=(3, 3)))
+            k_true = rotation @ np.diag([1.45, 1.0, 0.66]) @ rotation.T
+            u = g.normal(size=(2275, 3))
+            u /= np.linalg.norm(u, axis=1)[:, None]
+            clean = (1000.0 * u) @ np.linalg.inv(k_true).T + np.array([300.0, -200.0, 100.0])
+            scale = training_reference(clean)
+            noisy = clean + g.normal(scale=noise * scale, size=clean.shape)
+            parts = np.array_split(g.permutation(clean.shape[0]), FOLDS)
+            for label in shown:
+                method, changes = STEP_VARIANTS[label]
+                scores = np.empty((3, clean.shape[0]))
+                with replaced(changes):
+                    for held in parts:
+                        keep = np.ones(clean.shape[0], dtype=bool)
+                        keep[held] = False
+                        model, r, _ = icocal_fitter(method, "mag")(noisy[keep])
+                        scores[0, held] = deviations(model, r, clean[held])
+                        scores[1, held] = deviations(model, r, noisy[held])
+                        scores[2, held] = raw_distances(scale)(model, r, noisy[held])
+                sums[label] += np.median(scores, axis=1)
+        for label in shown:
+            t, m, d = (100.0 * sums[label] / seeds).tolist()
+            print(f"| {100 * noise:.0f} % | {label} | {t:.3f} | {m:.3f} | {d:.3f} |")
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.parse_args(argv)
+    parser.add_argument(
+        "--steps", action="store_true", help="robust's steps off one at a time (a diagnostic)"
+    )
+    args = parser.parse_args(argv)
     start = dt.datetime.now(dt.UTC)
+    if args.steps:
+        print(f"# real recordings, robust's steps: {start:%Y-%m-%d %H:%M:%S} UTC")
+        print(f"# machine: {describe()}; load {os.getloadavg()[0]:.1f}")
+        print()
+        step_diagnosis()
+        print()
+        print(f"# done {dt.datetime.now(dt.UTC):%H:%M:%S} UTC")
+        return 0
     print(f"# real recordings, held-out: {start:%Y-%m-%d %H:%M:%S} UTC")
     print(f"# machine: {describe()}; load {os.getloadavg()[0]:.1f}")
     print("# median | |calibrated| - r | / r over the held-out samples, in %; fits on 4/5")

@@ -18,10 +18,12 @@ from benchmarks.real_recordings import (
     RECORDINGS,
     RECORDINGS_DIR,
     Recording,
+    deviations,
     load_recording,
+    raw_distances,
     training_reference,
 )
-from icocal.calibration import InsufficientPoseDiversityError, fit
+from icocal.calibration import InsufficientPoseDiversityError, SensorModel, fit
 
 FULL = [r for r in RECORDINGS if not r.planar]
 PLANAR = [r for r in RECORDINGS if r.planar]
@@ -102,3 +104,20 @@ def test_algebraic_baseline_recovers_an_ellipsoid_and_rejects_a_spike() -> None:
     assert not alg.kept[17]
     magnitudes = np.linalg.norm(alg.model.apply(raw[alg.kept]), axis=1)
     assert np.abs(magnitudes - 1.0).max() < 1e-9
+
+
+def test_raw_distance_score_measures_raw_units_where_the_magnitude_score_scales_them() -> None:
+    # The --steps diagnosis scores held-out samples by their raw-space distance from the
+    # fitted ellipsoid: with a gain of 2 along x, a raw step of 0.01 off the ellipsoid
+    # along x is a magnitude error of 2 %, but a raw distance of 0.01 (over scale 1).
+    model = SensorModel(np.diag([2.0, 1.0, 1.0]), np.array([0.1, -0.2, 0.3]), "full")
+    r = 1.0
+    on = model.invert(np.array([[r, 0.0, 0.0], [0.0, r, 0.0], [0.0, 0.0, -r]]))
+    step = 0.01
+    off = on + step * np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]])
+    score = raw_distances(1.0)
+    assert np.allclose(score(model, r, on), 0.0, atol=1e-12)
+    # First order: exact to O(step^2) relative.
+    assert np.allclose(score(model, r, off), step, rtol=0.02)
+    assert np.allclose(score(model, r, off) * 10.0, raw_distances(0.1)(model, r, off))
+    assert np.allclose(deviations(model, r, off), [2.0 * step, step, step])
