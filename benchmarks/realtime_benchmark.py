@@ -55,6 +55,12 @@ SOAK_SESSION_TIMEOUT_S = 300.0  # a session that cannot finish ends and counts a
 TARGET_SAMPLE_SHARE = 0.99
 SOAK_MEMORY_GROWTH = 0.05
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+SIM_PROCESS_NAME = "icocal-sim"  # icocal.hardware.sim.process names its child so
+
+
+def _cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime + stime
 
 
 @dataclass
@@ -72,17 +78,33 @@ class Daemon:
         return total("icocal_samples_total"), total("icocal_fifo_overflows_total")
 
     def _family(self) -> list[int]:
-        pids = [self.process.pid]
+        """The daemon and every process below it (the workers and the simulated bench
+        come from a fork server, so they are its grandchildren)."""
+        parent: dict[int, int] = {}
         for stat in Path("/proc").glob("[0-9]*/stat"):
             with contextlib.suppress(OSError, IndexError, ValueError):
                 fields = stat.read_text().rsplit(")", 1)[1].split()
-                if int(fields[1]) == self.process.pid:
-                    pids.append(int(stat.parent.name))
-        return pids
+                parent[int(stat.parent.name)] = int(fields[1])
+        family = {self.process.pid}
+        grew = True
+        while grew:
+            below = {pid for pid, ppid in parent.items() if ppid in family} - family
+            family |= below
+            grew = bool(below)
+        return sorted(family)
 
     def cpu_s(self) -> float:
-        fields = Path(f"/proc/{self.process.pid}/stat").read_text().rsplit(")", 1)[1].split()
-        return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime + stime
+        """CPU seconds of the daemon's own process."""
+        return _cpu_s(self.process.pid)
+
+    def sim_cpu_s(self) -> float:
+        """CPU seconds of the simulated bench's process (--realtime), 0 if there is none:
+        on a real bench that work is done by the chips, outside the daemon."""
+        for pid in self._family():
+            with contextlib.suppress(OSError):
+                if Path(f"/proc/{pid}/comm").read_text().strip() == SIM_PROCESS_NAME:
+                    return _cpu_s(pid)
+        return 0.0
 
     def rss_mib(self) -> float:
         """Resident memory of the daemon and its worker processes."""
@@ -143,6 +165,7 @@ class Window:
     samples: float
     overflows: float
     cpu_share: float  # of one core
+    sim_cpu_share: float  # the simulated bench's own process, of one core
     requests: int
     errors: int
     p99_ms: float
@@ -163,11 +186,12 @@ def measure(seconds: float, *, realtime: bool) -> Window:
         session_id, _ = start_session(d.url, "RT")
         wait_collecting(d.url, session_id)
         samples0, overflows0 = d.metrics()
-        cpu0, t0 = d.cpu_s(), time.monotonic()
+        cpu0, sim0, t0 = d.cpu_s(), d.sim_cpu_s(), time.monotonic()
         latencies, errors = asyncio.run(offer_load(d.url, ["/v1/devices"], API_RATE, seconds))
         samples1, overflows1 = d.metrics()
         elapsed = time.monotonic() - t0
         cpu = d.cpu_s() - cpu0
+        sim_cpu = d.sim_cpu_s() - sim0
         still = session_state(d.url, session_id)
         if still != "collecting":
             print(f"note: the session was {still!r} at the end of the {mode} window")
@@ -177,6 +201,7 @@ def measure(seconds: float, *, realtime: bool) -> Window:
         samples1 - samples0,
         overflows1 - overflows0,
         cpu / elapsed,
+        sim_cpu / elapsed,
         len(latencies),
         errors,
         float(np.percentile(np.array(latencies) * 1000.0, 99)) if latencies else float("nan"),
@@ -191,14 +216,14 @@ def print_windows(windows: list[Window]) -> None:
     )
     head = (
         f"{'mode':<18}{'s':>6}{'samples':>10}{'of expected':>12}{'FIFO ovf':>9}"
-        f"{'CPU':>7}{'req':>7}{'err':>5}{'p99 ms':>8}{'load 1m':>9}"
+        f"{'CPU':>7}{'sim CPU':>8}{'req':>7}{'err':>5}{'p99 ms':>8}{'load 1m':>9}"
     )
     print(head)
     print("-" * len(head))
     for w in windows:
         print(
             f"{w.mode:<18}{w.seconds:>6.1f}{w.samples:>10.0f}{w.share:>11.1%} {w.overflows:>9.0f}"
-            f"{w.cpu_share:>6.0%} {w.requests:>7}{w.errors:>5}{w.p99_ms:>8.1f}{w.load:>9.1f}"
+            f"{w.cpu_share:>6.0%} {w.sim_cpu_share:>7.0%} {w.requests:>7}{w.errors:>5}{w.p99_ms:>8.1f}{w.load:>9.1f}"
         )
     by = {w.mode: w for w in windows}
     rt, base = by.get("realtime"), by.get("paced (baseline)")

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 from icocal.hardware.sim import SimBench
 from icocal.hardware.sim.virtual_operator import (
+    CAPTURE_REPORT_S,
     DANCE_S,
     FACE_PATIENCE_HOLDS,
     GRACE_S,
+    REVISIT_ROUNDS,
     START_DELAY_S,
     TRIGGERED_EXTRA_HOLD_S,
     VirtualOperator,
@@ -26,17 +28,51 @@ def operator(bench: SimBench) -> VirtualOperator:
     )
 
 
-def test_in_auto_mode_one_script_visits_every_face_and_then_finishes() -> None:
+def test_in_auto_mode_one_pass_visits_every_face_and_the_rotation_follows() -> None:
     bench = SimBench.stepped(1)
     session = operator(bench).session_started(hold_s=HOLD_S, triggered=False, magnetometer=True)
-    script = bench.operator.scripts[-1]
-    assert script.faces == list(range(1, 21))
-    assert bench.operator.end_time == script.t_end
-    # The hand-held rotation for the magnetometer comes after the last hold.
-    assert script.t_end - script.holds[-1].t1 >= DANCE_S
-    bench.clock.advance(script.t_end + GRACE_S - 0.1)
+    faces = bench.operator.scripts[-1]
+    assert faces.faces == list(range(1, 21))
+    bench.clock.advance(faces.t_end + CAPTURE_REPORT_S - 0.1)
+    session.faces_captured(frozenset(range(1, 21)))
+    assert bench.operator.scripts[-1] is faces  # the captures may not all be reported yet
+    bench.clock.advance(0.2)
+    session.faces_captured(frozenset(range(1, 21)))  # every face captured: the rotation
+    rotation = bench.operator.scripts[-1]
+    assert rotation.faces == [] and rotation.t_end - rotation.t_start >= DANCE_S
+    assert bench.operator.end_time == rotation.t_end
+    bench.clock.advance(rotation.t_end + GRACE_S - 0.1 - bench.clock.now())
     assert not session.finished
     bench.clock.advance(0.2)
+    assert session.finished
+
+
+def test_in_auto_mode_the_operator_goes_back_to_faces_a_perturbation_spoiled() -> None:
+    bench = SimBench.stepped(1)
+    session = operator(bench).session_started(hold_s=HOLD_S, triggered=False, magnetometer=False)
+    first = bench.operator.scripts[-1]
+    spoiled = frozenset(range(1, 21)) - {4, 17}
+    bench.clock.advance(first.t_end + CAPTURE_REPORT_S + 0.1)
+    session.faces_captured(spoiled)
+    again = bench.operator.scripts[-1]
+    assert again.faces == [4, 17]
+    assert not session.finished
+    bench.clock.advance(again.holds[0].t0 + 0.1 - bench.clock.now())
+    assert bench.operator.face() == 4
+    bench.clock.advance(again.t_end + CAPTURE_REPORT_S + 0.1 - bench.clock.now())
+    session.faces_captured(spoiled | {4, 17})
+    bench.clock.advance(GRACE_S + 0.1)
+    assert session.finished  # no magnetometer: nothing after the last face
+
+
+def test_in_auto_mode_the_operator_stops_revisiting_after_its_rounds() -> None:
+    bench = SimBench.stepped(1)
+    session = operator(bench).session_started(hold_s=HOLD_S, triggered=False, magnetometer=False)
+    for _ in range(REVISIT_ROUNDS + 1):
+        bench.clock.advance(bench.operator.end_time + CAPTURE_REPORT_S + 0.1 - bench.clock.now())
+        session.faces_captured(frozenset({1}))  # face 2 onwards never captured
+    assert [s.faces[:1] for s in bench.operator.scripts[1:]] == [[2]] * REVISIT_ROUNDS + [[]]
+    bench.clock.advance(GRACE_S + 0.1)
     assert session.finished
 
 

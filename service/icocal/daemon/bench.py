@@ -11,7 +11,8 @@ from __future__ import annotations
 import contextlib
 import logging
 import re
-from collections.abc import Iterator
+import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Protocol, cast
@@ -26,6 +27,11 @@ from icocal.settings import Settings
 
 if TYPE_CHECKING:  # imported by open_simulated only: a real bench never loads the simulator
     from icocal.hardware.sim import SimBench
+    from icocal.hardware.sim.process import BenchProcess
+    from icocal.hardware.sim.truth import TruthSpread
+
+    # The paced bench runs in the daemon's process; the realtime one in its own.
+    SimulatedBench = SimBench | BenchProcess
 
 log = logging.getLogger(__name__)
 _BUS_PATH = re.compile(r"^(?:/dev/)?i2c-(\d+)$")
@@ -60,10 +66,12 @@ class HardwareBench:
     drivers: dict[str, Mpu9255]
     found: dict[str, DeviceInfo]
     timebase: Timebase
-    sim: SimBench | None = None
+    sim: SimulatedBench | None = None
     operator: FixtureOperator | None = None
     paced_clock: PacedClock | None = None
     _buses: dict[str, I2CBus] = field(default_factory=dict)  # by bus name (i2c-N)
+    # Run last by close(), after the buses: the realtime simulator's process ends there.
+    _on_close: list[Callable[[], None]] = field(default_factory=list)
     # Buses whose acquisition thread never came back from a transfer (Acquisition.stop):
     # close() leaves them and their devices alone rather than act under that thread.
     in_use: set[str] = field(default_factory=set)
@@ -97,6 +105,8 @@ class HardwareBench:
             if close is not None:
                 with contextlib.suppress(OSError):
                     close()
+        for action in self._on_close:
+            action()
 
 
 def bus_number(path: str) -> int:
@@ -130,13 +140,11 @@ def simulated_world(settings: Settings) -> tuple[float, tuple[float, float, floa
 def open_simulated(settings: Settings) -> HardwareBench:
     # See the imports above: only this function loads the simulator.
     from icocal.hardware.sim import SimBench  # noqa: PLC0415
-    from icocal.hardware.sim.bus import FAST_MODE_HZ  # noqa: PLC0415
-    from icocal.hardware.sim.clock import RealTimeClock, SimClock  # noqa: PLC0415
+    from icocal.hardware.sim.clock import SimClock  # noqa: PLC0415
+    from icocal.hardware.sim.truth import TruthSpread  # noqa: PLC0415
     from icocal.hardware.sim.virtual_operator import VirtualOperator  # noqa: PLC0415
 
     sim_settings = settings.simulation
-    from icocal.hardware.sim.truth import TruthSpread  # noqa: PLC0415
-
     spread = TruthSpread(
         mounting="random" if sim_settings.mounting == "random" else "spread",
         temp_rise_c=sim_settings.warmup_rise_c,
@@ -144,57 +152,102 @@ def open_simulated(settings: Settings) -> HardwareBench:
         accel_b_per_c=sim_settings.accel_bias_drift_ms2_per_c,
     )
     gravity, field = simulated_world(settings)
-    paced: PacedClock | None = None
+    op = sim_settings.operator
     if sim_settings.realtime:
-        # The wall clock, and transfers that take their bus time: nothing waits for
-        # acquisition, so falling behind overflows a FIFO as on hardware.
-        sim = SimBench.create(
-            sim_settings.devices,
-            seed=sim_settings.seed,
-            clock=RealTimeClock(),
-            bus_hz=FAST_MODE_HZ,
-            spread=spread,
-            gravity_ms2=gravity,
-            field_ut=field,
-        )
-        clock: Timebase = sim.clock
-    else:
-        paced = PacedClock(sim_settings.speed)
-        clock = paced
-        # PacedClock satisfies the simulator's clock protocol (now/sleep); the union
-        # type only lists the simulator's own clocks.
-        sim = SimBench.create(
-            sim_settings.devices,
-            seed=sim_settings.seed,
-            clock=cast(SimClock, paced),
-            spread=spread,
-            gravity_ms2=gravity,
-            field_ut=field,
-        )
+        return _open_realtime(settings, spread, gravity, field)
+    paced = PacedClock(sim_settings.speed)
+    # PacedClock satisfies the simulator's clock protocol (now/sleep); the union
+    # type only lists the simulator's own clocks.
+    sim = SimBench.create(
+        sim_settings.devices,
+        seed=sim_settings.seed,
+        clock=cast(SimClock, paced),
+        spread=spread,
+        gravity_ms2=gravity,
+        field_ut=field,
+    )
+    found, drivers = _scan_and_initialise(
+        settings, sim.buses, paced, lambda info, config: sim.make_driver(info.id, config)
+    )
+    operator = VirtualOperator(
+        sim.operator,
+        paced,
+        face_order=op.face_order,
+        transition_s=op.transition_s,
+        perturbations=op.perturbations,
+    )
+    return HardwareBench(drivers, found, paced, sim=sim, operator=operator, paced_clock=paced)
+
+
+def _open_realtime(
+    settings: Settings,
+    spread: TruthSpread,
+    gravity: float,
+    field: tuple[float, float, float],
+) -> HardwareBench:
+    """The bench on the wall clock, in a process of its own (sim/process.py): nothing
+    waits for acquisition, so falling behind overflows a FIFO as on hardware, and the
+    chips' work and wire time stay out of the daemon's interpreter as a real bench's do."""
+    from icocal.daemon.workers.context import worker_context  # noqa: PLC0415
+    from icocal.hardware.sim.process import BenchSpec, start_bench_process  # noqa: PLC0415
+
+    sim_settings = settings.simulation
+    op = sim_settings.operator
+    spec = BenchSpec(
+        devices=sim_settings.devices,
+        seed=sim_settings.seed,
+        spread=spread,
+        gravity_ms2=gravity,
+        field_ut=field,
+        clock_origin=time.monotonic(),
+        face_order=op.face_order,
+        transition_s=op.transition_s,
+        perturbations=op.perturbations,
+    )
+    remote = start_bench_process(spec, worker_context())
+    try:
+        buses: dict[str, I2CBus] = dict(remote.buses)
+
+        def make_driver(info: DeviceInfo, config: DriverConfig) -> Mpu9255:
+            return Mpu9255(
+                buses[info.bus], info.address, bus_name=info.bus, mux=info.mux,
+                config=config, timebase=remote.clock,
+            )  # fmt: skip
+
+        found, drivers = _scan_and_initialise(settings, buses, remote.clock, make_driver)
+    except BaseException:
+        remote.close()
+        raise
+    return HardwareBench(
+        drivers,
+        found,
+        remote.clock,
+        sim=remote,
+        operator=remote.operator,
+        _on_close=[remote.close],
+    )
+
+
+def _scan_and_initialise(
+    settings: Settings,
+    buses: dict[str, I2CBus],
+    clock: Timebase,
+    make_driver: Callable[[DeviceInfo, DriverConfig], Mpu9255],
+) -> tuple[dict[str, DeviceInfo], dict[str, Mpu9255]]:
     config = DriverConfig(rate_hz=settings.hardware.sample_rate_hz)
     found = {
         info.id: info
         for info in scan(
-            sim.buses,
+            buses,
             config=config,
             timebase=clock,
             mux_addresses=settings.hardware.mux_addresses,
         )
     }
     drivers = _initialise(
-        sim.make_driver(dev_id, config)
-        for dev_id, info in found.items()
-        if info.status != "unknown-chip"
+        make_driver(info, config) for info in found.values() if info.status != "unknown-chip"
     )
-    op = sim_settings.operator
-    operator = VirtualOperator(
-        sim.operator,
-        clock,
-        face_order=op.face_order,
-        transition_s=op.transition_s,
-        perturbations=op.perturbations,
-    )
-    return HardwareBench(drivers, found, clock, sim=sim, operator=operator, paced_clock=paced)
+    return found, drivers
 
 
 def open_real(settings: Settings) -> HardwareBench:

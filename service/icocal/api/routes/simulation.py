@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from fastapi import APIRouter
 from scipy.linalg import sqrtm
@@ -11,12 +13,14 @@ from icocal.api.deps import BenchDep
 from icocal.api.problems import NotFoundError, problem_responses
 from icocal.api.schemas import FixtureOut, SensorTruth, SimulatedDeviceTruth, WarmupTruth
 from icocal.daemon.bench import HardwareBench
-from icocal.hardware.sim import SimBench
+
+if TYPE_CHECKING:  # the routes never load the simulator: the bench brings it
+    from icocal.daemon.bench import SimulatedBench
 
 router = APIRouter(tags=["simulation"])
 
 
-def _sim(bench: HardwareBench) -> SimBench:
+def _sim(bench: HardwareBench) -> SimulatedBench:
     if bench.sim is None:
         raise NotFoundError("This daemon runs on real hardware; there is no simulated truth.")
     return bench.sim

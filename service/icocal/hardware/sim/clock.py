@@ -26,14 +26,23 @@ class SteppedClock:
 
 
 class RealTimeClock:
-    """Simulation time = wall-clock time since creation times `speed`."""
+    """Simulation time = wall-clock time since creation (or `origin`) times `speed`.
 
-    def __init__(self, speed: float = 1.0, start: float = 0.0) -> None:
+    `origin` is a `time.monotonic()` reading: CLOCK_MONOTONIC is one clock for every
+    process on the machine, so two processes given the same origin tell the same time
+    (the bench process and the daemon, `icocal.hardware.sim.process`).
+    """
+
+    def __init__(self, speed: float = 1.0, start: float = 0.0, origin: float | None = None) -> None:
         if speed <= 0:
             raise ValueError(f"speed factor must be > 0, got {speed}")
         self.speed = float(speed)
         self._start = float(start)
-        self._origin = time.monotonic()
+        self._origin = time.monotonic() if origin is None else float(origin)
+
+    @property
+    def origin(self) -> float:
+        return self._origin
 
     def now(self) -> float:
         return self._start + (time.monotonic() - self._origin) * self.speed

@@ -3,8 +3,10 @@
 A real bench has a person at the fixture; the simulated one has this, and the daemon
 reaches it only through the narrow hook it defines (`icocal.daemon.bench.FixtureOperator`),
 so no session code imports the simulator. In auto mode the operator runs one script over
-every face (ending with the hand-held rotation when the magnetometer is calibrated). In
-triggered mode it places one face at a time and turns to the next only once every device
+every face; then, like a person watching the session's progress, it goes back to the
+faces not every device captured (a bump or a magnetic disturbance can spoil a hold), at
+most `REVISIT_ROUNDS` times, and ends with the hand-held rotation when the magnetometer
+is calibrated. In triggered mode it places one face at a time and turns to the next only once every device
 has captured it, as a person who declares each face and waits for the capture would: a
 client's declaration never races a script. Like that person it does not wait forever:
 a face nobody captures within `FACE_PATIENCE_HOLDS` more holds ends its script.
@@ -37,6 +39,12 @@ START_DELAY_S = 0.5  # from the session's start to the operator's first move
 # e2e tests' 1.5 s hold, over 4 s of wall time at their 8x) leave a slow client ample
 # time to see the face, declare it and have it captured.
 FACE_PATIENCE_HOLDS = 6.0
+# Auto mode: how many times the operator goes back over the faces that were not
+# captured by every device, and how long after the last hold it waits for the
+# captures to be reported before it decides which faces those are (a capture is
+# reported after the session's next poll and segmentation, well under a second).
+REVISIT_ROUNDS = 3
+CAPTURE_REPORT_S = 1.0
 # What a real hand adds to each hold: an occasional bump, a little vibration, now
 # and then a magnetic disturbance (a phone, a screwdriver).
 PERTURBATIONS = Perturbations(
@@ -69,10 +77,14 @@ class SessionScript:
         self._current: int | None = None  # triggered mode: the face waiting for captures
         self._give_up_at = 0.0  # triggered mode: when the operator abandons `_current`
         self._waiting = faces if triggered else []
+        self._faces = list(faces)
+        self._triggered = triggered
+        self._rounds_left = REVISIT_ROUNDS  # auto mode
+        self._faces_end = 0.0  # auto mode: when the current pass over faces ends
         if triggered:
             self._place_next(START_DELAY_S)
         else:
-            self._end = self._run(faces, dance_s, START_DELAY_S)
+            self._faces_end = self._run(faces, 0.0, START_DELAY_S)
 
     @property
     def finished(self) -> bool:
@@ -81,6 +93,9 @@ class SessionScript:
 
     def faces_captured(self, faces: frozenset[int]) -> None:
         """The faces every device still collecting has captured so far (after every poll)."""
+        if not self._triggered:
+            self._revisit(faces)
+            return
         if self._current is None:
             return
         if self._current in faces:
@@ -91,6 +106,17 @@ class SessionScript:
             self._current = None
             self._waiting = []
             self._end = self._clock.now()
+
+    def _revisit(self, captured: frozenset[int]) -> None:
+        """Auto mode, once a pass is over: the faces still missing again, else the end."""
+        if self._end is not None or self._clock.now() < self._faces_end + CAPTURE_REPORT_S:
+            return
+        missing = [f for f in self._faces if f not in captured]
+        if missing and self._rounds_left > 0:
+            self._rounds_left -= 1
+            self._faces_end = self._run(missing, 0.0, 0.0)
+        else:
+            self._end = self._run([], self._dance_s, 0.0)
 
     def _place_next(self, delay_s: float) -> None:
         if self._waiting:
