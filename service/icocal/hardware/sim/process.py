@@ -93,6 +93,8 @@ def _raise_remote(reply: tuple[Any, ...]) -> Any:
         raise OSError(reply[1], reply[2])
     if kind == "value":
         raise ValueError(reply[1])
+    if kind == "key":
+        raise KeyError(reply[1])
     raise RuntimeError(f"simulated bench: {reply[1]}")
 
 
@@ -294,6 +296,8 @@ def _answer(
         reply = ("os", exc.errno, exc.strerror or str(exc))
     except ValueError as exc:
         reply = ("value", str(exc))
+    except KeyError as exc:  # an unknown device id
+        reply = ("key", exc.args[0] if exc.args else "")
     except Exception as exc:  # reported to the caller, who raises it there
         log.exception("simulated bench request failed")
         reply = ("error", f"{type(exc).__name__}: {exc}")
