@@ -223,7 +223,8 @@ def print_windows(windows: list[Window]) -> None:
     for w in windows:
         print(
             f"{w.mode:<18}{w.seconds:>6.1f}{w.samples:>10.0f}{w.share:>11.1%} {w.overflows:>9.0f}"
-            f"{w.cpu_share:>6.0%} {w.sim_cpu_share:>7.0%} {w.requests:>7}{w.errors:>5}{w.p99_ms:>8.1f}{w.load:>9.1f}"
+            f"{w.cpu_share:>6.0%} {w.sim_cpu_share:>7.0%} {w.requests:>7}{w.errors:>5}"
+            f"{w.p99_ms:>8.1f}{w.load:>9.1f}"
         )
     by = {w.mode: w for w in windows}
     rt, base = by.get("realtime"), by.get("paced (baseline)")

@@ -166,9 +166,7 @@ def open_simulated(settings: Settings) -> HardwareBench:
         gravity_ms2=gravity,
         field_ut=field,
     )
-    found, drivers = _scan_and_initialise(
-        settings, sim.buses, paced, lambda info, config: sim.make_driver(info.id, config)
-    )
+    found, drivers = _scan_and_initialise(settings, sim.buses, paced)
     operator = VirtualOperator(
         sim.operator,
         paced,
@@ -206,15 +204,7 @@ def _open_realtime(
     )
     remote = start_bench_process(spec, worker_context())
     try:
-        buses: dict[str, I2CBus] = dict(remote.buses)
-
-        def make_driver(info: DeviceInfo, config: DriverConfig) -> Mpu9255:
-            return Mpu9255(
-                buses[info.bus], info.address, bus_name=info.bus, mux=info.mux,
-                config=config, timebase=remote.clock,
-            )  # fmt: skip
-
-        found, drivers = _scan_and_initialise(settings, buses, remote.clock, make_driver)
+        found, drivers = _scan_and_initialise(settings, dict(remote.buses), remote.clock)
     except BaseException:
         remote.close()
         raise
@@ -229,11 +219,13 @@ def _open_realtime(
 
 
 def _scan_and_initialise(
-    settings: Settings,
-    buses: dict[str, I2CBus],
-    clock: Timebase,
-    make_driver: Callable[[DeviceInfo, DriverConfig], Mpu9255],
+    settings: Settings, buses: dict[str, I2CBus], clock: Timebase
 ) -> tuple[dict[str, DeviceInfo], dict[str, Mpu9255]]:
+    """Probe the buses, then make and initialise a driver for every known chip found.
+
+    The drivers share one epoch, the time before the scan: their sample times then
+    agree across devices however long each one's initialisation took (Mpu9255)."""
+    epoch = clock.now()
     config = DriverConfig(rate_hz=settings.hardware.sample_rate_hz)
     found = {
         info.id: info
@@ -245,7 +237,17 @@ def _scan_and_initialise(
         )
     }
     drivers = _initialise(
-        make_driver(info, config) for info in found.values() if info.status != "unknown-chip"
+        Mpu9255(
+            buses[info.bus],
+            info.address,
+            bus_name=info.bus,
+            mux=info.mux,
+            config=config,
+            timebase=clock,
+            epoch=epoch,
+        )
+        for info in found.values()
+        if info.status != "unknown-chip"
     )
     return found, drivers
 
@@ -259,31 +261,8 @@ def open_real(settings: Settings) -> HardwareBench:
         except OSError as exc:
             raise HardwareError(f"cannot open {path}: {exc.strerror or exc}") from exc
     timebase = SystemTimebase()
-    config = DriverConfig(rate_hz=settings.hardware.sample_rate_hz)
-    found = {
-        info.id: info
-        for info in scan(
-            buses,
-            config=config,
-            timebase=timebase,
-            mux_addresses=settings.hardware.mux_addresses,
-        )
-    }
-    drivers = []
-    for info in found.values():
-        if info.status == "unknown-chip":
-            continue
-        drivers.append(
-            Mpu9255(
-                buses[info.bus],
-                info.address,
-                bus_name=info.bus,
-                mux=info.mux,
-                config=config,
-                timebase=timebase,
-            )
-        )
-    return HardwareBench(_initialise(iter(drivers)), found, timebase, _buses=buses)
+    found, drivers = _scan_and_initialise(settings, buses, timebase)
+    return HardwareBench(drivers, found, timebase, _buses=buses)
 
 
 def open_bench(settings: Settings) -> HardwareBench:

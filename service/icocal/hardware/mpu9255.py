@@ -54,7 +54,10 @@ class Mpu9255:
         mux: MuxPath | None = None,
         config: DriverConfig | None = None,
         timebase: Timebase | None = None,
+        epoch: float | None = None,
     ) -> None:
+        """epoch: the timebase's time of sample index 0, shared by the devices of one
+        bench (None: this device's first successful initialise)."""
         if address not in reg.MPU_ADDRESSES:
             raise ValueError(f"an MPU-9255 answers at 0x68 or 0x69, not 0x{address:02x}")
         self._bus = bus
@@ -86,6 +89,11 @@ class Mpu9255:
         # device that comes up late keeps its neighbours' timeline (holds are matched
         # across devices by time) instead of starting at 0 seconds later.
         self._first_failure: float | None = None
+        # Holds are matched across devices by sample time, and a bench initialises its
+        # devices one after another (a few hundred ms each), so each device counting
+        # from its own start put the eighth device's timeline 1.8 s behind the first's,
+        # more than a 1 s hold overlaps: one epoch for the bench keeps them together.
+        self._epoch = epoch
         self._last_drain = 0.0
         self._last_frame = 0.0
         self._last_health = 0.0
@@ -244,9 +252,11 @@ class Mpu9255:
         now = self._time.now()
         if self._initialised:  # a re-initialisation: the samples in between are lost
             self._skip_lost(now)
-        elif self._first_failure is not None:  # the first success, after failures
-            self._index = max(0, round((now - self._first_failure) * cfg.rate_hz))
-            self._gap = True
+        else:  # the first success: count from the bench's epoch, or the first failure
+            origin = self._epoch if self._epoch is not None else self._first_failure
+            if origin is not None:
+                self._index = max(0, round((now - origin) * cfg.rate_hz))
+                self._gap = self._first_failure is not None
         self._last_drain = self._last_frame = self._last_health = now
         self._initialised = True
 

@@ -219,10 +219,16 @@ class BenchProcess:
         for _, child in pipes:
             child.close()
         self._control = _Channel(control)
-        hello: _Hello = self._control.call("hello")
-        if len(hello.buses) != n_buses:
-            self.close()
-            raise RuntimeError(f"bench process has {len(hello.buses)} buses, {n_buses} expected")
+        self.buses: dict[str, RemoteBus] = {}
+        try:
+            hello: _Hello = self._control.call("hello")
+            if len(hello.buses) != n_buses:
+                raise RuntimeError(f"bench process has {len(hello.buses)} buses, not {n_buses}")
+        except BaseException:
+            for conn, _ in pipes:
+                conn.close()
+            self.close()  # a child that failed to build its bench has exited already
+            raise
         self.buses = {
             name: RemoteBus(name, conn) for name, (conn, _) in zip(hello.buses, pipes, strict=True)
         }
@@ -251,7 +257,7 @@ class BenchProcess:
 
     def close(self) -> None:
         """End the child: closing the control pipe tells it to leave."""
-        for bus in getattr(self, "buses", {}).values():
+        for bus in self.buses.values():
             bus.close()
         self._control.close()
         self._process.join(CLOSE_TIMEOUT_S)

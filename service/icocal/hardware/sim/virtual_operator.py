@@ -6,10 +6,10 @@ so no session code imports the simulator. In auto mode the operator runs one scr
 every face; then, like a person watching the session's progress, it goes back to the
 faces not every device captured (a bump or a magnetic disturbance can spoil a hold), at
 most `REVISIT_ROUNDS` times, and ends with the hand-held rotation when the magnetometer
-is calibrated. In triggered mode it places one face at a time and turns to the next only once every device
-has captured it, as a person who declares each face and waits for the capture would: a
-client's declaration never races a script. Like that person it does not wait forever:
-a face nobody captures within `FACE_PATIENCE_HOLDS` more holds ends its script.
+is calibrated. In triggered mode it places one face at a time and turns to the next only
+once every device has captured it, as a person who declares each face and waits for the
+capture would: a client's declaration never races a script. Like that person it does not
+wait forever: a face nobody captures within `FACE_PATIENCE_HOLDS` more holds ends its script.
 """
 
 from __future__ import annotations
