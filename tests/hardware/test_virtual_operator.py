@@ -4,13 +4,13 @@ from __future__ import annotations
 
 from icocal.hardware.sim import SimBench
 from icocal.hardware.sim.virtual_operator import (
-    CAPTURE_REPORT_S,
     DANCE_S,
     FACE_PATIENCE_HOLDS,
     GRACE_S,
     REVISIT_ROUNDS,
     START_DELAY_S,
     TRIGGERED_EXTRA_HOLD_S,
+    SessionScript,
     VirtualOperator,
 )
 
@@ -28,17 +28,31 @@ def operator(bench: SimBench) -> VirtualOperator:
     )
 
 
+def _label(face: int) -> int:
+    """The session's number for a face: in auto mode its mounting may be off by a
+    symmetry of the fixture, so its numbers need not be the operator's."""
+    return face % 20 + 1
+
+
+def _report_holds(bench: SimBench, session: SessionScript, spoiled: set[int]) -> frozenset[int]:
+    """Report the captures of the current pass hold by hold, as the session would: every
+    face but the spoiled ones, each one transition after its hold."""
+    captured: frozenset[int] = frozenset()
+    for hold in bench.operator.scripts[-1].holds:
+        if hold.face not in spoiled:
+            captured |= {_label(hold.face)}
+        bench.clock.advance(hold.t1 + TRANSITION_S + 0.01 - bench.clock.now())
+        session.faces_captured(captured)
+    return captured
+
+
 def test_in_auto_mode_one_pass_visits_every_face_and_the_rotation_follows() -> None:
     bench = SimBench.stepped(1)
     session = operator(bench).session_started(hold_s=HOLD_S, triggered=False, magnetometer=True)
     faces = bench.operator.scripts[-1]
     assert faces.faces == list(range(1, 21))
-    bench.clock.advance(faces.t_end + CAPTURE_REPORT_S - 0.1)
-    session.faces_captured(frozenset(range(1, 21)))
-    assert bench.operator.scripts[-1] is faces  # the captures may not all be reported yet
-    bench.clock.advance(0.2)
-    session.faces_captured(frozenset(range(1, 21)))  # every face captured: the rotation
-    rotation = bench.operator.scripts[-1]
+    assert len(_report_holds(bench, session, set())) == 20
+    rotation = bench.operator.scripts[-1]  # every face captured: the hand-held rotation
     assert rotation.faces == [] and rotation.t_end - rotation.t_start >= DANCE_S
     assert bench.operator.end_time == rotation.t_end
     bench.clock.advance(rotation.t_end + GRACE_S - 0.1 - bench.clock.now())
@@ -50,17 +64,18 @@ def test_in_auto_mode_one_pass_visits_every_face_and_the_rotation_follows() -> N
 def test_in_auto_mode_the_operator_goes_back_to_faces_a_perturbation_spoiled() -> None:
     bench = SimBench.stepped(1)
     session = operator(bench).session_started(hold_s=HOLD_S, triggered=False, magnetometer=False)
-    first = bench.operator.scripts[-1]
-    spoiled = frozenset(range(1, 21)) - {4, 17}
-    bench.clock.advance(first.t_end + CAPTURE_REPORT_S + 0.1)
-    session.faces_captured(spoiled)
+    captured = _report_holds(bench, session, {4, 17})
     again = bench.operator.scripts[-1]
+    # The operator's own faces 4 and 17, whatever the session calls them.
     assert again.faces == [4, 17]
     assert not session.finished
     bench.clock.advance(again.holds[0].t0 + 0.1 - bench.clock.now())
     assert bench.operator.face() == 4
-    bench.clock.advance(again.t_end + CAPTURE_REPORT_S + 0.1 - bench.clock.now())
-    session.faces_captured(spoiled | {4, 17})
+    for hold in again.holds:
+        captured |= {_label(hold.face)}
+        bench.clock.advance(hold.t1 + TRANSITION_S + 0.01 - bench.clock.now())
+        session.faces_captured(captured)
+    assert len(captured) == 20
     bench.clock.advance(GRACE_S + 0.1)
     assert session.finished  # no magnetometer: nothing after the last face
 
@@ -68,10 +83,11 @@ def test_in_auto_mode_the_operator_goes_back_to_faces_a_perturbation_spoiled() -
 def test_in_auto_mode_the_operator_stops_revisiting_after_its_rounds() -> None:
     bench = SimBench.stepped(1)
     session = operator(bench).session_started(hold_s=HOLD_S, triggered=False, magnetometer=False)
-    for _ in range(REVISIT_ROUNDS + 1):
-        bench.clock.advance(bench.operator.end_time + CAPTURE_REPORT_S + 0.1 - bench.clock.now())
-        session.faces_captured(frozenset({1}))  # face 2 onwards never captured
-    assert [s.faces[:1] for s in bench.operator.scripts[1:]] == [[2]] * REVISIT_ROUNDS + [[]]
+    _report_holds(bench, session, {2})
+    for _ in range(REVISIT_ROUNDS):
+        assert bench.operator.scripts[-1].faces == [2]
+        _report_holds(bench, session, {2})  # face 2 never captured
+    assert bench.operator.scripts[-1].faces == []
     bench.clock.advance(GRACE_S + 0.1)
     assert session.finished
 

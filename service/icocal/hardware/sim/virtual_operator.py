@@ -5,7 +5,11 @@ reaches it only through the narrow hook it defines (`icocal.daemon.bench.Fixture
 so no session code imports the simulator. In auto mode the operator runs one script over
 every face; then, like a person watching the session's progress, it goes back to the
 faces not every device captured (a bump or a magnetic disturbance can spoil a hold), at
-most `REVISIT_ROUNDS` times, and ends with the hand-held rotation when the magnetometer
+most `REVISIT_ROUNDS` times. It tells which faces those are as a person at the bench
+would, by whether the count of captured faces went up after each hold: the session's
+face numbers come from the mounting it found, which in auto mode may differ from the
+fixture's own by a symmetry of the icosahedron, so they cannot be compared with the
+operator's, and ends with the hand-held rotation when the magnetometer
 is calibrated. In triggered mode it places one face at a time and turns to the next only
 once every device has captured it, as a person who declares each face and waits for the
 capture would: a client's declaration never races a script. Like that person it does not
@@ -17,7 +21,7 @@ from __future__ import annotations
 from typing import Literal
 
 from icocal.hardware.bus import Timebase
-from icocal.hardware.sim.operator import Operator
+from icocal.hardware.sim.operator import Operator, Script, ScriptHold
 from icocal.hardware.sim.perturbations import Perturbations
 
 # After the operator's last motion, devices get this much simulated time to finish
@@ -40,11 +44,11 @@ START_DELAY_S = 0.5  # from the session's start to the operator's first move
 # time to see the face, declare it and have it captured.
 FACE_PATIENCE_HOLDS = 6.0
 # Auto mode: how many times the operator goes back over the faces that were not
-# captured by every device, and how long after the last hold it waits for the
-# captures to be reported before it decides which faces those are (a capture is
-# reported after the session's next poll and segmentation, well under a second).
+# captured by every device. A hold is judged one transition after it ends: no new face
+# can be captured while the fixture turns, and a capture made during the hold (its
+# session hold time ends 1.5 s before the operator's) has had the extra hold plus the
+# turn, 3 s at the defaults, to be reported.
 REVISIT_ROUNDS = 3
-CAPTURE_REPORT_S = 1.0
 # What a real hand adds to each hold: an occasional bump, a little vibration, now
 # and then a magnetic disturbance (a phone, a screwdriver).
 PERTURBATIONS = Perturbations(
@@ -77,14 +81,17 @@ class SessionScript:
         self._current: int | None = None  # triggered mode: the face waiting for captures
         self._give_up_at = 0.0  # triggered mode: when the operator abandons `_current`
         self._waiting = faces if triggered else []
-        self._faces = list(faces)
         self._triggered = triggered
-        self._rounds_left = REVISIT_ROUNDS  # auto mode
-        self._faces_end = 0.0  # auto mode: when the current pass over faces ends
+        # Auto mode: the holds of the current pass not yet judged, the faces whose hold
+        # added no capture, and the captures seen after the last judged hold.
+        self._rounds_left = REVISIT_ROUNDS
+        self._unjudged: list[ScriptHold] = []
+        self._missing: list[int] = []
+        self._seen: frozenset[int] = frozenset()
         if triggered:
             self._place_next(START_DELAY_S)
         else:
-            self._faces_end = self._run(faces, 0.0, START_DELAY_S)
+            self._unjudged = list(self._run(faces, 0.0, START_DELAY_S).holds)
 
     @property
     def finished(self) -> bool:
@@ -108,26 +115,35 @@ class SessionScript:
             self._end = self._clock.now()
 
     def _revisit(self, captured: frozenset[int]) -> None:
-        """Auto mode, once a pass is over: the faces still missing again, else the end."""
-        if self._end is not None or self._clock.now() < self._faces_end + CAPTURE_REPORT_S:
+        """Auto mode: judge each hold once its capture had time to be reported; once a
+        pass is over, the faces whose hold added nothing again, else the end."""
+        if self._end is not None:
             return
-        missing = [f for f in self._faces if f not in captured]
-        if missing and self._rounds_left > 0:
+        now = self._clock.now()
+        while self._unjudged and now >= self._unjudged[0].t1 + self._transition_s:
+            hold = self._unjudged.pop(0)
+            if captured <= self._seen:  # nothing new since the previous hold
+                self._missing.append(hold.face)
+            self._seen = captured
+        if self._unjudged:
+            return
+        if self._missing and self._rounds_left > 0:
             self._rounds_left -= 1
-            self._faces_end = self._run(missing, 0.0, 0.0)
+            faces, self._missing = self._missing, []
+            self._unjudged = list(self._run(faces, 0.0, 0.0).holds)
         else:
-            self._end = self._run([], self._dance_s, 0.0)
+            self._end = self._run([], self._dance_s, 0.0).t_end
 
     def _place_next(self, delay_s: float) -> None:
         if self._waiting:
             self._current = self._waiting.pop(0)
-            hold_end = self._run([self._current], 0.0, delay_s)
+            hold_end = self._run([self._current], 0.0, delay_s).t_end
             self._give_up_at = hold_end + FACE_PATIENCE_HOLDS * self._hold_s
         else:
             self._current = None
-            self._end = self._run([], self._dance_s, delay_s)
+            self._end = self._run([], self._dance_s, delay_s).t_end
 
-    def _run(self, faces: list[int], dance_s: float, delay_s: float) -> float:
+    def _run(self, faces: list[int], dance_s: float, delay_s: float) -> Script:
         script = self._operator.run(
             faces,
             hold_s=self._hold_s,
@@ -136,7 +152,7 @@ class SessionScript:
             dance_s=dance_s,
             start_delay_s=delay_s,
         )
-        return script.t_end
+        return script
 
 
 class VirtualOperator:
