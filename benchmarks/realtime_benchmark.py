@@ -9,9 +9,11 @@ on 8 buses, 500 Hz, chips on the wall clock, every transfer taking its 400 kHz b
 time) while a session collects on all devices and the API is offered 200 GET/s.
 Measured over the window: samples read (icocal_samples_total) against 500 Hz x
 devices x seconds, FIFO overflows (icocal_fifo_overflows_total), the daemon's CPU
-time, request latency. The named baseline, in the same run: the same daemon with
-paced simulated time (`--speed 1`, no --realtime), where a FIFO cannot overflow by
-construction and the sample rate shows how much the pacing slowed time instead.
+time and, apart, that of the simulated bench's own process (`icocal-sim`: on a real
+bench the chips do that work), request latency. The named baseline, in the same run:
+the same daemon with paced simulated time (`--speed 1`, no --realtime), where a FIFO
+cannot overflow by construction and the sample rate shows how much the pacing slowed
+time instead.
 
 Targets: 0 overflows and >= 99 % of the expected samples. On a shared machine the
 figures depend on the load of other jobs: the table prints the load average.
