@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import collections
 import contextlib
 import os
 import platform
@@ -291,11 +292,15 @@ def soak(seconds: float) -> int:
             for s in serials
             if not httpx.get(f"{d.url}/v1/units/{s}/calibrations", timeout=30).json()
         ]
-        refused = [
-            s
-            for s in serials
-            if httpx.get(f"{d.url}/v1/units/{s}/calibration", timeout=30).status_code != 200
-        ]
+        refused: list[str] = []
+        why: collections.Counter[str] = collections.Counter()
+        for s in serials:
+            answer = httpx.get(f"{d.url}/v1/units/{s}/calibration", timeout=30)
+            if answer.status_code != 200:
+                refused.append(s)
+                detail = str(answer.json().get("detail", answer.status_code))
+                failed = re.search(r"failed \((.*?)\)", detail)  # the verdict, not the unit
+                why[failed.group(1) if failed else detail[:120]] += 1
     requests = sum(len(lat) for lat, _ in load_result)
     errors = sum(e for _, e in load_result)
     warm = [m for t, m in memory if t >= 300.0] or [m for _, m in memory]
@@ -305,6 +310,8 @@ def soak(seconds: float) -> int:
     print(f"{'completed':<34}{states.count('completed')}")
     print(f"{'units without a stored calibration':<34}{len(missing)}")
     print(f"{'units stored but refused (verdict)':<34}{len(refused)}")
+    for reason, count in why.most_common(3):
+        print(f"{'  refused because':<34}{count} x {reason}")
     print(f"{'API requests / errors':<34}{requests} / {errors}")
     print(f"{'FIFO overflows':<34}{overflows:.0f}")
     print(f"{'RSS MiB (after 5 min, end)':<34}{warm[0]:.1f}, {warm[-1]:.1f}" if warm else "")
