@@ -10,8 +10,9 @@ the fixture, the virtual operator and the 400 kHz wire time live in a child proc
 * one pipe per bus. `RemoteBus` satisfies `icocal.hardware.bus.I2CBus`; each transfer
   sends one request and blocks in the pipe's read, which releases the interpreter
   lock exactly as an smbus2 ioctl does, while the child runs the transfer on its
-  `SimulatedBus` (with `bus_hz`, so it lasts its wire time there) and answers with the
-  bytes or the errno. The daemon's driver code path is the one that runs on a Pi.
+  `SimulatedBus` and answers with the bytes or the errno and the transfer's time on a
+  400 kHz wire, which the transfer then lasts (`RemoteBus`). The daemon's driver code
+  path is the one that runs on a Pi.
 * one control pipe for the rest: the ground truth and the fixture for
   /v1/simulation/*, and the virtual operator behind the daemon's `FixtureOperator`
   hook (`RemoteOperator`).
@@ -30,6 +31,7 @@ import itertools
 import logging
 import pickle
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
@@ -121,30 +123,48 @@ class _Channel:
 
 
 class RemoteBus:
-    """A simulated /dev/i2c-N in the bench process: satisfies `I2CBus`."""
+    """A simulated /dev/i2c-N in the bench process: satisfies `I2CBus`.
+
+    The bench process answers at once with the bits' time at `bus_hz`; the transfer
+    here lasts at least that long from its request, waiting in `time.sleep` without the
+    interpreter lock as the ioctl would. A short transfer whose round trip already took
+    longer than its bits is not made to wait again (two wake-ups per transfer, not
+    three: on a loaded machine each one waits for a CPU)."""
 
     def __init__(self, name: str, conn: Connection) -> None:
         self.name = name
         self._channel = _Channel(conn)
+        self._wire = threading.Lock()  # one transfer at a time, as on one adapter
+        self.wire_wait_s = 0.0
+
+    def _transfer(self, *request: Any) -> Any:
+        with self._wire:
+            start = time.perf_counter()
+            value, wire_s = self._channel.call(*request)
+            remaining = start + wire_s - time.perf_counter()
+            if remaining > 0:
+                time.sleep(remaining)
+                self.wire_wait_s += remaining
+            return value
 
     def read_byte(self, i2c_addr: int, force: bool | None = None) -> int:
-        return int(self._channel.call("read_byte", i2c_addr))
+        return int(self._transfer("read_byte", i2c_addr))
 
     def write_byte(self, i2c_addr: int, value: int, force: bool | None = None) -> None:
-        self._channel.call("write_byte", i2c_addr, value)
+        self._transfer("write_byte", i2c_addr, value)
 
     def read_byte_data(self, i2c_addr: int, register: int, force: bool | None = None) -> int:
-        return int(self._channel.call("read_byte_data", i2c_addr, register))
+        return int(self._transfer("read_byte_data", i2c_addr, register))
 
     def write_byte_data(
         self, i2c_addr: int, register: int, value: int, force: bool | None = None
     ) -> None:
-        self._channel.call("write_byte_data", i2c_addr, register, value)
+        self._transfer("write_byte_data", i2c_addr, register, value)
 
     def read_i2c_block_data(
         self, i2c_addr: int, register: int, length: int, force: bool | None = None
     ) -> list[int]:
-        data: bytes = self._channel.call("read_i2c_block_data", i2c_addr, register, length)
+        data: bytes = self._transfer("read_i2c_block_data", i2c_addr, register, length)
         return list(data)
 
     def i2c_rdwr(self, *i2c_msgs: i2c_msg) -> None:
@@ -153,7 +173,7 @@ class RemoteBus:
         spec = [
             (m.addr, m.flags, m.len, None if m.flags & I2C_M_RD else bytes(m)) for m in i2c_msgs
         ]
-        data: bytes | None = self._channel.call("i2c_rdwr", spec)
+        data: bytes | None = self._transfer("i2c_rdwr", spec)
         if data is not None:
             read = next(m for m in i2c_msgs if m.flags & I2C_M_RD)
             ctypes.memmove(read.buf, data, read.len)
@@ -314,8 +334,14 @@ def _answer(
     return True
 
 
-def _bus_request(bus: SimulatedBus, request: tuple[Any, ...]) -> Any:
-    """One transfer on the simulated bus; with bus_hz it lasts its wire time."""
+def _bus_request(bus: SimulatedBus, bus_hz: float, request: tuple[Any, ...]) -> Any:
+    """One transfer on the (instant) simulated bus: its answer and its bits' time."""
+    bits = sum(bus.bits.values())
+    value = _bus_answer(bus, request)
+    return value, (sum(bus.bits.values()) - bits) / bus_hz
+
+
+def _bus_answer(bus: SimulatedBus, request: tuple[Any, ...]) -> Any:
     op, *args = request
     if op == "read_i2c_block_data":
         return bytes(bus.read_i2c_block_data(*args))
@@ -401,7 +427,7 @@ def serve_bench(spec: BenchSpec, control: Connection, bus_conns: list[Connection
         spec.devices,
         seed=spec.seed,
         clock=clock,
-        bus_hz=spec.bus_hz,
+        # Instant buses here: the wire time is waited by the caller (RemoteBus).
         spread=spec.spread,
         gravity_ms2=spec.gravity_ms2,
         field_ut=spec.field_ut,
@@ -414,7 +440,7 @@ def serve_bench(spec: BenchSpec, control: Connection, bus_conns: list[Connection
         perturbations=spec.perturbations,
     )
     for (name, bus), conn in zip(bench.sim_buses.items(), bus_conns, strict=False):
-        handle = functools.partial(_bus_request, bus)
+        handle = functools.partial(_bus_request, bus, spec.bus_hz)
         threading.Thread(
             target=_serve, args=(conn, handle), name=f"sim-{name}", daemon=True
         ).start()
