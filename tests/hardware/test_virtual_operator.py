@@ -7,8 +7,10 @@ from icocal.hardware.sim.virtual_operator import (
     DANCE_S,
     FACE_PATIENCE_HOLDS,
     GRACE_S,
+    REVISIT_ROUNDS,
     START_DELAY_S,
     TRIGGERED_EXTRA_HOLD_S,
+    SessionScript,
     VirtualOperator,
 )
 
@@ -26,17 +28,67 @@ def operator(bench: SimBench) -> VirtualOperator:
     )
 
 
-def test_in_auto_mode_one_script_visits_every_face_and_then_finishes() -> None:
+def _label(face: int) -> int:
+    """The session's number for a face: in auto mode its mounting may be off by a
+    symmetry of the fixture, so its numbers need not be the operator's."""
+    return face % 20 + 1
+
+
+def _report_holds(bench: SimBench, session: SessionScript, spoiled: set[int]) -> frozenset[int]:
+    """Report the captures of the current pass hold by hold, as the session would: every
+    face but the spoiled ones, each one transition after its hold."""
+    captured: frozenset[int] = frozenset()
+    for hold in bench.operator.scripts[-1].holds:
+        if hold.face not in spoiled:
+            captured |= {_label(hold.face)}
+        bench.clock.advance(hold.t1 + TRANSITION_S + 0.01 - bench.clock.now())
+        session.faces_captured(captured)
+    return captured
+
+
+def test_in_auto_mode_one_pass_visits_every_face_and_the_rotation_follows() -> None:
     bench = SimBench.stepped(1)
     session = operator(bench).session_started(hold_s=HOLD_S, triggered=False, magnetometer=True)
-    script = bench.operator.scripts[-1]
-    assert script.faces == list(range(1, 21))
-    assert bench.operator.end_time == script.t_end
-    # The hand-held rotation for the magnetometer comes after the last hold.
-    assert script.t_end - script.holds[-1].t1 >= DANCE_S
-    bench.clock.advance(script.t_end + GRACE_S - 0.1)
+    faces = bench.operator.scripts[-1]
+    assert faces.faces == list(range(1, 21))
+    assert len(_report_holds(bench, session, set())) == 20
+    rotation = bench.operator.scripts[-1]  # every face captured: the hand-held rotation
+    assert rotation.faces == [] and rotation.t_end - rotation.t_start >= DANCE_S
+    assert bench.operator.end_time == rotation.t_end
+    bench.clock.advance(rotation.t_end + GRACE_S - 0.1 - bench.clock.now())
     assert not session.finished
     bench.clock.advance(0.2)
+    assert session.finished
+
+
+def test_in_auto_mode_the_operator_goes_back_to_faces_a_perturbation_spoiled() -> None:
+    bench = SimBench.stepped(1)
+    session = operator(bench).session_started(hold_s=HOLD_S, triggered=False, magnetometer=False)
+    captured = _report_holds(bench, session, {4, 17})
+    again = bench.operator.scripts[-1]
+    # The operator's own faces 4 and 17, whatever the session calls them.
+    assert again.faces == [4, 17]
+    assert not session.finished
+    bench.clock.advance(again.holds[0].t0 + 0.1 - bench.clock.now())
+    assert bench.operator.face() == 4
+    for hold in again.holds:
+        captured |= {_label(hold.face)}
+        bench.clock.advance(hold.t1 + TRANSITION_S + 0.01 - bench.clock.now())
+        session.faces_captured(captured)
+    assert len(captured) == 20
+    bench.clock.advance(GRACE_S + 0.1)
+    assert session.finished  # no magnetometer: nothing after the last face
+
+
+def test_in_auto_mode_the_operator_stops_revisiting_after_its_rounds() -> None:
+    bench = SimBench.stepped(1)
+    session = operator(bench).session_started(hold_s=HOLD_S, triggered=False, magnetometer=False)
+    _report_holds(bench, session, {2})
+    for _ in range(REVISIT_ROUNDS):
+        assert bench.operator.scripts[-1].faces == [2]
+        _report_holds(bench, session, {2})  # face 2 never captured
+    assert bench.operator.scripts[-1].faces == []
+    bench.clock.advance(GRACE_S + 0.1)
     assert session.finished
 
 
