@@ -33,6 +33,7 @@ The whole tree, in one place (httpx writes its hierarchy out the same way)::
     │   ├── SerialBoundElsewhereError          a bound serial put on another chip
     │   ├── CalibrationRetiredError            retiring a retired calibration
     │   ├── CurrentChangedError                a conditional write found another session current
+    │   ├── DocumentBusyError                  a stored document SQLite could not read at once
     │   └── NotFoundError (also LookupError)
     │       ├── UnknownBenchError, UnknownDeviceError, UnknownUnitError, UnknownSessionError
     │       ├── UnknownCalibrationError, UnknownRawArchiveError

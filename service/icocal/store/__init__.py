@@ -9,11 +9,11 @@ See docs/registry.md for the schema, URLs and guarantees.
 """
 
 from icocal.store._current_document import CurrentDocument, Renderer
-from icocal.store._document_reader import DocumentBusyError
 from icocal.store.backend import StartupCheck
 from icocal.store.errors import (
     CalibrationRetiredError,
     CurrentChangedError,
+    DocumentBusyError,
     IdempotencyConflictError,
     InvalidCursorError,
     InvalidRecordError,

@@ -24,13 +24,10 @@ from typing import Any
 from sqlalchemy.engine import URL
 
 from icocal.store._current_document import CurrentDocument
+from icocal.store.errors import DocumentBusyError
 
 MMAP_BYTES = 256 * 1024 * 1024  # address space, not memory; beyond it SQLite reads
 _SQL = "SELECT renderer, status, body FROM current_documents WHERE serial = "
-
-
-class DocumentBusyError(Exception):
-    """SQLite could not read at once (the caller may retry on a thread that may wait)."""
 
 
 class DocumentReader:

@@ -13,6 +13,7 @@ Hierarchy (every class names the offending value in its message)::
     ├── SerialBoundElsewhereError   a session puts a bound serial on another chip
     ├── CalibrationRetiredError     retiring a calibration that is already retired
     ├── CurrentChangedError         a write made on condition of the unit's current session
+    ├── DocumentBusyError           a stored document SQLite could not read without waiting
     └── NotFoundError (also LookupError)
         ├── UnknownBenchError, UnknownDeviceError, UnknownUnitError, UnknownSessionError
         ├── UnknownCalibrationError, UnknownRawArchiveError
@@ -158,3 +159,8 @@ class NoCalibrationError(NotFoundError):
         super().__init__(message)
         self.serial = serial
         self.session_id = session_id
+
+
+class DocumentBusyError(RegistryError):
+    """SQLite could not read a stored current document at once (a writer holds the
+    file); the caller may retry on a thread that is allowed to wait."""
