@@ -24,6 +24,7 @@ from icocal.store import (
     downgrade,
     migrate,
 )
+from icocal.store.backend import create_engine, parse_url
 from tests.store.factories import BENCH, T0, calibration, seed
 
 CHIP_A = ChipIdentity(0x73, "b0b1b2")
@@ -294,3 +295,51 @@ def test_a_connection_the_server_dropped_is_opened_again(db_url: str) -> None:
         finally:
             engine.dispose()
         assert registry.current_document("SN-1") == expected
+
+
+def test_writes_by_software_that_knows_no_documents_make_the_row_go(db_url: str) -> None:
+    # A daemon of an earlier release on a shared registry stores and retires calibrations
+    # without knowing of current_documents (benches upgraded one at a time). Its writes,
+    # done here in plain SQL as it would do them, must not leave the line served the
+    # answer from before them: the table's triggers forget the unit's row, and the next
+    # fetch renders what is really current.
+    with Registry.open(db_url) as registry:
+        seed(registry)
+        _store(registry, _session(registry, "S1"), 1)
+        _store(registry, _session(registry, "S2"), 2)
+        before = _assert_stored_is_slow(registry)
+        assert before is not None and _session_of(before) == "S2"
+        newest = max(entry.calibration_id for entry in registry.history("SN-1"))
+        engine = create_engine(parse_url(db_url))
+        try:
+            calibrations = sa.Table("calibrations", sa.MetaData(), autoload_with=engine)
+            by_id = calibrations.c.calibration_id == newest
+            with engine.begin() as c:  # the earlier release's retire
+                c.execute(sa.update(calibrations).where(by_id).values(retired_at=T0))
+            assert registry.current_document("SN-1") is None
+            retired = registry.refresh_current_document("SN-1")
+            assert retired is not None and retired != before
+            assert _assert_stored_is_slow(registry) == retired
+
+            with engine.begin() as c:  # the earlier release's store: a copy of a row
+                row = dict(c.execute(sa.select(calibrations).where(by_id)).mappings().one())
+                row.pop("calibration_id")
+                row.update(idempotency_key="earlier-release/SN-1", retired_at=None)
+                c.execute(sa.insert(calibrations).values(**row))
+            assert registry.current_document("SN-1") is None
+            assert registry.refresh_current_document("SN-1") == _assert_stored_is_slow(registry)
+        finally:
+            engine.dispose()
+
+
+def test_a_document_that_cannot_be_rendered_costs_no_stored_results(db_url: str) -> None:
+    def broken(chosen: object) -> tuple[int, str]:
+        raise ValueError("a renderer bug")
+
+    with Registry.open(db_url, renderer=Renderer("broken", broken)) as registry:
+        seed(registry)
+        ids = _store(registry, _session(registry, "S1"), 1)
+        assert len(ids) == 3
+        assert {entry.calibration_id for entry in registry.history("SN-1")} == set(ids)
+        assert registry.current_document("SN-1") is None  # no row: the full path answers
+        assert registry.current_calibration("SN-1").session_id == "S1"

@@ -13,6 +13,7 @@ records and importing it here at module level would be circular.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from datetime import datetime
@@ -24,6 +25,8 @@ from sqlalchemy.dialects import postgresql, sqlite
 from icocal.store.errors import NoCalibrationError, UnknownUnitError
 from icocal.store.records import CalibrationSet
 from icocal.store.schema import current_documents, units
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, slots=True)
@@ -59,7 +62,11 @@ def lock_units(c: sa.Connection, serials: Iterable[str]) -> None:
     if c.dialect.name != "postgresql":
         return
     for serial in sorted(set(serials)):
-        c.execute(sa.select(units.c.unit_id).where(units.c.serial == serial).with_for_update())
+        # FOR NO KEY UPDATE: it still serialises two writers of one unit, but does not
+        # block the FOR KEY SHARE locks that inserts referencing the unit take (a session
+        # created over the same units in another order would otherwise deadlock with it).
+        locked = sa.select(units.c.unit_id).where(units.c.serial == serial)
+        c.execute(locked.with_for_update(key_share=True))
 
 
 def refresh(
@@ -73,12 +80,22 @@ def refresh(
     unit without a calibration keeps no row. None then (or for an unknown serial)."""
     try:
         chosen = current(c, serial)
+        status, body = renderer.render(chosen)
     except UnknownUnitError:
         return None
     except NoCalibrationError:
         c.execute(sa.delete(current_documents).where(current_documents.c.serial == serial))
         return None
-    status, body = renderer.render(chosen)
+    except sa.exc.SQLAlchemyError:
+        raise  # the database's own failure fails the write, as any other statement would
+    except Exception:
+        # A document this code cannot read back or render must not cost the write that
+        # changed it (a session's results): no row, so the fetch takes the route's full
+        # path, which meets (and reports) the same failure per request, as before this
+        # table existed.
+        log.exception("rendering the current document of %s failed; not stored", serial)
+        c.execute(sa.delete(current_documents).where(current_documents.c.serial == serial))
+        return None
     unit_id = c.execute(sa.select(units.c.unit_id).where(units.c.serial == serial)).scalar_one()
     values: dict[str, Any] = {
         "unit_id": unit_id,
