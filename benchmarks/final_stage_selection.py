@@ -1,6 +1,7 @@
 """Can robust choose its last stage from its own training samples? (issue 16, part 1)
 
-Run: .venv/bin/python -m benchmarks.final_stage_selection [--skip-oracle]
+Run: .venv/bin/python -m benchmarks.final_stage_selection [--skip-oracle] [--issue12-cost]
+(--only-cost / --only-simulated: one part alone)
 
 robust's last stage is the Sampson (geometric) refinement
 (icocal.calibration.robust.geometric_refinement). On the real recordings'
@@ -44,10 +45,11 @@ import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 
-from benchmarks import fit_oracle
+from benchmarks import fit_benchmark, fit_oracle
 from benchmarks import real_recordings as rr
 from benchmarks.machine import describe
 from icocal.calibration import CalibrationError, FitResult, SensorModel, fit
@@ -295,29 +297,46 @@ def oracle_tables(all_rules: list[Rule]) -> None:
     print()
 
 
-def cost_table(all_rules: list[Rule]) -> None:
-    """CPU time of one fit on a clean simulated set, each rule against robust (median of 3)."""
-    print("CPU time of one fit (median of 3, clean simulated set, full K):")
+def _cpu_ms(call: Callable[[], object], repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.process_time()
+        call()
+        times.append(time.process_time() - start)
+    return 1e3 * statistics.median(times)
+
+
+def cost_table(all_rules: list[Rule], issue12_case: bool) -> None:
+    """CPU time of one fit, each rule against robust (median of 3; 1 run per rule on
+    the issue-12 set, whose row also gives scipy-cauchy's time, as benchmarks.fit does:
+    set OPENBLAS_NUM_THREADS=1 for its one-BLAS-thread conditions)."""
+    print("CPU time of one fit (full K; median of 3 runs, 1 per rule at N = 200 000):")
     print()
-    print(f"| N | robust ms | {' | '.join(f'{r.name} ms (x robust)' for r in all_rules)} |")
-    print("|---:|---:|" + "---:|" * len(all_rules))
-    for n in (2000, 20000):
-        case = fit_oracle.clean(np.random.default_rng(5), n)
-        ref = fit_oracle.MAG_REF
-        base = []
-        for _ in range(3):
-            start = time.process_time()
-            fit(case.raw, sensor="mag", reference=ref, model="full")
-            base.append(time.process_time() - start)
-        b = 1e3 * statistics.median(base)
+    rule_heads = " | ".join(f"{r.name} ms (x robust)" for r in all_rules)
+    print(f"| set | robust ms | {rule_heads} | scipy-cauchy ms (x robust) |")
+    print("|---|---:|" + "---:|" * len(all_rules) + "---:|")
+    ref = fit_oracle.MAG_REF
+    cases: list[tuple[str, FloatArray, int]] = [
+        (f"clean, N = {n}", fit_oracle.clean(np.random.default_rng(5), n).raw, 3)
+        for n in (2000, 20000)
+    ]
+    if issue12_case:
+        # benchmarks.fit's issue-12 set: 200 000 samples, 10 % disturbed, its seed
+        n, fraction = 200000, 0.10
+        rng = np.random.default_rng(fit_benchmark.seed_of(n, fraction))
+        data = fit_benchmark.make_set(n, "full", fraction, rng)
+        cases.append(("N = 200000, 10 % disturbed (issue 12)", data.raw, 1))
+    for label, raw, repeats in cases:
+        b = _cpu_ms(partial(fit, raw, sensor="mag", reference=ref, model="full"), 3)
         cells = []
         for rule in all_rules:
-            rule.seconds.clear()
-            for _ in range(3):
-                rule.fit(case.raw, "mag", ref)
-            t = 1e3 * statistics.median(rule.seconds)
+            t = _cpu_ms(partial(rule.fit, raw, "mag", ref), repeats)
             cells.append(f"{t:.1f} ({t / b:.1f}x)")
-        print(f"| {n} | {b:.1f} | {' | '.join(cells)} |")
+        scipy = "-"
+        if repeats == 1:
+            s = _cpu_ms(partial(fit_benchmark.scipy_fit, raw, ref, "full", "cauchy"), 3)
+            scipy = f"{s:.1f} ({s / b:.1f}x)"
+        print(f"| {label} | {b:.1f} | {' | '.join(cells)} | {scipy} |")
     print()
 
 
@@ -370,18 +389,27 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--skip-oracle", action="store_true", help="no oracle table")
     parser.add_argument("--only-simulated", action="store_true", help="the simulated sweeps alone")
+    parser.add_argument(
+        "--issue12-cost",
+        action="store_true",
+        help="also time the rules on benchmarks.fit's 200 000-sample set, with scipy-cauchy",
+    )
+    parser.add_argument("--only-cost", action="store_true", help="the cost table alone")
     args = parser.parse_args(argv)
     start = dt.datetime.now(dt.UTC)
     print(f"# final-stage selection: {start:%Y-%m-%d %H:%M:%S} UTC")
     print(f"# machine: {describe()}; load {os.getloadavg()[0]:.1f}")
     print()
-    if not args.only_simulated:
+    if args.only_cost:
+        cost_table(rules(), args.issue12_cost)
+    elif not args.only_simulated:
         all_rules = rules()
         real_tables(all_rules)
         if not args.skip_oracle:
             oracle_tables(all_rules)
-        cost_table(all_rules)
-    simulated_time_blocks()
+        cost_table(all_rules, args.issue12_cost)
+    if not args.only_cost:
+        simulated_time_blocks()
     end = dt.datetime.now(dt.UTC)
     seconds = (end - start).total_seconds()
     print(f"# done {end:%H:%M:%S} UTC, {seconds:.0f} s; load {os.getloadavg()[0]:.1f}")
