@@ -18,6 +18,10 @@ time instead.
 Targets: 0 overflows and >= 99 % of the expected samples. On a shared machine the
 figures depend on the load of other jobs: the table prints the load average.
 
+Acquisition only (--acquisition-only): the same 16 devices on the realtime bench process,
+drained by `Acquisition` in this process with nothing else in its interpreter (no API,
+no sessions, no load): what an acquisition process of its own would get on this machine.
+
 Soak (--soak S): 8 devices --realtime, back-to-back sessions (hold 1 s) for S
 seconds with 50 GET/s, resident memory of the daemon and its worker processes
 sampled every 30 s; targets: growth under 5 %, 0 errors, every session completed
@@ -327,11 +331,60 @@ def soak(seconds: float) -> int:
     return 0
 
 
+def measure_acquisition_only(seconds: float) -> Window:
+    """`Acquisition` alone against the realtime bench process, in this interpreter."""
+    from icocal.daemon.acquisition import Acquisition  # noqa: PLC0415
+    from icocal.daemon.bench import open_bench  # noqa: PLC0415
+    from icocal.settings import load_settings  # noqa: PLC0415
+
+    with tempfile.TemporaryDirectory(prefix="icocal-acq-") as tmp:
+        settings = load_settings(
+            state_dir=tmp, simulation={"devices": REALTIME_DEVICES, "realtime": True}
+        )
+        bench = open_bench(settings)
+        acquisition = Acquisition(bench.drivers.values())
+        try:
+            acquisition.start()
+            time.sleep(3.0)  # past start-up, as in `measure`
+            drivers = list(bench.drivers.values())
+            sim_pid = getattr(bench.sim, "pid", None)
+            samples0 = sum(d.samples for d in drivers)
+            overflows0 = sum(d.fifo_overflows for d in drivers)
+            cpu0, sim0 = _cpu_s(os.getpid()), _cpu_s(sim_pid) if sim_pid else 0.0
+            t0 = time.monotonic()
+            time.sleep(seconds)
+            elapsed = time.monotonic() - t0
+            samples = sum(d.samples for d in drivers) - samples0
+            overflows = sum(d.fifo_overflows for d in drivers) - overflows0
+            cpu = _cpu_s(os.getpid()) - cpu0
+            sim_cpu = (_cpu_s(sim_pid) if sim_pid else 0.0) - sim0
+        finally:
+            acquisition.stop()
+            bench.close()
+    return Window(
+        "acquisition only",
+        elapsed,
+        samples,
+        overflows,
+        cpu / elapsed,
+        sim_cpu / elapsed,
+        0,
+        0,
+        float("nan"),
+        os.getloadavg()[0],
+    )
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--seconds", type=float, default=60.0, help="measured window")
     parser.add_argument("--soak", type=float, metavar="S", help="run the soak for S seconds")
     parser.add_argument("--no-baseline", action="store_true", help="skip the paced run")
+    parser.add_argument(
+        "--acquisition-only",
+        action="store_true",
+        help="also drain the realtime bench with Acquisition alone in this process",
+    )
     args = parser.parse_args()
     print(
         f"icocal {__version__}, {platform.node()}, {platform.machine()}, "
@@ -341,6 +394,8 @@ def main() -> int:
     if args.soak is not None:
         return soak(args.soak)
     windows = [measure(args.seconds, realtime=True)]
+    if args.acquisition_only:
+        windows.append(measure_acquisition_only(args.seconds))
     if not args.no_baseline:
         windows.append(measure(args.seconds, realtime=False))
     print_windows(windows)

@@ -11,8 +11,9 @@ the fixture, the virtual operator and the 400 kHz wire time live in a child proc
   sends one request and blocks in the pipe's read, which releases the interpreter
   lock exactly as an smbus2 ioctl does, while the child runs the transfer on its
   `SimulatedBus` and answers with the bytes or the errno and the transfer's time on a
-  400 kHz wire, which the transfer then lasts (`RemoteBus`). The daemon's driver code
-  path is the one that runs on a Pi.
+  400 kHz wire, which the transfer then lasts (`RemoteBus`). One thread answers all
+  the buses (`_serve_buses`). The daemon's driver code path is the one that runs on
+  a Pi.
 * one control pipe for the rest: the ground truth and the fixture for
   /v1/simulation/*, and the virtual operator behind the daemon's `FixtureOperator`
   hook (`RemoteOperator`).
@@ -34,10 +35,10 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from multiprocessing.connection import Connection
+from multiprocessing.connection import Connection, wait
 from multiprocessing.context import BaseContext
 from multiprocessing.process import BaseProcess
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -363,6 +364,23 @@ def _serve(conn: Connection, handle: Callable[[tuple[Any, ...]], Any]) -> None:
         pass
 
 
+def _serve_buses(handlers: dict[Connection, Callable[[tuple[Any, ...]], Any]]) -> None:
+    """Answer every bus's requests from one thread, in the order they arrive.
+
+    A thread per bus made each transfer wait for this process's interpreter lock behind
+    the other buses' frame generation; the wire time is waited on the daemon's side
+    (`RemoteBus`), so nothing is gained by answering two buses at once. Measured with
+    16 devices on 8 buses (docs/hardware.md, 2026-12-18): round trip p99 8-9 ms against
+    12-30 ms with a thread per bus, on a 2-core VM."""
+    serving = dict(handlers)
+    while serving:
+        for ready in wait(list(serving)):
+            conn = cast(Connection, ready)
+            request = _receive(conn)
+            if request is None or not _answer(conn, serving[conn], request):
+                del serving[conn]  # the daemon closed this bus (or died)
+
+
 class _Control:
     """The child's answers on the control pipe."""
 
@@ -439,10 +457,10 @@ def serve_bench(spec: BenchSpec, control: Connection, bus_conns: list[Connection
         transition_s=spec.transition_s,
         perturbations=spec.perturbations,
     )
-    for (name, bus), conn in zip(bench.sim_buses.items(), bus_conns, strict=False):
-        handle = functools.partial(_bus_request, bus, spec.bus_hz)
-        threading.Thread(
-            target=_serve, args=(conn, handle), name=f"sim-{name}", daemon=True
-        ).start()
+    handlers = {
+        conn: functools.partial(_bus_request, bus, spec.bus_hz)
+        for bus, conn in zip(bench.sim_buses.values(), bus_conns, strict=False)
+    }
+    threading.Thread(target=_serve_buses, args=(handlers,), name="sim-buses", daemon=True).start()
     # Until the daemon closes the control pipe or dies: the bench goes with it.
     _serve(control, _Control(bench, operator).handle)
