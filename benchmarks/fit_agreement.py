@@ -34,14 +34,15 @@ FIGURES = (
 COUNTS = ("outer_iterations", "lm_iterations", "weights_settled")
 
 
-def run_all(sizes: list[int]) -> dict[str, np.ndarray]:
-    """Every fit's numbers, keyed "N/fraction/model/trial/method/what"."""
+def run_all(sizes: list[int], face_sets: int = TRIALS[20]) -> dict[str, np.ndarray]:
+    """Every fit's numbers, keyed "N/fraction/model/trial/method/what"; face_sets: how
+    many N = 20 sets per case (the benchmark's 60 first, then more from the same seed)."""
     out: dict[str, np.ndarray] = {}
     for n in sizes:
         for fraction in FRACTIONS[n]:
             for kind in MODEL_KINDS:
                 rng = np.random.default_rng(seed_of(n, fraction))
-                for trial in range(TRIALS[n]):
+                for trial in range(face_sets if n == 20 else TRIALS[n]):
                     data = make_set(n, kind, fraction, rng)
                     sensor: FieldSensor = "accel" if n == 20 else "mag"
                     for method in METHODS:
@@ -110,8 +111,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("action", choices=("save", "compare"))
     parser.add_argument("path")
     parser.add_argument("--sizes", type=int, nargs="+", default=[20], choices=sorted(TRIALS))
+    parser.add_argument(
+        "--face-sets",
+        type=int,
+        default=TRIALS[20],
+        help="N = 20 sets per case (more than the benchmark's 60 test more decisions)",
+    )
     args = parser.parse_args(argv)
-    results = run_all(args.sizes)
+    results = run_all(args.sizes, args.face_sets)
     if args.action == "save":
         np.savez(args.path, **results)  # type: ignore[arg-type]
         print(f"{len(results)} arrays saved to {args.path}")
