@@ -42,7 +42,6 @@ from statistics import NormalDist
 
 import numpy as np
 
-from icocal.calibration import small_linalg
 from icocal.calibration.models import FloatArray
 from icocal.calibration.weighting import MAD_TO_SIGMA, median
 
@@ -64,7 +63,13 @@ _NORMAL = NormalDist()
 
 
 def sequential_t_excess(
-    J: FloatArray, eps: FloatArray, weights: FloatArray | None, n_params: int, steps: int
+    J: FloatArray,
+    eps: FloatArray,
+    weights: FloatArray | None,
+    n_params: int,
+    steps: int,
+    *,
+    whiten: FloatArray | None,
 ) -> tuple[float, list[int]]:
     """(max over k of R_k / bound_k, the samples flagged): generalised ESD (Rosner 1983).
 
@@ -73,33 +78,43 @@ def sequential_t_excess(
     on for ``steps`` rounds. Two or three outliers that hide each other in
     R_1 (masking) stand out once one of them is gone. The refits are linear
     least squares around the given (LM) fit, each drop a rank-one downdate of
-    (J^T W J)^-1, residuals and leverages; residual scales and bounds use each
-    round's own sample count. Flagged: the samples dropped in
-    rounds 1..k for the last round k with R_k above its bound (indices into
-    the samples with positive weight). weights None: every weight 1 (no
-    masked or scaled copies; multiplying by 1 would change nothing).
+    the hat matrix H = J (J^T W J)^-1 J^T W, the residuals and the leverages;
+    residual scales and bounds use each round's own sample count. Flagged: the
+    samples dropped in rounds 1..k for the last round k with R_k above its bound
+    (indices into the samples with positive weight). weights None: every weight 1
+    (no masked or scaled copies; multiplying by 1 would change nothing).
+    whiten: C with C C^T = (J^T W J)^-1 (quality.Spectrum.inverse_factor of the
+    fit's own normal equations), None if that matrix is singular (no test then).
+
+    With Z = sqrt(W) J C, H = Z Z^T, and dropping sample k changes H by
+    H[:, k] H[k, :] / (1 - h_kk), the residuals by H[:, k] r_k / (1 - h_kk): every
+    round needs one column of H, so the rounds run on Python floats (at most
+    SMALL_SAMPLE_LIMIT samples; per round a few list passes instead of a dozen
+    array operations, each of which cost more than its arithmetic here).
     """
+    if whiten is None:
+        return 0.0, []
     if weights is None:
         count = eps.shape[0]
-        Jw, r = J, eps
+        Z = J @ whiten
+        r = eps
     else:
         used = np.flatnonzero(weights > 0.0)
         count = used.size
         root = np.sqrt(weights[used])
-        Jw = J[used] * root[:, None]
+        Z = (J[used] @ whiten) * root[:, None]
         r = eps[used] * root
-    try:
-        inverse = small_linalg.inv(Jw.T @ Jw)
-    except np.linalg.LinAlgError:
-        return 0.0, []
-    r = r - Jw @ (inverse @ (Jw.T @ r))  # (zero change at LM's solution: J^T W eps = 0)
+    r = r - Z @ (Z.T @ r)  # (zero change at LM's solution: J^T W eps = 0)
+    hat = Z @ Z.T
     # 1 - h_kk per sample; a dropped sample's entry becomes infinite, which gives
-    # it a statistic of 0 and no share in the scale (one array, no masks per round).
-    one_minus_h = 1.0 - np.einsum("ij,jk,ik->i", Jw, inverse, Jw)
+    # it a statistic of 0 and no share in the scale (no masks per round).
+    one_minus_h = (1.0 - hat.diagonal()).tolist()
     rss = float(r @ r)
+    res = r.tolist()
     worst = 0.0
     dropped: list[int] = []
     flagged: list[int] = []
+    downdates: list[tuple[float, list[float]]] = []  # (1 / (1 - h_kk), H[k, :]) per drop
     # (Each round drops exactly one active sample, so n is counted, not summed.)
     n = count
     for _ in range(steps):
@@ -109,16 +124,16 @@ def sequential_t_excess(
         dof = n - n_params - 1
         floor = 1e-300 + 1e-30 * rss
         # t_k^2 = q_k / s_(k)^2 with q_k = r_k^2 / (1 - h_kk) and the leave-one-out
-        # scale s_(k)^2 = (rss - q_k) / dof; compared squared (no square roots per sample).
-        # t^2 = q / max(rss - q, dof floor) never decreases as q grows (each rounded
-        # step is monotone), so the largest t is at the largest q: only that sample's
-        # t^2 is formed, in floats, by the same operations the array form took.
-        q = r * r
-        q /= np.maximum(one_minus_h, 1e-12)
-        k = int(q.argmax())  # (the method: np.argmax's wrapper cost 5x more here)
+        # scale s_(k)^2 = (rss - q_k) / dof. t^2 = q / max(rss - q, dof floor) never
+        # decreases as q grows, so the largest t is at the largest q: only that
+        # sample's t^2 is formed.
+        q = [
+            ri * ri / (oi if oi > 1e-12 else 1e-12) for ri, oi in zip(res, one_minus_h, strict=True)
+        ]
+        k = max(range(count), key=q.__getitem__)  # (the first largest, as argmax)
         if k in dropped:  # every active statistic 0 (all residuals zero): take an active one
             k = next(i for i in range(count) if i not in dropped)
-        qk = float(q[k])
+        qk = q[k]
         t2k = qk / max(rss - qk, dof * floor)
         excess = math.sqrt(t2k * dof) / bound
         worst = max(worst, excess)
@@ -128,19 +143,20 @@ def sequential_t_excess(
             flagged = list(dropped)
         if len(dropped) == steps:
             break  # (the last round's downdate would never be read)
-        # Drop sample k (Sherman-Morrison): its influence leaves fit, residuals and leverages.
-        c = 1.0 / max(float(one_minus_h[k]), 1e-12)
-        rk = float(r[k])
+        # Drop sample k: its influence leaves fit, residuals and leverages. Row k of
+        # the current H: the first one's, plus the earlier drops' rank-one terms.
+        column = hat[k].tolist()
+        for c_j, h_j in downdates:
+            scale = c_j * h_j[k]
+            column = [a + scale * b for a, b in zip(column, h_j, strict=True)]
+        c = 1.0 / max(one_minus_h[k], 1e-12)
+        rk = res[k]
         rss -= rk * rk * c  # the residual sum of squares without sample k, refit
-        v = inverse @ Jw[k]
-        Jv = Jw @ v
-        r += Jv * (rk * c)
-        Jv *= Jv
-        Jv *= c
-        one_minus_h -= Jv
+        shift = rk * c
+        res = [ri + hk * shift for ri, hk in zip(res, column, strict=True)]
+        one_minus_h = [oi - hk * hk * c for oi, hk in zip(one_minus_h, column, strict=True)]
         one_minus_h[k] = math.inf
-        if len(dropped) < steps - 1:  # (the last round reads no inverse)
-            inverse += (v[:, None] * v) * c  # (np.outer's products, without its overhead)
+        downdates.append((c, column))
     return worst, flagged
 
 

@@ -61,6 +61,9 @@ from icocal.vocabulary import (
 # Samples further than this many reference magnitudes from the origin are not readings
 # of that reference (wrong units or reference); their squares would overflow first.
 MAX_SAMPLE_TO_REFERENCE = 1e4
+# The reductions themselves (ndarray.max and .min add a Python wrapper around them).
+_MAX = np.maximum.reduce
+_MIN = np.minimum.reduce
 
 
 @dataclass(frozen=True)
@@ -93,7 +96,7 @@ def _validated_input(
         raise InvalidArgumentError(f"raw samples must have shape (N, 3), got {data.shape}")
     # max |x| without an (N, 3) copy; NaN or infinite exactly when some sample is not finite
     # (max and min both propagate NaN), so one pair of reductions serves both checks.
-    largest = max(float(data.max()), -float(data.min())) if data.size else 0.0
+    largest = max(float(_MAX(data, axis=None)), -float(_MIN(data, axis=None))) if data.size else 0.0
     if not math.isfinite(largest):
         bad = ~np.isfinite(data).all(axis=1)
         first = int(np.argmax(bad))
@@ -339,7 +342,7 @@ def _numpy_core(req: _Request) -> _Core:
         raise _no_convergence_error(max_iterations, outer_iterations)
     # (a real array: dot products over a stride-0 view sum in another order)
     final_w = _writable(problem.prior_times(outer_w))
-    total = float(final_w.sum())
+    total = float(np.add.reduce(final_w))
     condition, se = condition_and_standard_errors(outcome.normal, total)
     _check_diversity(outcome.normal, "at the solution", start_sums.G, condition)
     if final_eps is None:

@@ -41,7 +41,7 @@ _TERM_INDEX = {
 
 def quadric_to_theta(p: FloatArray, kind: ModelKind) -> FloatArray | None:
     """theta of the ellipsoid x^T A x + g^T x = 1 with coefficients p, or None if not one."""
-    if not np.isfinite(p).all():
+    if not np.logical_and.reduce(np.isfinite(p)):
         return None
     if kind == "diagonal":
         return _diagonal_quadric_to_theta(p)

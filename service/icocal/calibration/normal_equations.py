@@ -192,6 +192,11 @@ def _derivative(theta: FloatArray, kind: ModelKind, parts: _Parts) -> FloatArray
     return D
 
 
+def coefficients(theta: FloatArray, kind: ModelKind) -> FloatArray:
+    """a(theta) (10,): f = |K (x + b)|^2 = a . m(x) on the monomial basis."""
+    return _coefficients(theta, kind)[0]
+
+
 def coefficients_and_derivative(
     theta: FloatArray, kind: ModelKind
 ) -> tuple[FloatArray, FloatArray]:

@@ -116,7 +116,7 @@ class Problem:
     rows: FloatArray | None = field(init=False)
 
     def __post_init__(self) -> None:
-        plain = bool((self.prior == 1.0).all())
+        plain = bool(np.logical_and.reduce(self.prior == 1.0))
         object.__setattr__(self, "plain", plain)
         n_used = self.used.shape[0] if plain else int(np.count_nonzero(self.used))
         object.__setattr__(self, "n_used", n_used)
@@ -231,7 +231,7 @@ def iterate(
         # exactly its last weight, so no (N,) difference is built (the memory target).
         moved = np.flatnonzero(new_w != w)
         delta = new_w[moved] - w[moved]
-        change = float(np.abs(delta).max()) if moved.size else 0.0
+        change = float(np.maximum.reduce(np.abs(delta))) if moved.size else 0.0
         if change <= settings.weight_tol:
             result.settled = True
             break

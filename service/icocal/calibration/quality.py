@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -85,6 +85,43 @@ def equilibrated_condition(gamma: FloatArray) -> float:
     return float(values[-1] / values[0])
 
 
+# The last spectrum computed (equilibrated_spectrum), keyed on its Gamma array (held here,
+# so its id cannot be reused): the robust method's t-test and the report both need the one
+# at LM's solution, which for clean data is the final fit. (One tuple, replaced whole.)
+_last_spectrum: tuple[FloatArray, Spectrum | None] | None = None
+
+
+class Spectrum(NamedTuple):
+    """Gamma = diag(d) S diag(d), S = V diag(values) V^T (unit diagonal, values ascending)."""
+
+    d: FloatArray
+    values: FloatArray
+    vectors: FloatArray
+
+    def inverse_factor(self) -> FloatArray:
+        """C with C C^T = Gamma^-1: C = diag(1 / d) V diag(values^-1/2)."""
+        factor: FloatArray = self.vectors / (self.d[:, None] * np.sqrt(self.values))
+        return factor
+
+
+def equilibrated_spectrum(gamma: FloatArray) -> Spectrum | None:
+    """The eigen-decomposition of Gamma scaled to unit diagonal, or None when Gamma is
+    singular (a zero diagonal entry or an eigenvalue <= 0). Gamma is never written to
+    after it is built (NormalEquations), so the last one is kept (see _last_spectrum)."""
+    global _last_spectrum  # noqa: PLW0603  (a one-entry cache, see above)
+    last = _last_spectrum
+    if last is not None and last[0] is gamma:
+        return last[1]
+    d = np.sqrt(np.maximum(gamma.diagonal(), 0.0))
+    spectrum: Spectrum | None = None
+    if not np.logical_or.reduce(d == 0.0):
+        values, vectors = small_linalg.eigh(gamma / (d[:, None] * d))
+        if values[0] > 0.0:
+            spectrum = Spectrum(d, values, vectors)
+    _last_spectrum = (gamma, spectrum)
+    return spectrum
+
+
 def condition_and_standard_errors(
     normal: NormalEquations, total_weight: float
 ) -> tuple[float, FloatArray]:
@@ -94,12 +131,10 @@ def condition_and_standard_errors(
     diagonal sum_j V_ij^2 / l_j / d_i^2: no separate inverse."""
     gamma = normal.gamma
     p = gamma.shape[0]
-    d = np.sqrt(np.maximum(gamma.diagonal(), 0.0))
-    if (d == 0.0).any():
+    spectrum = equilibrated_spectrum(gamma)
+    if spectrum is None:
         return math.inf, np.full(p, math.nan)
-    values, vectors = small_linalg.eigh(gamma / (d[:, None] * d))
-    if values[0] <= 0.0:
-        return math.inf, np.full(p, math.nan)
+    d, values, vectors = spectrum
     condition = float(values[-1] / values[0])
     dof = total_weight - p
     if dof <= 0.0:
@@ -124,9 +159,11 @@ def magnitude_errors_from_residuals(
     np.sqrt(rel, out=rel)
     rel += 1.0
     np.divide(eps, rel, out=rel)  # sign dropped: only squares and |.| are used
-    total = float(weights.sum())
-    if inlier.all():  # (every sample an inlier, the common case: plain max and min)
-        max_rel = max(float(rel.max()), -float(rel.min()))
+    total = float(np.add.reduce(weights))
+    if np.logical_and.reduce(
+        inlier
+    ):  # (every sample an inlier, the common case: plain max and min)
+        max_rel = max(float(np.maximum.reduce(rel)), -float(np.minimum.reduce(rel)))
     elif inlier.any():  # max |rel| over the inliers, without a masked copy
         high = float(rel.max(where=inlier, initial=-math.inf))
         low = float(rel.min(where=inlier, initial=math.inf))

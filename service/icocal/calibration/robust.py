@@ -55,7 +55,7 @@ from icocal.calibration.outer import (
     WeightedCost,
     iterate,
 )
-from icocal.calibration.quality import OUTLIER_WEIGHT
+from icocal.calibration.quality import OUTLIER_WEIGHT, equilibrated_spectrum
 from icocal.calibration.subsets import (
     SMALL_SAMPLE_LIMIT,
     coverage_rank,
@@ -152,11 +152,8 @@ def _evidence(
         return z / evidence.z_bound(n), None, None
     xu = problem.on_used(problem.x)
     if search:
-        quadric, score = least_median_fit(xu, kind, m)
-        rank = coverage_rank(n, n_params)
-        if quadric is not None and score < evidence.ADOPT_RATIO * order_statistic(
-            distances(xu, first.theta, kind), rank
-        ):
+        quadric, score, plain_score = least_median_fit(xu, kind, m, first.theta)
+        if quadric is not None and score < evidence.ADOPT_RATIO * plain_score:
             lms = quadric_to_theta(quadric, kind)
             if lms is not None:
                 return math.inf, lms, None
@@ -167,8 +164,11 @@ def _evidence(
     J = m @ cost.derivative(first.theta)
     steps = min(evidence.SEQUENTIAL_STEPS, max(n - n_params - 2, 0))
     weights = None if problem.plain else problem.on_used(prior)
+    # (J^T W J is LM's Gamma there; its spectrum is the report's when LM's fit stands)
+    spectrum = equilibrated_spectrum(first.normal.gamma)
+    whiten = None if spectrum is None else spectrum.inverse_factor()
     strength, flagged = evidence.sequential_t_excess(
-        J, problem.on_used(eps), weights, n_params, steps
+        J, problem.on_used(eps), weights, n_params, steps, whiten=whiten
     )
     if not flagged:
         return strength, None, None
@@ -199,7 +199,7 @@ def _subsample_start(problem: Problem, theta: FloatArray) -> FloatArray | None:
     used = np.flatnonzero(problem.used)
     rng = np.random.default_rng(SUBSAMPLE_SEED)
     pick = np.sort(rng.choice(used.size, size=SMALL_SAMPLE_LIMIT, replace=False))
-    quadric, _ = least_median_fit(problem.x[used[pick]], problem.model)
+    quadric = least_median_fit(problem.x[used[pick]], problem.model).quadric
     if quadric is None:
         return None
     lms = quadric_to_theta(quadric, problem.model)

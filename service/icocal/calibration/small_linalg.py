@@ -58,7 +58,7 @@ def eigh(A: FloatArray) -> tuple[FloatArray, FloatArray]:
     """(eigenvalues ascending, eigenvectors as columns) of symmetric A from its lower triangle."""
     with np.errstate(invalid="ignore"):  # (non-convergence: NaN, checked below)
         values, vectors = _umath_linalg.eigh_lo(A, signature="d->dd")
-    if not math.isfinite(float(values.sum())):
+    if not math.isfinite(float(np.add.reduce(values))):
         raise np.linalg.LinAlgError("Eigenvalues did not converge")
     return values, vectors
 
@@ -67,7 +67,7 @@ def eigvalsh(A: FloatArray) -> FloatArray:
     """Eigenvalues (ascending) of symmetric A from its lower triangle."""
     with np.errstate(invalid="ignore"):
         values: FloatArray = _umath_linalg.eigvalsh_lo(A, signature="d->d")
-    if not math.isfinite(float(values.sum())):
+    if not math.isfinite(float(np.add.reduce(values))):
         raise np.linalg.LinAlgError("Eigenvalues did not converge")
     return values
 

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,7 +34,7 @@ from numpy.typing import NDArray
 from icocal.calibration import small_linalg
 from icocal.calibration.initial import QUADRIC_TERMS
 from icocal.calibration.models import FloatArray, parameter_count
-from icocal.calibration.normal_equations import geometric_residuals, monomials
+from icocal.calibration.normal_equations import coefficients, geometric_residuals, monomials
 from icocal.vocabulary import ModelKind
 
 # Use the subset search up to this many samples (above, the residual tests in
@@ -60,8 +61,10 @@ def coverage_rank(n: int, n_params: int) -> int:
 
 def order_statistic(values: FloatArray, rank: int) -> FloatArray:
     """The rank-th smallest entry (1-based) along the last axis."""
-    part: FloatArray = np.partition(values, rank - 1, axis=-1)[..., rank - 1]
-    return part
+    part = values.copy()  # (np.partition's own steps, without its Python wrapper)
+    part.partition(rank - 1, axis=-1)
+    statistic: FloatArray = part[..., rank - 1]
+    return statistic
 
 
 @lru_cache(maxsize=8)
@@ -119,34 +122,72 @@ def distances(x: FloatArray, theta: FloatArray, kind: ModelKind) -> FloatArray:
     return np.abs(distance, out=distance)
 
 
+class Search(NamedTuple):
+    """least_median_fit's result."""
+
+    quadric: FloatArray | None  # the best subset ellipsoid (None: no subset gave one)
+    score: float  # its h-th smallest distance (inf without one)
+    plain_score: float  # the same order statistic for the plain fit (inf if not asked)
+
+
+def _plain_quadric(theta: FloatArray, kind: ModelKind) -> FloatArray | None:
+    """The quadric p of the ellipsoid f(x) = |K (x + b)|^2 = 1 (None if the origin of the
+    normalised samples lies outside it): f = a0 + a' . t(x) with a = a(theta), so
+    p = a' / (1 - a0), and |1 - p . t| / |grad(p . t)| is f's first-order distance."""
+    a = coefficients(theta, kind)
+    level = 1.0 - float(a[0])
+    if not level > 0.0:
+        return None
+    p: FloatArray = a[_TERM_COLUMNS[kind]] / level
+    return p
+
+
 def least_median_fit(
-    x: FloatArray, kind: ModelKind, m: FloatArray | None = None
-) -> tuple[FloatArray | None, float]:
-    """(p, score) of the best subset quadric by the h-th smallest distance, or (None, inf).
+    x: FloatArray,
+    kind: ModelKind,
+    m: FloatArray | None = None,
+    plain: FloatArray | None = None,
+) -> Search:
+    """The best subset quadric by the h-th smallest distance, its score, and the plain fit's.
 
     p: coefficients of x^T A x + g^T x = 1 (icocal.calibration.initial.quadric_to_theta).
 
     x: the usable samples (normalised), at most SMALL_SAMPLE_LIMIT of them;
-    m: their monomials if the caller has them.
+    m: their monomials if the caller has them; plain: the theta of the fit the search is
+    compared with, whose distances and order statistic are then worked out in the same
+    array operations as the subsets' (one more row; those are only compared, and the
+    subsets' own rows come out as without it).
     """
     n = x.shape[0]
     n_params = parameter_count(kind)
     if n < n_params + 2:
-        return None, float("inf")
+        return Search(None, math.inf, math.inf)
     terms = (monomials(x) if m is None else m)[:, _TERM_COLUMNS[kind]]  # (n, P)
     table = subset_table(n, n_params, SUBSET_COUNT[kind])
     p = _solve_all(terms[table])
+    count = p.shape[0]
+    plain_p = None if plain is None else _plain_quadric(plain, kind)
+    rows = p if plain_p is None else np.concatenate((p, plain_p[None]))
     index, factor = _GRADIENT_TABLES[kind]
     affine = np.ones((4, n))  # (x, 1) per sample, one column each
     affine[:3] = x.T
     # grad q per subset and sample: one (3 subsets, 4) x (4, n) product, (subsets, 3, n)
-    grad = ((p[:, index] * factor).reshape(-1, 4) @ affine).reshape(p.shape[0], 3, n)
+    grad = ((rows[:, index] * factor).reshape(-1, 4) @ affine).reshape(rows.shape[0], 3, n)
     grad *= grad
     # |grad q|^2 as two adds (the order grad.sum(axis=1) takes, without its wrapper)
     grad2 = np.add(grad[:, 0], grad[:, 1])
     grad2 += grad[:, 2]
-    dist = np.abs(1.0 - p @ terms.T) / np.sqrt(np.maximum(grad2, 1e-300))
-    scores = order_statistic(dist, coverage_rank(n, n_params))
+    dist = np.abs(1.0 - rows @ terms.T) / np.sqrt(np.maximum(grad2, 1e-300))
+    all_scores = order_statistic(dist, coverage_rank(n, n_params))
+    scores = all_scores[:count]
+    plain_score = math.inf
+    if plain is not None:
+        if plain_p is None:  # (the slow way: the plain fit's own distances)
+            plain_score = float(
+                order_statistic(distances(x, plain, kind), coverage_rank(n, n_params))
+            )
+        else:
+            plain_score = float(all_scores[count])
     # The best finite score among the ellipsoids: candidates in order of score (ties
     # by index, as argmin takes them; NaN sorts last), the first ellipsoid wins.
     for best in np.argsort(scores, kind="stable").tolist():
@@ -154,5 +195,5 @@ def least_median_fit(
         if not math.isfinite(score):
             break
         if _is_ellipsoid(p[best].tolist(), kind):
-            return p[best], score
-    return None, float("inf")
+            return Search(p[best], score, plain_score)
+    return Search(None, math.inf, plain_score)

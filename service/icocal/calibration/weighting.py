@@ -109,7 +109,8 @@ def _robust_scale_and_deviation(eps: FloatArray) -> tuple[float, float, FloatArr
     np.abs(deviation, out=deviation)
     np.copyto(scratch, deviation)
     sigma = MAD_TO_SIGMA * median(scratch, overwrite=True)
-    largest = max(float(eps.max()), -float(eps.min()))  # max |eps| without a temporary
+    # max |eps| without a temporary (the reductions themselves: .max()'s wrapper cost more)
+    largest = max(float(np.maximum.reduce(eps)), -float(np.minimum.reduce(eps)))
     floor = 1e-12 * max(largest, 1e-300)
     return mu, max(sigma, floor), deviation, scratch
 
