@@ -44,6 +44,7 @@ from icocal.calibration.quality import (
     OUTLIER_WEIGHT,
     QualityReport,
     condition_and_standard_errors,
+    condition_within,
     equilibrated_condition,
     magnitude_errors_from_residuals,
 )
@@ -233,10 +234,12 @@ def _check_not_planar(G: FloatArray) -> None:
 
 def _check_diversity(
     normal: NormalEquations, stage: str, G: FloatArray, cond: float | None = None
-) -> float:
-    """The condition number, or the refusal; G: the start's moment sums, for naming the
-    missing orientations of a nearly planar set."""
+) -> None:
+    """The refusal if the condition number (``cond``, or computed) is above the limit;
+    G: the start's moment sums, for naming the missing orientations of a nearly planar set."""
     if cond is None:
+        if condition_within(normal.gamma, DIVERSITY_CONDITION_LIMIT):
+            return  # (the pass is proven, and no caller reports the number)
         cond = equilibrated_condition(normal.gamma)
     if not cond <= DIVERSITY_CONDITION_LIMIT:
         error = _diversity_error(stage, cond)
@@ -244,7 +247,6 @@ def _check_diversity(
         if hint is not None:
             error = InsufficientPoseDiversityError(f"{error}; {hint}")
         raise error
-    return cond
 
 
 class _Request(NamedTuple):  # (a named tuple: cheaper to build than a dataclass)

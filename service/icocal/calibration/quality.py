@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import lapack
 
 from icocal.calibration import small_linalg
 from icocal.calibration.models import FloatArray
@@ -69,6 +71,34 @@ class QualityReport:
             "lm_iterations": self.lm_iterations,
             "weights_settled": self.weights_settled,
         }
+
+
+@lru_cache(maxsize=4)
+def _shift(p: int, limit: float) -> FloatArray:
+    """tau I with tau = p (1 + 1e-6) / limit (read-only; see condition_within)."""
+    shift = np.eye(p) * (p * (1.0 + 1e-6) / limit)
+    shift.setflags(write=False)
+    return shift
+
+
+def condition_within(gamma: FloatArray, limit: float) -> bool:
+    """True only if equilibrated_condition(gamma) <= limit, decided without eigenvalues;
+    False means "not shown": the caller then computes the condition number.
+
+    S = Gamma scaled to unit diagonal has l_max <= trace S = p. If S - tau I has a
+    Cholesky factor, l_min > tau - e with e the factorisation's backward error (about
+    p^2 1e-16 for entries of order 1), so l_max / l_min < p / (tau - e) < limit for
+    tau = p (1 + 1e-6) / limit: the eigenvalue route, whose own rounding is below
+    1e-12 of the condition number there, decides the same. One LAPACK call instead of
+    an eigen-decomposition (dpotrf reports a non-positive or NaN pivot as info > 0)."""
+    d = np.sqrt(np.maximum(gamma.diagonal(), 0.0))
+    if not float(np.minimum.reduce(d)) > 0.0:
+        return False
+    scaled = gamma / (d[:, None] * d)
+    scaled -= _shift(gamma.shape[0], limit)
+    factor, info = lapack.dpotrf(scaled, lower=1, clean=0, overwrite_a=1)
+    # (a NaN off the diagonal reaches a later pivot, which the factor's diagonal shows)
+    return info == 0 and math.isfinite(float(np.add.reduce(factor.diagonal())))
 
 
 def equilibrated_condition(gamma: FloatArray) -> float:

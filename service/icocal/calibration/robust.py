@@ -33,6 +33,7 @@ import dataclasses
 import math
 
 import numpy as np
+from numpy._core.multiarray import c_einsum
 
 from icocal.calibration import evidence, small_linalg
 from icocal.calibration.initial import quadric_to_theta
@@ -107,7 +108,7 @@ def _studentized(
         inverse = None
     if inverse is None:
         return _on_all(problem, np.sqrt(prior) * problem.on_used(eps))
-    q = np.einsum("ij,jk,ik->i", J, inverse, J)
+    q = c_einsum("ij,jk,ik->i", J, inverse, J)  # (np.einsum's computation, no wrapper)
     spread = q if problem.plain else prior * q
     spread *= 1.0 - 2.0 * w_used
     factor = np.maximum(1.0 + spread, 0.05)  # (np.clip: 3x slower)
