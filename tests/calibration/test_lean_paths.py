@@ -6,9 +6,15 @@ import numpy as np
 import pytest
 
 from icocal.calibration import fit, small_linalg
+from icocal.calibration.evidence import sequential_t_excess, t_bound
 from icocal.calibration.models import ModelKind
 from icocal.calibration.normal_equations import MomentSums
 from icocal.calibration.outer import VIEW_ROWS
+from icocal.calibration.quality import (
+    condition_within,
+    equilibrated_condition,
+    equilibrated_spectrum,
+)
 from icocal.calibration.synthetic import random_model, sphere_set
 
 
@@ -68,3 +74,62 @@ def test_peak_memory_stays_under_three_times_the_input(kind: ModelKind) -> None:
     finally:
         tracemalloc.stop()
     assert peak < 3.0 * data.raw.nbytes
+
+
+def test_condition_proof_never_passes_a_matrix_over_the_limit() -> None:
+    """condition_within is a sufficient test: True only where the eigenvalues agree, and it
+    passes the well-conditioned matrices of a face-mean fit (cond about 2.5)."""
+    rng = np.random.default_rng(13)
+    limit = 1e3
+    passed = 0
+    for trial in range(400):
+        p = 6 if trial % 2 else 9
+        # eigenvalues spread over 10^0 .. 10^spread, spread from 0 to 5: conditions on both
+        # sides of the limit, some within a few % of it
+        spread = rng.uniform(0.0, 5.0)
+        Q, _ = np.linalg.qr(rng.normal(size=(p, p)))
+        values = 10.0 ** rng.uniform(0.0, spread, p)
+        scale = np.diag(10.0 ** rng.uniform(-3.0, 3.0, p))
+        gamma = scale @ (Q * values) @ Q.T @ scale
+        gamma = 0.5 * (gamma + gamma.T)
+        proven = condition_within(gamma, limit)
+        if proven:
+            assert equilibrated_condition(gamma) <= limit
+            passed += 1
+    assert passed > 50  # (the test is not vacuous)
+    faces = np.eye(6) + 0.3 * (np.ones((6, 6)) - np.eye(6))  # cond 2.5, unit diagonal
+    assert condition_within(faces, limit)
+    nearly_dependent = np.eye(6)
+    nearly_dependent[0, 1] = nearly_dependent[1, 0] = 0.9999  # equilibrated cond 2e4
+    assert not condition_within(nearly_dependent * 7.0, limit)
+    assert not condition_within(np.zeros((6, 6)), limit)
+
+
+def test_sequential_t_test_matches_refits_without_the_dropped_samples() -> None:
+    """The hat-matrix downdates give each round's largest externally studentised residual
+    as an explicit least-squares refit without the dropped samples does, and flag the
+    planted outliers."""
+    rng = np.random.default_rng(14)
+    n, p = 20, 6
+    J = rng.normal(size=(n, p))
+    r = 0.01 * rng.normal(size=n)
+    r[[3, 11]] += [0.2, -0.15]  # two outliers that partly hide each other
+    r -= J @ np.linalg.lstsq(J, r, rcond=None)[0]  # residuals of a fit: J^T r = 0
+    spectrum = equilibrated_spectrum(J.T @ J)
+    assert spectrum is not None
+    strength, flagged = sequential_t_excess(J, r, None, p, 4, whiten=spectrum.inverse_factor())
+    assert sorted(flagged[:2]) == [3, 11]
+    # Brute force: refit without the dropped samples, then every leave-one-out statistic.
+    active = list(range(n))
+    worst = 0.0
+    for _ in range(4):
+        Ja, ya = J[active], r[active]
+        res = ya - Ja @ np.linalg.lstsq(Ja, ya, rcond=None)[0]
+        h = np.einsum("ij,jk,ik->i", Ja, np.linalg.inv(Ja.T @ Ja), Ja)
+        q = res**2 / (1.0 - h)
+        dof = len(active) - p - 1
+        t = np.sqrt(q * dof / (res @ res - q))
+        k = int(np.argmax(t))
+        worst = max(worst, float(t[k]) / t_bound(len(active), p))
+        active.pop(k)
+    assert strength == pytest.approx(worst, rel=1e-9)
