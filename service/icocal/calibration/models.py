@@ -43,7 +43,8 @@ _K_INDEX: dict[ModelKind, NDArray[np.intp]] = {
 
 def k_from_theta(theta: FloatArray, kind: ModelKind) -> FloatArray:
     if kind == "full":
-        full: FloatArray = np.asarray(theta, dtype=np.float64)[:6][_K_INDEX["full"]]
+        # (the index table only reaches theta[:6]: no slice needed)
+        full: FloatArray = np.asarray(theta, dtype=np.float64)[_K_INDEX["full"]]
         return full
     padded = np.zeros(4)
     padded[:3] = theta[:3]

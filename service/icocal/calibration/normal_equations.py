@@ -106,13 +106,27 @@ _K_FACTORS = np.array([1.0, 2.0, 2.0, 2.0, 1.0, 1.0, 1.0, 2.0, 2.0, 2.0])[:, Non
 
 
 def _quadric_coefficients(A: FloatArray, b: FloatArray, Ab: FloatArray) -> FloatArray:
-    """Coefficients a of (x + b)^T A (x + b) on the monomial basis."""
-    a = np.empty(MONOMIAL_COUNT)
-    a[0] = b @ Ab
-    a[1:4] = 2.0 * Ab
-    a[4:7] = A.diagonal()
-    a[7:10] = 2.0 * A.reshape(-1)[_CROSS_FLAT]
-    return a
+    """Coefficients a of (x + b)^T A (x + b) on the monomial basis.
+
+    Assembled from Python floats, one array at the end (LM prices about ten points
+    per 20-face fit; each slice assignment cost more than its arithmetic): the same
+    numbers as slice by slice, since doubling is exact and b . Ab is numpy's dot."""
+    (a00, a01, a02), (_, a11, a12), (_, _, a22) = A.tolist()
+    g0, g1, g2 = Ab.tolist()
+    return np.array(
+        [
+            float(b @ Ab),
+            2.0 * g0,
+            2.0 * g1,
+            2.0 * g2,
+            a00,
+            a11,
+            a22,
+            2.0 * a01,
+            2.0 * a02,
+            2.0 * a12,
+        ]
+    )
 
 
 def _diagonal_coefficients(
