@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from functools import lru_cache
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.linalg import lapack
 
 from icocal.calibration import small_linalg
 from icocal.calibration.models import FloatArray
@@ -71,6 +73,34 @@ class QualityReport:
         }
 
 
+@lru_cache(maxsize=4)
+def _shift(p: int, limit: float) -> FloatArray:
+    """tau I with tau = p (1 + 1e-6) / limit (read-only; see condition_within)."""
+    shift = np.eye(p) * (p * (1.0 + 1e-6) / limit)
+    shift.setflags(write=False)
+    return shift
+
+
+def condition_within(gamma: FloatArray, limit: float) -> bool:
+    """True only if equilibrated_condition(gamma) <= limit, decided without eigenvalues;
+    False means "not shown": the caller then computes the condition number.
+
+    S = Gamma scaled to unit diagonal has l_max <= trace S = p. If S - tau I has a
+    Cholesky factor, l_min > tau - e with e the factorisation's backward error (about
+    p^2 1e-16 for entries of order 1), so l_max / l_min < p / (tau - e) < limit for
+    tau = p (1 + 1e-6) / limit: the eigenvalue route, whose own rounding is below
+    1e-12 of the condition number there, decides the same. One LAPACK call instead of
+    an eigen-decomposition (dpotrf reports a non-positive or NaN pivot as info > 0)."""
+    d = np.sqrt(np.maximum(gamma.diagonal(), 0.0))
+    if not float(np.minimum.reduce(d)) > 0.0:
+        return False
+    scaled = gamma / (d[:, None] * d)
+    scaled -= _shift(gamma.shape[0], limit)
+    factor, info = lapack.dpotrf(scaled, lower=1, clean=0, overwrite_a=1)
+    # (a NaN off the diagonal reaches a later pivot, which the factor's diagonal shows)
+    return info == 0 and math.isfinite(float(np.add.reduce(factor.diagonal())))
+
+
 def equilibrated_condition(gamma: FloatArray) -> float:
     """Condition number of Gamma scaled to unit diagonal (unit-free, unlike the raw one)."""
     # (methods and ufuncs rather than np.diag / np.clip / np.any: their Python
@@ -85,6 +115,43 @@ def equilibrated_condition(gamma: FloatArray) -> float:
     return float(values[-1] / values[0])
 
 
+# The last spectrum computed (equilibrated_spectrum), keyed on its Gamma array (held here,
+# so its id cannot be reused): the robust method's t-test and the report both need the one
+# at LM's solution, which for clean data is the final fit. (One tuple, replaced whole.)
+_last_spectrum: tuple[FloatArray, Spectrum | None] | None = None
+
+
+class Spectrum(NamedTuple):
+    """Gamma = diag(d) S diag(d), S = V diag(values) V^T (unit diagonal, values ascending)."""
+
+    d: FloatArray
+    values: FloatArray
+    vectors: FloatArray
+
+    def inverse_factor(self) -> FloatArray:
+        """C with C C^T = Gamma^-1: C = diag(1 / d) V diag(values^-1/2)."""
+        factor: FloatArray = self.vectors / (self.d[:, None] * np.sqrt(self.values))
+        return factor
+
+
+def equilibrated_spectrum(gamma: FloatArray) -> Spectrum | None:
+    """The eigen-decomposition of Gamma scaled to unit diagonal, or None when Gamma is
+    singular (a zero diagonal entry or an eigenvalue <= 0). Gamma is never written to
+    after it is built (NormalEquations), so the last one is kept (see _last_spectrum)."""
+    global _last_spectrum  # noqa: PLW0603  (a one-entry cache, see above)
+    last = _last_spectrum
+    if last is not None and last[0] is gamma:
+        return last[1]
+    d = np.sqrt(np.maximum(gamma.diagonal(), 0.0))
+    spectrum: Spectrum | None = None
+    if not np.logical_or.reduce(d == 0.0):
+        values, vectors = small_linalg.eigh(gamma / (d[:, None] * d))
+        if values[0] > 0.0:
+            spectrum = Spectrum(d, values, vectors)
+    _last_spectrum = (gamma, spectrum)
+    return spectrum
+
+
 def condition_and_standard_errors(
     normal: NormalEquations, total_weight: float
 ) -> tuple[float, FloatArray]:
@@ -94,12 +161,10 @@ def condition_and_standard_errors(
     diagonal sum_j V_ij^2 / l_j / d_i^2: no separate inverse."""
     gamma = normal.gamma
     p = gamma.shape[0]
-    d = np.sqrt(np.maximum(gamma.diagonal(), 0.0))
-    if (d == 0.0).any():
+    spectrum = equilibrated_spectrum(gamma)
+    if spectrum is None:
         return math.inf, np.full(p, math.nan)
-    values, vectors = small_linalg.eigh(gamma / (d[:, None] * d))
-    if values[0] <= 0.0:
-        return math.inf, np.full(p, math.nan)
+    d, values, vectors = spectrum
     condition = float(values[-1] / values[0])
     dof = total_weight - p
     if dof <= 0.0:
@@ -124,9 +189,11 @@ def magnitude_errors_from_residuals(
     np.sqrt(rel, out=rel)
     rel += 1.0
     np.divide(eps, rel, out=rel)  # sign dropped: only squares and |.| are used
-    total = float(weights.sum())
-    if inlier.all():  # (every sample an inlier, the common case: plain max and min)
-        max_rel = max(float(rel.max()), -float(rel.min()))
+    total = float(np.add.reduce(weights))
+    if np.logical_and.reduce(
+        inlier
+    ):  # (every sample an inlier, the common case: plain max and min)
+        max_rel = max(float(np.maximum.reduce(rel)), -float(np.minimum.reduce(rel)))
     elif inlier.any():  # max |rel| over the inliers, without a masked copy
         high = float(rel.max(where=inlier, initial=-math.inf))
         low = float(rel.min(where=inlier, initial=math.inf))

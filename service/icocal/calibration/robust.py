@@ -33,6 +33,7 @@ import dataclasses
 import math
 
 import numpy as np
+from numpy._core.multiarray import c_einsum
 
 from icocal.calibration import evidence, small_linalg
 from icocal.calibration.initial import quadric_to_theta
@@ -55,7 +56,7 @@ from icocal.calibration.outer import (
     WeightedCost,
     iterate,
 )
-from icocal.calibration.quality import OUTLIER_WEIGHT
+from icocal.calibration.quality import OUTLIER_WEIGHT, equilibrated_spectrum
 from icocal.calibration.subsets import (
     SMALL_SAMPLE_LIMIT,
     coverage_rank,
@@ -107,7 +108,7 @@ def _studentized(
         inverse = None
     if inverse is None:
         return _on_all(problem, np.sqrt(prior) * problem.on_used(eps))
-    q = np.einsum("ij,jk,ik->i", J, inverse, J)
+    q = c_einsum("ij,jk,ik->i", J, inverse, J)  # (np.einsum's computation, no wrapper)
     spread = q if problem.plain else prior * q
     spread *= 1.0 - 2.0 * w_used
     factor = np.maximum(1.0 + spread, 0.05)  # (np.clip: 3x slower)
@@ -152,11 +153,8 @@ def _evidence(
         return z / evidence.z_bound(n), None, None
     xu = problem.on_used(problem.x)
     if search:
-        quadric, score = least_median_fit(xu, kind, m)
-        rank = coverage_rank(n, n_params)
-        if quadric is not None and score < evidence.ADOPT_RATIO * order_statistic(
-            distances(xu, first.theta, kind), rank
-        ):
+        quadric, score, plain_score = least_median_fit(xu, kind, m, first.theta)
+        if quadric is not None and score < evidence.ADOPT_RATIO * plain_score:
             lms = quadric_to_theta(quadric, kind)
             if lms is not None:
                 return math.inf, lms, None
@@ -167,8 +165,11 @@ def _evidence(
     J = m @ cost.derivative(first.theta)
     steps = min(evidence.SEQUENTIAL_STEPS, max(n - n_params - 2, 0))
     weights = None if problem.plain else problem.on_used(prior)
+    # (J^T W J is LM's Gamma there; its spectrum is the report's when LM's fit stands)
+    spectrum = equilibrated_spectrum(first.normal.gamma)
+    whiten = None if spectrum is None else spectrum.inverse_factor()
     strength, flagged = evidence.sequential_t_excess(
-        J, problem.on_used(eps), weights, n_params, steps
+        J, problem.on_used(eps), weights, n_params, steps, whiten=whiten
     )
     if not flagged:
         return strength, None, None
@@ -199,7 +200,7 @@ def _subsample_start(problem: Problem, theta: FloatArray) -> FloatArray | None:
     used = np.flatnonzero(problem.used)
     rng = np.random.default_rng(SUBSAMPLE_SEED)
     pick = np.sort(rng.choice(used.size, size=SMALL_SAMPLE_LIMIT, replace=False))
-    quadric, _ = least_median_fit(problem.x[used[pick]], problem.model)
+    quadric = least_median_fit(problem.x[used[pick]], problem.model).quadric
     if quadric is None:
         return None
     lms = quadric_to_theta(quadric, problem.model)
