@@ -302,6 +302,13 @@ class MomentSums:
     def cost(self, theta: FloatArray, kind: ModelKind, y: float) -> float:
         return self._at(theta, kind, y)[3]
 
+    def coefficients(self, theta: FloatArray, kind: ModelKind) -> FloatArray:
+        """a(theta): the one _at kept if it was at this array (keyed as _at is), else new."""
+        last = self._last
+        if last is not None and last[0] is theta and last[1] == kind:
+            return last[3][0]
+        return coefficients(theta, kind)
+
     def derivative(self, theta: FloatArray, kind: ModelKind) -> FloatArray:
         """D = da/dtheta at theta: the one normal_equations built last if it was at this
         array (the outlier tests' Jacobian at LM's solution; keyed as _at is), else from

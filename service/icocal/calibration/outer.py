@@ -27,6 +27,7 @@ from icocal.calibration.models import FloatArray
 from icocal.calibration.normal_equations import (
     MomentSums,
     NormalEquations,
+    coefficients,
     coefficients_and_derivative,
     direct_normal_equations,
     monomial_rows,
@@ -77,6 +78,12 @@ class WeightedCost:
         if self.sums is not None:
             return self.sums.cost(theta, self.problem.model, 1.0)
         return self.evaluate(theta).cost
+
+    def coefficients(self, theta: FloatArray) -> FloatArray:
+        """a(theta), reused from the moment sums' last evaluation at the same array."""
+        if self.sums is not None:
+            return self.sums.coefficients(theta, self.problem.model)
+        return coefficients(theta, self.problem.model)
 
     def derivative(self, theta: FloatArray) -> FloatArray:
         """D = da/dtheta at theta (the Jacobian rows are m D), reused from the last
@@ -156,6 +163,19 @@ class Problem:
 
     def residuals(self, theta: FloatArray, out: FloatArray | None = None) -> FloatArray:
         return squared_norm_residuals(self.x, theta, self.model, 1.0, self.chunk_rows, out=out)
+
+    def tested_residuals(self, theta: FloatArray, cost: WeightedCost) -> FloatArray:
+        """eps at theta for readers that only decide or report (the outlier tests, the
+        quality report), not for LM's path: with the monomial rows kept (small N) one
+        product 1 - a . m per sample, a from the cost's cache, instead of a pass over
+        the samples. f = a . m is the same polynomial as |K (x + b)|^2, so the two
+        agree to rounding (about 1e-16 against f of about 1); the re-weighting reads
+        residuals(), whose last bits LM's stop test would turn into fits moved by up
+        to 1e-5 (docs/calibration.md, "Issue 12, sixth pass")."""
+        if self.rows is None:
+            return self.residuals(theta)
+        eps: FloatArray = np.subtract(1.0, cost.coefficients(theta) @ self.rows)
+        return eps
 
 
 @dataclass

@@ -132,15 +132,18 @@ def _evidence(
     *,
     search: bool,
     m: FloatArray,
-) -> tuple[float, FloatArray | None, BoolArray | None]:
-    """(strength, least-median start, samples to start without) for the plain fit ``first``.
+) -> tuple[float, FloatArray | None, BoolArray | None, BoolArray | None]:
+    """(strength, least-median start, samples to start without, samples the start
+    explains best) for the plain fit ``first``.
 
     strength: the test statistic over its bound (above 1: outliers evident).
     Small N: ``search`` runs the least-median search (compared with ``first``;
-    adopting it counts as infinitely strong); the sequential t-test needs a
-    converged fit, runs only on one and names the samples it flagged. m: the
+    adopting it counts as infinitely strong; the last item is then the h samples
+    nearest its ellipsoid, from the search's own distances); the sequential t-test
+    needs a converged fit, runs only on one and names the samples it flagged. m: the
     monomials of the used samples (small N; robust_loop builds them once); cost: the
-    one LM minimised for ``first`` (its derivative at first.theta is at hand)."""
+    one LM minimised for ``first`` (its coefficients and derivative at first.theta
+    are at hand)."""
     used = problem.used
     prior = problem.prior
     n = problem.n_used
@@ -150,16 +153,24 @@ def _evidence(
         distance = geometric_residuals(problem.x, first.theta, kind, problem.chunk_rows)
         weights = None if problem.plain else prior
         z = evidence.max_robust_z(distance, weights, overwrite=True)
-        return z / evidence.z_bound(n), None, None
+        return z / evidence.z_bound(n), None, None, None
     xu = problem.on_used(problem.x)
     if search:
-        quadric, score, plain_score = least_median_fit(xu, kind, m, first.theta)
-        if quadric is not None and score < evidence.ADOPT_RATIO * plain_score:
+        found = least_median_fit(xu, kind, m, first.theta, cost.coefficients(first.theta))
+        quadric = found.quadric
+        if quadric is not None and found.score < evidence.ADOPT_RATIO * found.plain_score:
             lms = quadric_to_theta(quadric, kind)
             if lms is not None:
-                return math.inf, lms, None
+                assert found.squared_distances is not None  # (given with every quadric)
+                # The h samples nearest the ellipsoid (its score is their largest distance).
+                nearest = found.squared_distances <= found.squared_score
+                if not problem.plain:
+                    keep = np.zeros(used.shape[0], dtype=bool)
+                    keep[used] = nearest
+                    nearest = keep
+                return math.inf, lms, None, nearest
     if not first.converged:
-        return 0.0, None, None
+        return 0.0, None, None, None
     assert eps is not None  # (robust_loop has the residuals of every converged first fit)
     # J = m D: f is linear in the monomials.
     J = m @ cost.derivative(first.theta)
@@ -172,10 +183,10 @@ def _evidence(
         J, problem.on_used(eps), weights, n_params, steps, whiten=whiten
     )
     if not flagged:
-        return strength, None, None
+        return strength, None, None, None
     drop = np.zeros(used.shape[0], dtype=bool)
     drop[np.flatnonzero(used)[flagged]] = True
-    return strength, None, drop
+    return strength, None, drop, None
 
 
 # Samples on which a large set's least-median start is compared with the plain fit
@@ -248,15 +259,27 @@ def robust_loop(
             m = monomials(problem.on_used(problem.x))
         else:
             m = np.ascontiguousarray(problem.on_used(rows.T))
-    strength, lms, drop = 0.0, None, None
+    strength, lms, drop, nearest = 0.0, None, None, None
     if small or first.converged or _remaining_gain(first) <= SETTLED_GAIN:
-        strength, lms, drop = _evidence(problem, first, first_cost, eps, search=True, m=m)
+        strength, lms, drop, nearest = _evidence(
+            problem, first, first_cost, eps, search=True, m=m
+        )
     if not (first.converged or strength > STRONG_EVIDENCE):
         # No clear sign of outliers in the capped first fit: finish it and ask again.
         first = problem.lm(first.theta, first_cost, problem.max_iterations, first.normal)
         lm_iterations += first.iterations
-        eps = problem.residuals(first.theta)
-        strength, lms, drop = _evidence(problem, first, first_cost, eps, search=False, m=m)
+        # Small N: read by the t-test and, if no outliers show, the report, never by
+        # LM's path (with outliers, the least-median start and the refit without the
+        # flagged samples compute their own residuals after their fits); large N: the
+        # re-weighting may start from them.
+        eps = (
+            problem.tested_residuals(first.theta, first_cost)
+            if small
+            else problem.residuals(first.theta)
+        )
+        strength, lms, drop, nearest = _evidence(
+            problem, first, first_cost, eps, search=False, m=m
+        )
     found = strength > 1.0
     result = LoopResult(first, ones, 1, lm_iterations, not found, residuals=eps)
     if settings.record and eps is not None:  # (always computed when recording)
@@ -283,14 +306,10 @@ def robust_loop(
     elif lms is not None or drop is not None:
         if lms is not None:
             # Concentration step (small N): LM on the h samples the least-median fit
-            # explains best.
+            # explains best (the search's own distances picked them).
+            assert nearest is not None  # (given with every small-N least-median start)
             result.residuals = eps = None
-            lms_distance = distances(problem.x, lms, problem.model)
-            if not problem.plain:
-                lms_distance[~used] = np.inf
-            rank = coverage_rank(problem.n_used, parameter_count(problem.model))
-            keep = lms_distance <= order_statistic(lms_distance, rank)
-            del lms_distance
+            keep = nearest
             theta0 = lms
         else:
             keep = used & ~drop  # type: ignore[operator]  # LM without the flagged samples

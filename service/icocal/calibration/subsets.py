@@ -128,13 +128,16 @@ class Search(NamedTuple):
     quadric: FloatArray | None  # the best subset ellipsoid (None: no subset gave one)
     score: float  # its h-th smallest distance (inf without one)
     plain_score: float  # the same order statistic for the plain fit (inf if not asked)
+    # The best quadric's squared distances of the samples (None without one): the
+    # samples it explains best are those at or below score^2 (squared_score).
+    squared_distances: FloatArray | None = None
+    squared_score: float = math.inf
 
 
-def _plain_quadric(theta: FloatArray, kind: ModelKind) -> FloatArray | None:
+def _plain_quadric(a: FloatArray, kind: ModelKind) -> FloatArray | None:
     """The quadric p of the ellipsoid f(x) = |K (x + b)|^2 = 1 (None if the origin of the
     normalised samples lies outside it): f = a0 + a' . t(x) with a = a(theta), so
     p = a' / (1 - a0), and |1 - p . t| / |grad(p . t)| is f's first-order distance."""
-    a = coefficients(theta, kind)
     level = 1.0 - float(a[0])
     if not level > 0.0:
         return None
@@ -147,6 +150,7 @@ def least_median_fit(
     kind: ModelKind,
     m: FloatArray | None = None,
     plain: FloatArray | None = None,
+    plain_coefficients: FloatArray | None = None,
 ) -> Search:
     """The best subset quadric by the h-th smallest distance, its score, and the plain fit's.
 
@@ -156,7 +160,12 @@ def least_median_fit(
     m: their monomials if the caller has them; plain: the theta of the fit the search is
     compared with, whose distances and order statistic are then worked out in the same
     array operations as the subsets' (one more row; those are only compared, and the
-    subsets' own rows come out as without it).
+    subsets' own rows come out as without it); plain_coefficients: a(plain) if the
+    caller has it (its cost's cache), else it is computed.
+
+    The distances are compared squared, (1 - q)^2 / |grad q|^2: the same order (the
+    square is monotone on distances), two array operations fewer. Only decisions read
+    the scores (the adopted quadric p is the solve's own), so their last bits may move.
     """
     n = x.shape[0]
     n_params = parameter_count(kind)
@@ -166,7 +175,9 @@ def least_median_fit(
     table = subset_table(n, n_params, SUBSET_COUNT[kind])
     p = _solve_all(terms[table])
     count = p.shape[0]
-    plain_p = None if plain is None else _plain_quadric(plain, kind)
+    if plain is not None and plain_coefficients is None:
+        plain_coefficients = coefficients(plain, kind)
+    plain_p = None if plain_coefficients is None else _plain_quadric(plain_coefficients, kind)
     rows = p if plain_p is None else np.concatenate((p, plain_p[None]))
     index, factor = _GRADIENT_TABLES[kind]
     affine = np.ones((4, n))  # (x, 1) per sample, one column each
@@ -177,23 +188,31 @@ def least_median_fit(
     # |grad q|^2 as two adds (the order grad.sum(axis=1) takes, without its wrapper)
     grad2 = np.add(grad[:, 0], grad[:, 1])
     grad2 += grad[:, 2]
-    dist = np.abs(1.0 - rows @ terms.T) / np.sqrt(np.maximum(grad2, 1e-300))
-    all_scores = order_statistic(dist, coverage_rank(n, n_params))
+    dist2 = np.subtract(1.0, rows @ terms.T)
+    dist2 *= dist2
+    dist2 /= np.maximum(grad2, 1e-300)
+    rank = coverage_rank(n, n_params)
+    all_scores = order_statistic(dist2, rank)
     scores = all_scores[:count]
     plain_score = math.inf
     if plain is not None:
         if plain_p is None:  # (the slow way: the plain fit's own distances)
-            plain_score = float(
-                order_statistic(distances(x, plain, kind), coverage_rank(n, n_params))
-            )
+            plain_score = float(order_statistic(distances(x, plain, kind), rank))
         else:
-            plain_score = float(all_scores[count])
+            plain_score = math.sqrt(float(all_scores[count]))
     # The best finite score among the ellipsoids: candidates in order of score (ties
-    # by index, as argmin takes them; NaN sorts last), the first ellipsoid wins.
-    for best in np.argsort(scores, kind="stable").tolist():
-        score = float(scores[best])
-        if not math.isfinite(score):
+    # by index; NaN sorts last), the first ellipsoid wins. The best-scoring subset
+    # nearly always is one, so argmin (the first smallest; the first NaN if any) is
+    # asked first, and the whole order only when it is not a finite ellipsoid.
+    first = int(scores.argmin())
+    if math.isfinite(float(scores[first])) and _is_ellipsoid(p[first].tolist(), kind):
+        order = [first]
+    else:
+        order = np.argsort(scores, kind="stable").tolist()
+    for best in order:
+        score2 = float(scores[best])
+        if not math.isfinite(score2):
             break
         if _is_ellipsoid(p[best].tolist(), kind):
-            return Search(p[best], score, plain_score)
+            return Search(p[best], math.sqrt(score2), plain_score, dist2[best], score2)
     return Search(None, math.inf, plain_score)
