@@ -60,6 +60,17 @@ def theta_from(K: FloatArray, b: FloatArray, kind: ModelKind) -> FloatArray:
 _OFF_DIAGONAL = ~np.eye(3, dtype=bool)
 
 
+def _is_positive_definite(K: FloatArray) -> bool:
+    """Whether symmetric K is positive definite (Sylvester's criterion, in floats: for
+    nine numbers an eigen-decomposition costs far more than this arithmetic). Rounding
+    can only misjudge a K with an eigenvalue within about 1e-16 of its norm from 0,
+    whose root by either route is then K to that absolute accuracy."""
+    (a, d, e), (_, b, f), (_, _, c) = K.tolist()
+    minor = a * b - d * d
+    det = a * (b * c - f * f) - d * (d * c - e * f) + e * (d * f - b * e)
+    return a > 0.0 and minor > 0.0 and det > 0.0
+
+
 def positive_root(K: FloatArray) -> FloatArray:
     """The symmetric positive-definite K' with K'^2 = K K^T.
 
@@ -69,6 +80,8 @@ def positive_root(K: FloatArray) -> FloatArray:
     if not K[_OFF_DIAGONAL].any():  # diagonal K: the root is |K| (no eigh needed)
         diagonal: FloatArray = np.abs(K)
         return diagonal
+    if _is_positive_definite(K):  # (the usual fit: K is its own positive root, exactly)
+        return K
     values, vectors = small_linalg.eigh(K @ K.T)
     root: FloatArray = (vectors * np.sqrt(np.maximum(values, 0.0))) @ vectors.T
     return root

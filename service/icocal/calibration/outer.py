@@ -164,17 +164,19 @@ class Problem:
     def residuals(self, theta: FloatArray, out: FloatArray | None = None) -> FloatArray:
         return squared_norm_residuals(self.x, theta, self.model, 1.0, self.chunk_rows, out=out)
 
-    def tested_residuals(self, theta: FloatArray, cost: WeightedCost) -> FloatArray:
+    def tested_residuals(self, theta: FloatArray, cost: WeightedCost | None) -> FloatArray:
         """eps at theta for readers that only decide or report (the outlier tests, the
         quality report), not for LM's path: with the monomial rows kept (small N) one
         product 1 - a . m per sample, a from the cost's cache, instead of a pass over
         the samples. f = a . m is the same polynomial as |K (x + b)|^2, so the two
         agree to rounding (about 1e-16 against f of about 1); the re-weighting reads
         residuals(), whose last bits LM's stop test would turn into fits moved by up
-        to 1e-5 (docs/calibration.md, "Issue 12, sixth pass")."""
+        to 1e-5 (docs/calibration.md, "Issue 12, sixth pass"). cost: the one whose
+        fit gave theta (None: a(theta) is computed)."""
         if self.rows is None:
             return self.residuals(theta)
-        eps: FloatArray = np.subtract(1.0, cost.coefficients(theta) @ self.rows)
+        a = coefficients(theta, self.model) if cost is None else cost.coefficients(theta)
+        eps: FloatArray = np.subtract(1.0, a @ self.rows)
         return eps
 
 

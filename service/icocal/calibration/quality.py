@@ -81,6 +81,9 @@ def _shift(p: int, limit: float) -> FloatArray:
     return shift
 
 
+_MIN = np.minimum.reduce
+
+
 def condition_within(gamma: FloatArray, limit: float) -> bool:
     """True only if equilibrated_condition(gamma) <= limit, decided without eigenvalues;
     False means "not shown": the caller then computes the condition number.
@@ -90,13 +93,17 @@ def condition_within(gamma: FloatArray, limit: float) -> bool:
     p^2 1e-16 for entries of order 1), so l_max / l_min < p / (tau - e) < limit for
     tau = p (1 + 1e-6) / limit: the eigenvalue route, whose own rounding is below
     1e-12 of the condition number there, decides the same. One LAPACK call instead of
-    an eigen-decomposition (dpotrf reports a non-positive or NaN pivot as info > 0)."""
-    d = np.sqrt(np.maximum(gamma.diagonal(), 0.0))
-    if not float(np.minimum.reduce(d)) > 0.0:
+    an eigen-decomposition (dpotrf reports a non-positive or NaN pivot as info > 0).
+    With Gamma = D S D, D = diag(Gamma)^1/2, S - tau I = D^-1 (Gamma - tau D^2) D^-1,
+    so the factor is taken of Gamma - tau diag(Gamma) without scaling: Cholesky's
+    backward error is bounded entrywise by about p 1e-16 (Gamma_ii Gamma_jj)^1/2, which
+    is e in S's units again, so the proof holds as stated (and where it fails, the
+    caller's eigenvalues decide, as before)."""
+    diagonal = gamma.diagonal()
+    if not float(_MIN(diagonal)) > 0.0:  # (NaN fails too)
         return False
-    scaled = gamma / (d[:, None] * d)
-    scaled -= _shift(gamma.shape[0], limit)
-    factor, info = lapack.dpotrf(scaled, lower=1, clean=0, overwrite_a=1)
+    shifted = gamma - _shift(gamma.shape[0], limit) * diagonal
+    factor, info = lapack.dpotrf(shifted, lower=1, clean=0, overwrite_a=1)
     # (a NaN off the diagonal reaches a later pivot, which the factor's diagonal shows)
     return info == 0 and math.isfinite(float(np.add.reduce(factor.diagonal())))
 

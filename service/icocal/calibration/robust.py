@@ -338,6 +338,10 @@ def robust_loop(
         return robust_weights(problem.on_used(scaled), settings.kappa)
 
     result = iterate(problem, settings, result, cost=cost, rule=rule, capped=True)
+    if small:
+        if result.residuals is None:  # (the finishing fit came after them: the report's)
+            result.residuals = problem.tested_residuals(result.outcome.theta, None)
+        return result  # (the last two steps are for large N only)
     result = without_moving_offsets(problem, result, settings, True)
     return geometric_refinement(problem, result, settings)
 
