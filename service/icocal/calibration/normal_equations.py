@@ -236,12 +236,13 @@ class MomentSums:
         rows: FloatArray | None = None,
     ) -> None:
         """rows: monomial_rows(x) if the caller keeps them (small N: Problem.rows)."""
-        G = np.zeros((MONOMIAL_COUNT, MONOMIAL_COUNT))
         # A stride-0 view repeats one number; if it is 1 the product m * w is m itself.
         unit = x.shape[0] > 0 and weights.strides[0] == 0 and float(weights[0]) == 1.0
         if rows is not None and x.shape[0] <= chunk_rows:  # one chunk, its rows at hand
-            G += (rows if unit else rows * weights) @ rows.T
+            # (the product itself: 0 + s is s, so no zeros to add it to)
+            G = (rows if unit else rows * weights) @ rows.T
         else:
+            G = np.zeros((MONOMIAL_COUNT, MONOMIAL_COUNT))
             for sl in chunks(x.shape[0], chunk_rows):
                 m = monomial_rows(x[sl])
                 G += (m if unit else m * weights[sl]) @ m.T
@@ -274,12 +275,16 @@ class MomentSums:
         a chunk at a time (no copy of all changed samples at once); all_rows:
         monomial_rows(x) if the caller keeps them (then picked, not rebuilt).
         """
-        change = np.zeros((MONOMIAL_COUNT, MONOMIAL_COUNT))
+        change: FloatArray | None = None  # (one chunk: its product itself, 0 + s being s)
         for sl in chunks(rows.shape[0], chunk_rows):
             picked = rows[sl]
             m = monomial_rows(x[picked]) if all_rows is None else all_rows[:, picked]
-            change += (m * weight_change[sl]) @ m.T
-        return MomentSums.from_matrix(self.G + change)
+            part = (m * weight_change[sl]) @ m.T
+            if change is None:
+                change = part
+            else:
+                change += part
+        return MomentSums.from_matrix(self.G if change is None else self.G + change)
 
     def _at(self, theta: FloatArray, kind: ModelKind, y: float) -> _Evaluated:
         """(a, parts, G a, cost) at theta, kept for the last theta seen.
