@@ -7,15 +7,24 @@ import pytest
 
 from icocal.calibration import fit, small_linalg
 from icocal.calibration.evidence import sequential_t_excess, t_bound
-from icocal.calibration.models import ModelKind
+from icocal.calibration.initial import algebraic_start, quadric_to_theta
+from icocal.calibration.models import ModelKind, positive_root
 from icocal.calibration.normal_equations import MomentSums
-from icocal.calibration.outer import VIEW_ROWS
+from icocal.calibration.outer import VIEW_ROWS, Problem
 from icocal.calibration.quality import (
     condition_within,
     equilibrated_condition,
     equilibrated_spectrum,
 )
-from icocal.calibration.synthetic import random_model, sphere_set
+from icocal.calibration.subsets import (
+    coverage_rank,
+    distances,
+    least_median_fit,
+    order_statistic,
+)
+from icocal.calibration.synthetic import face_means_set, random_model, sphere_set
+from icocal.geometry import Icosahedron
+from icocal.units import STANDARD_GRAVITY
 
 
 @pytest.mark.parametrize("kind", ["diagonal", "full"])
@@ -133,3 +142,64 @@ def test_sequential_t_test_matches_refits_without_the_dropped_samples() -> None:
         worst = max(worst, float(t[k]) / t_bound(len(active), p))
         active.pop(k)
     assert strength == pytest.approx(worst, rel=1e-9)
+
+
+def test_positive_root_of_a_positive_definite_k_is_k_itself() -> None:
+    """The root is taken without eigenvalues when K already is one, and by eigenvalues when
+    K has an axis flipped; both square to K K^T."""
+    rng = np.random.default_rng(14)
+    for _ in range(50):
+        K = random_model(rng, "full", 1.0).K
+        assert positive_root(K) is K
+        Q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+        flipped = K @ Q @ np.diag([1.0, 1.0, -1.0]) @ Q.T  # same K K^T, not positive definite
+        flipped = 0.5 * (flipped + flipped.T)
+        root = positive_root(flipped)
+        np.testing.assert_allclose(root @ root, flipped @ flipped.T, rtol=0, atol=1e-12)
+        assert np.all(np.linalg.eigvalsh(root) > 0.0)
+
+
+def _face_problem(kind: ModelKind, outliers: int, seed: int) -> tuple[Problem, np.ndarray]:
+    """A normalised 20-face-mean problem (as fit builds it) and which faces are clean."""
+    rng = np.random.default_rng(seed)
+    truth = random_model(rng, kind, STANDARD_GRAVITY, bias_fraction=0.1)
+    data = face_means_set(
+        truth, STANDARD_GRAVITY, Icosahedron().normals, 5e-3, rng, outlier_count=outliers
+    )
+    x = (data.raw - np.median(data.raw, axis=0)) / STANDARD_GRAVITY
+    prior = np.ones(20)
+    return Problem(x, prior, prior > 0, kind, "moments", 8192, 100), data.inlier
+
+
+@pytest.mark.parametrize("kind", ["diagonal", "full"])
+def test_tested_residuals_agree_with_the_per_sample_ones(kind: ModelKind) -> None:
+    """The monomial form 1 - a . m that the tests and the report read is the same eps to
+    rounding (f is about 1, so 1e-15 absolute)."""
+    problem, _ = _face_problem(kind, 0, 15)
+    start = algebraic_start(MomentSums(problem.x, problem.prior).G, kind)
+    assert start is not None
+    cost = problem.cost_for(problem.prior)
+    outcome = problem.lm(start, cost, 100)
+    for c in (cost, None):
+        tested = problem.tested_residuals(outcome.theta, c)
+        np.testing.assert_allclose(tested, problem.residuals(outcome.theta), rtol=0, atol=1e-15)
+
+
+@pytest.mark.parametrize("kind", ["diagonal", "full"])
+def test_search_names_the_samples_its_start_explains_best(kind: ModelKind) -> None:
+    """The concentration step's samples, from the search's squared distances, are the h
+    nearest to the adopted ellipsoid by its own distances, and leave the planted outliers
+    out."""
+    for seed in range(16, 22):
+        problem, inlier = _face_problem(kind, 3, seed)
+        found = least_median_fit(problem.x, kind)
+        assert found.quadric is not None and found.squared_distances is not None
+        theta = quadric_to_theta(found.quadric, kind)
+        assert theta is not None
+        distance = distances(problem.x, theta, kind)
+        rank = coverage_rank(20, 6 if kind == "diagonal" else 9)
+        nearest = found.squared_distances <= found.squared_score
+        assert np.array_equal(nearest, distance <= order_statistic(distance, rank))
+        assert np.count_nonzero(nearest) == rank
+        assert not np.any(nearest & ~inlier)
+        assert found.score == pytest.approx(float(order_statistic(distance, rank)), rel=1e-9)

@@ -68,7 +68,7 @@ def _is_positive_definite(K: FloatArray) -> bool:
     (a, d, e), (_, b, f), (_, _, c) = K.tolist()
     minor = a * b - d * d
     det = a * (b * c - f * f) - d * (d * c - e * f) + e * (d * f - b * e)
-    return a > 0.0 and minor > 0.0 and det > 0.0
+    return bool(a > 0.0 and minor > 0.0 and det > 0.0)
 
 
 def positive_root(K: FloatArray) -> FloatArray:

@@ -261,9 +261,7 @@ def robust_loop(
             m = np.ascontiguousarray(problem.on_used(rows.T))
     strength, lms, drop, nearest = 0.0, None, None, None
     if small or first.converged or _remaining_gain(first) <= SETTLED_GAIN:
-        strength, lms, drop, nearest = _evidence(
-            problem, first, first_cost, eps, search=True, m=m
-        )
+        strength, lms, drop, nearest = _evidence(problem, first, first_cost, eps, search=True, m=m)
     if not (first.converged or strength > STRONG_EVIDENCE):
         # No clear sign of outliers in the capped first fit: finish it and ask again.
         first = problem.lm(first.theta, first_cost, problem.max_iterations, first.normal)
@@ -277,9 +275,7 @@ def robust_loop(
             if small
             else problem.residuals(first.theta)
         )
-        strength, lms, drop, nearest = _evidence(
-            problem, first, first_cost, eps, search=False, m=m
-        )
+        strength, lms, drop, nearest = _evidence(problem, first, first_cost, eps, search=False, m=m)
     found = strength > 1.0
     result = LoopResult(first, ones, 1, lm_iterations, not found, residuals=eps)
     if settings.record and eps is not None:  # (always computed when recording)
