@@ -126,6 +126,12 @@ class HardwareSettings(_Section):
     # MPU-9255 ODR = 1 kHz / (1 + SMPLRT_DIV) with the DLPF on (register map rev 1.6, 4.4).
     sample_rate_hz: float = Field(default=500.0, gt=0.0, le=1000.0)
     mountings: list[MountingSetting] = Field(default_factory=list)
+    # Nice value of the acquisition process (and of the realtime simulated bench's,
+    # which stands for the chips). A FIFO overflows 46 ms after its last drain, so the
+    # bus threads should not queue for a CPU behind the API. Below the daemon's own
+    # value it needs CAP_SYS_NICE or RLIMIT_NICE (the systemd unit's LimitNICE=);
+    # refused, the process stays at the daemon's value and says so in the log.
+    acquisition_nice: int = Field(default=-10, ge=-20, le=19)
 
     @field_validator("mountings")
     @classmethod

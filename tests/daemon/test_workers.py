@@ -19,6 +19,7 @@ from icocal.daemon.workers import (
     WorkerCrashedError,
     WorkerPool,
 )
+from icocal.daemon.workers.child import WORKER_NICENESS
 from tests.daemon import workloads
 from tests.daemon.workloads import RunningTotal
 from tests.support.processes import process_gone
@@ -56,6 +57,16 @@ def test_results_and_job_exceptions_come_back_as_themselves() -> None:
             worker_pids = {await pool.run(workloads.worker_pid) for _ in range(4)}
             assert worker_pids <= set(pool.pids) and os.getpid() not in worker_pids
             assert pool.restarts == 0  # none of that harmed a worker
+
+    run(main)
+
+
+def test_workers_run_below_the_daemon_s_priority() -> None:
+    # Fits are batch work and queue behind acquisition (workers/child.py).
+    async def main() -> None:
+        async with WorkerPool(1) as pool:
+            niceness = await pool.run(workloads.own_niceness)
+        assert niceness == min(19, os.getpriority(os.PRIO_PROCESS, 0) + WORKER_NICENESS)
 
     run(main)
 

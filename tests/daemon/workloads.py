@@ -111,3 +111,7 @@ class RunningTotal:
 
     def fail(self) -> None:
         raise KeyError("no such thing")
+
+
+def own_niceness() -> int:
+    return os.getpriority(os.PRIO_PROCESS, 0)

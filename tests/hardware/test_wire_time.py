@@ -12,7 +12,7 @@ from icocal.cli import serve
 from icocal.daemon.bench import open_simulated
 from icocal.hardware.sim import RealTimeClock, SimBench
 from icocal.hardware.sim.bus import FAST_MODE_HZ, READ_OVERHEAD_BITS
-from icocal.hardware.sim.process import BenchProcess, RemoteBus
+from icocal.hardware.sim.process import BenchProcess
 from icocal.settings import Settings, SettingsError, load_settings
 
 
@@ -55,12 +55,13 @@ def test_a_realtime_bench_runs_on_the_wall_clock_without_pacing() -> None:
     settings = Settings.model_validate({"simulation": {"devices": 2, "realtime": True}})
     hardware = open_simulated(settings)
     try:
-        # The chips live in a process of their own, reached through proxy buses.
+        # The chips live in a process of their own, reached through proxy buses by the
+        # acquisition process (tests/daemon/test_acquisition_process.py).
         assert isinstance(hardware.sim, BenchProcess) and hardware.sim.alive
         assert hardware.paced_clock is None  # acquisition runs on its own schedule
         assert isinstance(hardware.sim.clock, RealTimeClock)
-        assert isinstance(hardware.drivers["i2c-1/0x68"]._bus, RemoteBus)
-        assert {d.status for d in hardware.drivers.values()} == {"ok"}
+        assert hardware.acquisition is not None and hardware.acquisition.alive
+        assert {d.status for d in hardware.devices.values()} == {"ok"}
     finally:
         hardware.close()
     assert not hardware.sim.alive  # closing the bench ends its process

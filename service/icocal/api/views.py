@@ -23,7 +23,7 @@ from icocal.store import Binding, StoredCalibration
 
 
 def device_out(bench: HardwareBench, info: DeviceInfo, busy_in: str | None) -> DeviceOut:
-    driver = bench.drivers.get(info.id)
+    driver = bench.devices.get(info.id)
     who = driver.who_am_i if driver is not None and driver.who_am_i is not None else info.who_am_i
     status = info.status
     if driver is not None and info.status in ("ok", "accel-gyro-only"):

@@ -21,10 +21,15 @@ from icocal.samples import SampleBlock
 
 log = logging.getLogger(__name__)
 
-# The FIFO holds 23 frames of 22 bytes = 46 ms at 500 Hz (docs/hardware.md); draining
-# every 10 ms leaves a poll that runs 30 ms late still inside the window.
-DEFAULT_POLL_INTERVAL_S = 0.010
-# A subscriber that stops reading keeps at most this many blocks (about 20 s at 10 ms);
+# The FIFO holds 23 frames of 22 bytes = 46 ms at 500 Hz, and the driver resets it
+# above 21 (42 ms; docs/hardware.md). Draining every 20 ms leaves a poll that runs 22 ms
+# late inside that window, with half the transfers of a 10 ms schedule. On the realtime
+# bench (16 devices, 2-core VM, 2026-12-18, benchmarks/realtime_benchmark.py) 10 ms
+# kept the acquisition and bench processes at 64-70 % and 48-51 % of a core, and the
+# API's p99 at 215-588 ms; 20 ms at 31-36 % and 29-33 %, with p99 15-16 ms and 0 FIFO
+# overflows in 60 s.
+DEFAULT_POLL_INTERVAL_S = 0.020
+# A subscriber that stops reading keeps at most this many blocks (about 40 s at 20 ms);
 # older blocks are dropped and the next one is flagged as a discontinuity.
 MAX_QUEUED_BLOCKS = 2000
 # On a paced clock every bus thread meets the others once per cycle; one that has
@@ -71,6 +76,27 @@ class BlockQueue:
         return blocks
 
 
+class BlockSource:
+    """Where sessions get a device's blocks: `Acquisition` in this process, or
+    `icocal.daemon.acquisition_process.AcquisitionProcess` in a process of its own.
+    (A plain base rather than an ABC, so the runtime can look it up by type.)"""
+
+    def subscribe(self, device_id: str) -> BlockQueue:
+        """A queue that receives the device's blocks from now on (KeyError: unknown)."""
+        raise NotImplementedError
+
+    def unsubscribe(self, queue: BlockQueue) -> None:
+        raise NotImplementedError
+
+    @property
+    def running(self) -> bool:
+        raise NotImplementedError
+
+    def stop(self, timeout_s: float = 5.0) -> bool:
+        """Stop acquiring; False if a bus is still inside a transfer after timeout_s."""
+        raise NotImplementedError
+
+
 class BusOwner(threading.Thread):
     """Drains the devices of one bus in a loop; the only code that touches that bus."""
 
@@ -112,7 +138,7 @@ class BusOwner(threading.Thread):
                 next_due = time.monotonic()  # late: do not try to catch up in a burst
 
 
-class Acquisition:
+class Acquisition(BlockSource):
     """Starts one `BusOwner` per bus and fans drained blocks out to subscribers."""
 
     def __init__(

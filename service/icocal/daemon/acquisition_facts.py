@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from icocal.hardware import Mpu9255
+from icocal.hardware import DeviceHandle
 from icocal.hardware.config import DLPF_BANDWIDTH_HZ
 from icocal.hardware.decode import MAG_TO_ACCEL
 from icocal.hardware.registers import AK_RATE_HZ
@@ -40,7 +40,7 @@ def remap_text(matrix: NDArray[np.float64] = MAG_TO_ACCEL) -> str:
     return ", ".join(parts)
 
 
-def acquisition_setup(driver: Mpu9255) -> AcquisitionSetup:
+def acquisition_setup(driver: DeviceHandle) -> AcquisitionSetup:
     config = driver.config
     with_mag = driver.has_magnetometer and config.use_magnetometer
     return AcquisitionSetup(

@@ -1,18 +1,20 @@
 """The hardware the daemon runs on: real I2C buses, or the simulated bench.
 
-Both paths end in the same thing, a set of initialised `Mpu9255` drivers. A simulated
-bench also brings its own operator, reached through the `FixtureOperator` hook, and
-its ground truth (`HardwareBench.sim`) for the simulation routes; this module's
-`open_simulated` is the one place in the daemon that builds from the simulator.
+Both paths end in the same thing, a set of initialised `Mpu9255` drivers, read by the
+rest of the daemon as `DeviceHandle`s. On a real or realtime bench the drivers run in the
+acquisition process (daemon/acquisition_process.py), which opens and owns the buses; on
+a paced simulated bench they run here. A simulated bench also brings its own operator,
+reached through the `FixtureOperator` hook, and its ground truth (`HardwareBench.sim`)
+for the simulation routes; this module's `open_simulated` is the one place in the
+daemon that builds from the simulator.
 """
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import re
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Protocol, cast
@@ -20,9 +22,20 @@ from typing import TYPE_CHECKING, Protocol, cast
 import numpy as np
 
 from icocal.calibration.reference import earth_field, normal_gravity
+from icocal.daemon.acquisition_process import AcquisitionProcess, AcquisitionSpec
 from icocal.daemon.pacing import PacedClock
-from icocal.hardware import DeviceInfo, DriverConfig, HardwareError, I2CBus, Mpu9255, scan
-from icocal.hardware.bus import SystemTimebase, Timebase, open_bus
+from icocal.daemon.probing import release, scan_and_initialise
+from icocal.daemon.workers.context import worker_context
+from icocal.hardware import (
+    BusOpener,
+    DevBusOpener,
+    DeviceHandle,
+    DeviceInfo,
+    DriverConfig,
+    Mpu9255,
+    SystemTimebase,
+)
+from icocal.hardware.bus import Timebase
 from icocal.settings import Settings
 
 if TYPE_CHECKING:  # imported by open_simulated only: a real bench never loads the simulator
@@ -61,19 +74,26 @@ class FixtureOperator(Protocol):
 
 @dataclass
 class HardwareBench:
-    """Drivers by device id, the scan that found them, and the simulator if any."""
+    """Every device by id, the scan that found them, and the simulator if any.
 
-    drivers: dict[str, Mpu9255]
+    `devices` is what sessions and the API read. Where the drivers run depends on the
+    bench: in `acquisition`, a process of its own, on a real or realtime bench (the
+    API must not hold the bus threads' interpreter lock); in this process, listed in
+    `drivers`, on a paced simulated bench, whose clock steps with the bus threads."""
+
+    devices: Mapping[str, DeviceHandle]
     found: dict[str, DeviceInfo]
     timebase: Timebase
+    drivers: dict[str, Mpu9255] = field(default_factory=dict)
+    acquisition: AcquisitionProcess | None = None
     sim: SimulatedBench | None = None
     operator: FixtureOperator | None = None
     paced_clock: PacedClock | None = None
-    _buses: dict[str, I2CBus] = field(default_factory=dict)  # by bus name (i2c-N)
-    # Run last by close(), after the buses: the realtime simulator's process ends there.
+    # Run last by close(): the realtime simulator's process ends there.
     _on_close: list[Callable[[], None]] = field(default_factory=list)
-    # Buses whose acquisition thread never came back from a transfer (Acquisition.stop):
-    # close() leaves them and their devices alone rather than act under that thread.
+    # Buses whose acquisition thread in this process never came back from a transfer
+    # (Acquisition.stop): close() leaves them and their devices alone rather than act
+    # under that thread. The acquisition process keeps its own such set.
     in_use: set[str] = field(default_factory=set)
 
     @property
@@ -92,19 +112,9 @@ class HardwareBench:
         return None if self.sim is None else float(self.sim.gravity_ms2)
 
     def close(self) -> None:
-        for driver in self.drivers.values():
-            if driver.bus_name in self.in_use:
-                continue
-            with contextlib.suppress(HardwareError, OSError):
-                driver.sleep()
-        for name, bus in self._buses.items():
-            if name in self.in_use:
-                log.warning("leaving %s open: its acquisition thread is still in a transfer", name)
-                continue
-            close = getattr(bus, "close", None)
-            if close is not None:
-                with contextlib.suppress(OSError):
-                    close()
+        if self.acquisition is not None:
+            self.acquisition.close()
+        release(self.drivers.values(), {}, self.in_use)
         for action in self._on_close:
             action()
 
@@ -114,18 +124,6 @@ def bus_number(path: str) -> int:
     if match is None:
         raise ValueError(f"not an I2C bus device: {path!r} (expected /dev/i2c-N)")
     return int(match.group(1))
-
-
-def _initialise(drivers: Iterator[Mpu9255]) -> dict[str, Mpu9255]:
-    ready: dict[str, Mpu9255] = {}
-    for driver in drivers:
-        try:
-            driver.initialise()
-        except HardwareError as exc:
-            # Kept: a faulty device is listed with its reason and retried by the driver.
-            log.warning("%s failed to initialise: %s", driver.device_id, exc)
-        ready[driver.device_id] = driver
-    return ready
 
 
 def simulated_world(settings: Settings) -> tuple[float, tuple[float, float, float]]:
@@ -166,7 +164,9 @@ def open_simulated(settings: Settings) -> HardwareBench:
         gravity_ms2=gravity,
         field_ut=field,
     )
-    found, drivers = _scan_and_initialise(settings, sim.buses, paced)
+    found, drivers = scan_and_initialise(
+        sim.buses, paced, _driver_config(settings), settings.hardware.mux_addresses
+    )
     operator = VirtualOperator(
         sim.operator,
         paced,
@@ -174,7 +174,9 @@ def open_simulated(settings: Settings) -> HardwareBench:
         transition_s=op.transition_s,
         perturbations=op.perturbations,
     )
-    return HardwareBench(drivers, found, paced, sim=sim, operator=operator, paced_clock=paced)
+    return HardwareBench(
+        drivers, found, paced, drivers=drivers, sim=sim, operator=operator, paced_clock=paced
+    )
 
 
 def _open_realtime(
@@ -186,7 +188,6 @@ def _open_realtime(
     """The bench on the wall clock, in a process of its own (sim/process.py): nothing
     waits for acquisition, so falling behind overflows a FIFO as on hardware, and the
     chips' work and wire time stay out of the daemon's interpreter as a real bench's do."""
-    from icocal.daemon.workers.context import worker_context  # noqa: PLC0415
     from icocal.hardware.sim.process import BenchSpec, start_bench_process  # noqa: PLC0415
 
     sim_settings = settings.simulation
@@ -201,68 +202,49 @@ def _open_realtime(
         face_order=op.face_order,
         transition_s=op.transition_s,
         perturbations=op.perturbations,
+        niceness=settings.hardware.acquisition_nice,
     )
     remote = start_bench_process(spec, worker_context())
     try:
-        found, drivers = _scan_and_initialise(settings, dict(remote.buses), remote.clock)
+        acquisition = _start_acquisition(settings, remote.bus_openers(), remote.clock)
     except BaseException:
         remote.close()
         raise
     return HardwareBench(
-        drivers,
-        found,
+        acquisition.devices,
+        acquisition.found,
         remote.clock,
+        acquisition=acquisition,
         sim=remote,
         operator=remote.operator,
         _on_close=[remote.close],
     )
 
 
-def _scan_and_initialise(
-    settings: Settings, buses: dict[str, I2CBus], clock: Timebase
-) -> tuple[dict[str, DeviceInfo], dict[str, Mpu9255]]:
-    """Probe the buses, then make and initialise a driver for every known chip found.
+def _driver_config(settings: Settings) -> DriverConfig:
+    return DriverConfig(rate_hz=settings.hardware.sample_rate_hz)
 
-    The drivers share one epoch, the time before the scan: their sample times then
-    agree across devices however long each one's initialisation took (Mpu9255)."""
-    epoch = clock.now()
-    config = DriverConfig(rate_hz=settings.hardware.sample_rate_hz)
-    found = {
-        info.id: info
-        for info in scan(
-            buses,
-            config=config,
-            timebase=clock,
-            mux_addresses=settings.hardware.mux_addresses,
-        )
-    }
-    drivers = _initialise(
-        Mpu9255(
-            buses[info.bus],
-            info.address,
-            bus_name=info.bus,
-            mux=info.mux,
-            config=config,
-            timebase=clock,
-            epoch=epoch,
-        )
-        for info in found.values()
-        if info.status != "unknown-chip"
+
+def _start_acquisition(
+    settings: Settings, buses: Sequence[BusOpener], clock: Timebase
+) -> AcquisitionProcess:
+    """The process that opens `buses`, probes them and runs their bus threads."""
+    spec = AcquisitionSpec(
+        buses=tuple(buses),
+        timebase=clock,
+        config=_driver_config(settings),
+        mux_addresses=tuple(settings.hardware.mux_addresses),
+        niceness=settings.hardware.acquisition_nice,
     )
-    return found, drivers
+    return AcquisitionProcess(spec, worker_context())
 
 
 def open_real(settings: Settings) -> HardwareBench:
-    buses: dict[str, I2CBus] = {}
-    for path in settings.hardware.buses:
-        number = bus_number(path)
-        try:
-            buses[f"i2c-{number}"] = open_bus(number)
-        except OSError as exc:
-            raise HardwareError(f"cannot open {path}: {exc.strerror or exc}") from exc
-    timebase = SystemTimebase()
-    found, drivers = _scan_and_initialise(settings, buses, timebase)
-    return HardwareBench(drivers, found, timebase, _buses=buses)
+    buses = [DevBusOpener(bus_number(path)) for path in settings.hardware.buses]
+    acquisition = _start_acquisition(settings, buses, SystemTimebase())
+    return HardwareBench(
+        acquisition.devices, acquisition.found, SystemTimebase(), acquisition=acquisition
+    )
 
 
 def open_bench(settings: Settings) -> HardwareBench:

@@ -27,7 +27,7 @@ from icocal.calibration.reference import (
     earth_field_magnitude_ut,
     normal_gravity,
 )
-from icocal.daemon.acquisition import Acquisition
+from icocal.daemon.acquisition import Acquisition, BlockSource
 from icocal.daemon.bench import HardwareBench, open_bench
 from icocal.daemon.fitjob import run_fit_job
 from icocal.daemon.metrics import Metrics
@@ -38,8 +38,7 @@ from icocal.daemon.sessions.lifecycle import Fit, References, SessionManager
 from icocal.daemon.unit_cache import UnitDocumentCache
 from icocal.daemon.workers import WorkerPool
 from icocal.exports import calibration_set_document
-from icocal.hardware import Mpu9255
-from icocal.samples import SampleBlock
+from icocal.hardware import DeviceHandle
 from icocal.settings import Settings
 from icocal.store import NoCalibrationError, Registry, UnknownUnitError
 from icocal.units import STANDARD_GRAVITY
@@ -188,8 +187,8 @@ async def open_hardware(runtime: Runtime) -> AsyncIterator[HardwareBench]:
     log.info(
         "%s bench: %d devices (%s)",
         "simulated" if bench.simulated else "hardware",
-        len(bench.drivers),
-        ", ".join(sorted(bench.drivers)) or "none",
+        len(bench.devices),
+        ", ".join(sorted(bench.devices)) or "none",
     )
     try:
         yield bench
@@ -198,27 +197,44 @@ async def open_hardware(runtime: Runtime) -> AsyncIterator[HardwareBench]:
 
 
 @asynccontextmanager
-async def open_acquisition(runtime: Runtime) -> AsyncIterator[Acquisition]:
+async def open_acquisition(runtime: Runtime) -> AsyncIterator[BlockSource]:
     bench = runtime.resource("hardware", HardwareBench)
     metrics = runtime.metrics
     last: dict[str, dict[str, int]] = {}
 
-    def publish(driver: Mpu9255, block: SampleBlock) -> None:
-        # Called from the bus threads; counters are read from the driver, so only
-        # deltas are exported (Prometheus counters only go up).
-        counters = driver.counters
-        before = last.get(driver.device_id, {})
+    def publish(device: DeviceHandle) -> None:
+        # Called from the bus threads (or the acquisition process's receiving thread);
+        # the counters are totals, so only deltas are exported (Prometheus counters
+        # only go up).
+        counters = device.counters
+        before = last.get(device.device_id, {})
         delta = {k: v - before.get(k, 0) for k, v in counters.items()}
-        last[driver.device_id] = counters
+        last[device.device_id] = counters
         if delta["samples"]:
-            metrics.record_samples(driver.device_id, delta["samples"])
+            metrics.record_samples(device.device_id, delta["samples"])
         if delta["fifo_overflows"]:
-            metrics.record_fifo_overflow(driver.device_id, delta["fifo_overflows"])
+            metrics.record_fifo_overflow(device.device_id, delta["fifo_overflows"])
         if delta["i2c_errors"]:
-            metrics.record_i2c_error(driver.bus_name, delta["i2c_errors"])
+            metrics.record_i2c_error(device.bus_name, delta["i2c_errors"])
 
+    if bench.acquisition is not None:
+        remote = bench.acquisition
+
+        def publish_all(states: Sequence[DeviceHandle]) -> None:
+            for state in states:
+                publish(state)
+
+        await asyncio.to_thread(remote.start, publish_all)
+        try:
+            yield remote
+        finally:
+            # The acquisition process keeps the buses a thread is stuck in from its close.
+            await asyncio.to_thread(remote.stop)
+        return
     acquisition = Acquisition(
-        bench.drivers.values(), paced_clock=bench.paced_clock, on_block=publish
+        bench.drivers.values(),
+        paced_clock=bench.paced_clock,
+        on_block=lambda driver, _block: publish(driver),
     )
     acquisition.start()
     try:
@@ -271,7 +287,7 @@ async def open_sessions(
         runtime.settings,
         registry=runtime.resource("registry", Registry),
         bench=bench,
-        acquisition=runtime.resource("acquisition", Acquisition),
+        acquisition=runtime.resource("acquisition", BlockSource),
         workers=runtime.resource("workers", WorkerPool),
         references=resolve_references(runtime.settings, bench),
         on_stored=runtime.resource("unit_cache", UnitDocumentCache).invalidate,

@@ -3,8 +3,16 @@
 The simulated bench lives in `icocal.hardware.sim` and plugs into the same seam.
 """
 
-from icocal.hardware.bus import I2CBus, SystemTimebase, Timebase, open_bus
+from icocal.hardware.bus import (
+    BusOpener,
+    DevBusOpener,
+    I2CBus,
+    SystemTimebase,
+    Timebase,
+    open_bus,
+)
 from icocal.hardware.config import DriverConfig
+from icocal.hardware.device_state import DeviceHandle, DeviceState
 from icocal.hardware.discovery import DeviceInfo, scan
 from icocal.hardware.errors import (
     BusError,
@@ -18,8 +26,12 @@ from icocal.hardware.mux import MuxPath, device_id
 
 __all__ = [
     "BusError",
+    "BusOpener",
+    "DevBusOpener",
     "DeviceFaultyError",
+    "DeviceHandle",
     "DeviceInfo",
+    "DeviceState",
     "DriverConfig",
     "HardwareError",
     "I2CBus",

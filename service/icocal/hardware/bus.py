@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import errno
 import time
+from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 from smbus2 import SMBus, i2c_msg
 
 __all__ = [
     "RETRYABLE_ERRNOS",
+    "BusOpener",
+    "DevBusOpener",
     "I2CBus",
     "SystemTimebase",
     "Timebase",
@@ -77,6 +80,33 @@ def open_bus(number: int) -> I2CBus:
             f"no permission to open /dev/i2c-{number} (add the user to the i2c group)"
         ) from exc
     return bus
+
+
+class BusOpener(Protocol):
+    """Opens one bus by name where it is called: in the acquisition process, which owns
+    the buses. It is pickled into that process, so it carries how to reach the bus
+    (a /dev/i2c-N number, a pipe), never an open bus."""
+
+    @property
+    def name(self) -> str:
+        """The bus's name, i2c-N, as device ids use it."""
+        ...
+
+    def open(self) -> I2CBus: ...
+
+
+@dataclass(frozen=True)
+class DevBusOpener:
+    """/dev/i2c-<number> through smbus2: the `BusOpener` of a real bench."""
+
+    number: int
+
+    @property
+    def name(self) -> str:
+        return f"i2c-{self.number}"
+
+    def open(self) -> I2CBus:
+        return open_bus(self.number)
 
 
 class Timebase(Protocol):

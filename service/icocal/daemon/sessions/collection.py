@@ -15,7 +15,7 @@ from collections.abc import Awaitable, Callable, MutableMapping
 from datetime import UTC, datetime
 from typing import Any
 
-from icocal.daemon.acquisition import Acquisition
+from icocal.daemon.acquisition import BlockSource
 from icocal.daemon.bench import HardwareBench, OperatorSession
 from icocal.daemon.sessions.events import (
     CoverageEvent,
@@ -94,7 +94,7 @@ class SessionCollection:
         settings: Settings,
         registry: Registry,
         bench: HardwareBench,
-        acquisition: Acquisition,
+        acquisition: BlockSource,
     ) -> None:
         self.session = session
         self.settings = settings
@@ -160,7 +160,7 @@ class SessionCollection:
                         run.queue = None
 
     def _segmenter_config(self, spec: SessionSpec, dev: str) -> SegmenterConfig:
-        driver = self.bench.drivers[dev]
+        driver = self.bench.devices[dev]
         wants_mag = "mag" in spec.sensors
         numbering = self.settings.fixture.face_numbering
         return SegmenterConfig(
@@ -225,7 +225,7 @@ class SessionCollection:
         for dev, run in session.devices.items():
             if run.queue is None or run.state is not DeviceState.COLLECTING:
                 continue
-            driver = self.bench.drivers[dev]
+            driver = self.bench.devices[dev]
             if driver.status == "faulty":
                 run.state = DeviceState.FAILED
                 run.reason = f"device_faulty: {driver.fault_reason}"

@@ -25,7 +25,7 @@ from datetime import UTC, datetime
 from typing import Any, Literal
 
 from icocal import __version__
-from icocal.daemon.acquisition import Acquisition
+from icocal.daemon.acquisition import BlockSource
 from icocal.daemon.acquisition_facts import acquisition_setup
 from icocal.daemon.bench import HardwareBench
 from icocal.daemon.errors import (
@@ -100,7 +100,7 @@ class SessionManager:
         *,
         registry: Registry,
         bench: HardwareBench,
-        acquisition: Acquisition,
+        acquisition: BlockSource,
         workers: WorkerPool,
         references: References,
         on_stored: Callable[[str], None] | None = None,
@@ -227,16 +227,16 @@ class SessionManager:
                 'Magnetic Model; or ask for "mag_reference": "estimated" to have the '
                 "fit find the field's magnitude itself (heading only, no absolute scale)"
             )
-        known = sorted(self.bench.drivers)
+        known = sorted(self.bench.devices)
         for dev in spec.serials:
-            if dev not in self.bench.drivers:
+            if dev not in self.bench.devices:
                 raise UnknownDeviceError(dev, known)
         async with self._lock:
             for dev in spec.serials:
                 if dev in self._busy:
                     raise DeviceBusyError(dev, self._busy[dev])
             for dev in spec.serials:
-                driver = self.bench.drivers[dev]
+                driver = self.bench.devices[dev]
                 if driver.status != "ok":
                     raise DeviceUnavailableError(dev, driver.fault_reason or driver.status)
                 if "mag" in spec.sensors and not driver.has_magnetometer:
@@ -250,7 +250,7 @@ class SessionManager:
                     serial,
                     dev,
                     ChipIdentity(
-                        self.bench.drivers[dev].who_am_i, self.bench.drivers[dev].fingerprint
+                        self.bench.devices[dev].who_am_i, self.bench.devices[dev].fingerprint
                     ),
                     rebind=dev in request.rebind,
                 )
@@ -268,7 +268,7 @@ class SessionManager:
             )
             runs = {}
             for dev, serial in spec.serials.items():
-                driver = self.bench.drivers[dev]
+                driver = self.bench.devices[dev]
                 fingerprint = driver.fingerprint or f"no-ak8963:{dev}"
                 stored = await asyncio.to_thread(
                     self.registry.ensure_device, self.settings.bench_id, dev, fingerprint

@@ -8,6 +8,8 @@ parent fails only that request instead of the whole channel.
 
 from __future__ import annotations
 
+import contextlib
+import os
 import pickle
 import signal
 import traceback
@@ -16,11 +18,20 @@ from typing import Any
 
 from icocal.daemon.workers.errors import RemoteError
 
+# Fits and segmentation are batch work: a fit may wait, and a segmenter's blocks queue
+# for 20 s (daemon/acquisition.py). Acquisition may not wait: a FIFO overflows 46 ms
+# after its last drain. On the realtime bench (2-core VM, 16 devices, 2026-12-18) the
+# FIFO overflows came in bursts on every device while a session's fits ran at the
+# acquisition process's priority; below it, they take only what acquisition leaves.
+WORKER_NICENESS = 10
 
-def _ignore_interrupts() -> None:
+
+def _start_child() -> None:
     # Ctrl-C in a terminal reaches the whole process group; the parent decides when
     # workers stop, so they must not die half-way through a job on SIGINT.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with contextlib.suppress(OSError):  # raising one's own niceness is always allowed
+        os.nice(WORKER_NICENESS)
 
 
 def _encode_error(exc: BaseException) -> bytes:
@@ -42,7 +53,7 @@ def _encode_result(value: Any) -> tuple[bool, bytes]:
 
 def pool_worker_main(conn: Connection) -> None:
     """Run ``fn(*args, **kwargs)`` for each request until told to stop."""
-    _ignore_interrupts()
+    _start_child()
     while True:
         try:
             message = conn.recv()
@@ -60,7 +71,7 @@ def pool_worker_main(conn: Connection) -> None:
 
 def actor_main(conn: Connection, snapshot_every: int) -> None:
     """Host one object: load it from a snapshot, call its methods, snapshot every k calls."""
-    _ignore_interrupts()
+    _start_child()
     hosted: Any = None
     calls = 0
     while True:

@@ -25,12 +25,13 @@ timebase and the chips' sample clocks agree without messages.
 from __future__ import annotations
 
 import ctypes
-import ctypes.util
 import errno
 import functools
+import gc
 import itertools
 import logging
 import pickle
+import signal
 import threading
 import time
 from collections.abc import Callable
@@ -50,13 +51,14 @@ from icocal.hardware.sim.clock import RealTimeClock
 from icocal.hardware.sim.faults import Faults
 from icocal.hardware.sim.truth import GroundTruth, TruthSpread
 from icocal.hardware.sim.virtual_operator import SessionScript, VirtualOperator
+from icocal.process_setup import set_niceness, set_process_name
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
 # How long close() waits for the child to leave on its own before terminating it.
 CLOSE_TIMEOUT_S = 5.0
 PICKLE_PROTOCOL = 5
-PROCESS_NAME = b"icocal-sim"  # /proc/PID/comm of the child, for benchmarks and ps
+PROCESS_NAME = "icocal-sim"  # /proc/PID/comm of the child, for benchmarks and ps
 
 
 @dataclass(frozen=True)
@@ -73,6 +75,9 @@ class BenchSpec:
     transition_s: float
     perturbations: bool
     bus_hz: float = FAST_MODE_HZ
+    # The chips never wait for a CPU; their stand-in takes the acquisition process's
+    # priority (hardware.acquisition_nice), best effort.
+    niceness: int = 0
 
 
 @dataclass(frozen=True)
@@ -134,6 +139,7 @@ class RemoteBus:
 
     def __init__(self, name: str, conn: Connection) -> None:
         self.name = name
+        self.conn = conn
         self._channel = _Channel(conn)
         self._wire = threading.Lock()  # one transfer at a time, as on one adapter
         self.wire_wait_s = 0.0
@@ -181,6 +187,19 @@ class RemoteBus:
 
     def close(self) -> None:
         self._channel.close()
+
+
+@dataclass(frozen=True)
+class RemoteBusOpener:
+    """`icocal.hardware.bus.BusOpener` for one of the bench process's buses: pickled
+    into the daemon's acquisition process (the pipe end goes with it), which then
+    owns the bus as it would own /dev/i2c-N."""
+
+    name: str
+    conn: Connection
+
+    def open(self) -> RemoteBus:
+        return RemoteBus(self.name, self.conn)
 
 
 class RemoteSession:
@@ -258,6 +277,11 @@ class BenchProcess:
         self.gravity_ms2 = hello.gravity_ms2
         self.operator = RemoteOperator(self._control)
 
+    def bus_openers(self) -> tuple[RemoteBusOpener, ...]:
+        """The buses, for the process that will own them. Their pipes stay open here
+        too (close() closes them), but this process must no longer use `buses`."""
+        return tuple(RemoteBusOpener(name, bus.conn) for name, bus in self.buses.items())
+
     @property
     def pid(self) -> int | None:
         return self._process.pid
@@ -293,15 +317,6 @@ def start_bench_process(spec: BenchSpec, context: BaseContext) -> BenchProcess:
 
 
 # --- the child's side ------------------------------------------------------------
-
-
-def _name_process() -> None:
-    """Best effort: call the child icocal-sim in ps and /proc (Linux prctl PR_SET_NAME)."""
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
-        libc.prctl(15, PROCESS_NAME, 0, 0, 0)  # PR_SET_NAME = 15 (linux/prctl.h)
-    except (OSError, AttributeError):
-        pass
 
 
 def _receive(conn: Connection) -> tuple[Any, ...] | None:
@@ -439,7 +454,9 @@ class _Control:
 
 def serve_bench(spec: BenchSpec, control: Connection, bus_conns: list[Connection]) -> None:
     """The child's main: build the bench, serve every bus on a thread, control here."""
-    _name_process()
+    set_process_name(PROCESS_NAME)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the daemon ends the bench, not Ctrl-C
+    set_niceness(spec.niceness)  # refused: the bench runs at the daemon's priority
     clock = RealTimeClock(origin=spec.clock_origin)
     bench = SimBench.create(
         spec.devices,
@@ -461,6 +478,10 @@ def serve_bench(spec: BenchSpec, control: Connection, bus_conns: list[Connection
         conn: functools.partial(_bus_request, bus, spec.bus_hz)
         for bus, conn in zip(bench.sim_buses.values(), bus_conns, strict=False)
     }
+    # The bench lives as long as this process: keeping it out of the collector's reach
+    # keeps full collections short, and each one stalls every bus at once.
+    gc.collect()
+    gc.freeze()
     threading.Thread(target=_serve_buses, args=(handlers,), name="sim-buses", daemon=True).start()
     # Until the daemon closes the control pipe or dies: the bench goes with it.
     _serve(control, _Control(bench, operator).handle)

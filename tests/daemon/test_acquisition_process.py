@@ -1,0 +1,184 @@
+"""The buses and drivers in the acquisition process: what the daemon sees of them.
+
+A realtime simulated bench (its own process) is driven by the acquisition process (a
+second one); the daemon's side is this test's process. Blocks are checked against the
+simulator's truth and for continuity, health against what the child reports, and the
+errors a real bench can give (a missing /dev/i2c-N, a child that dies) against the
+messages the daemon shows.
+"""
+
+from __future__ import annotations
+
+import itertools
+import multiprocessing
+import os
+import signal
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from icocal.daemon.acquisition import BlockQueue
+from icocal.daemon.acquisition_process import PROCESS_NAME, AcquisitionProcess
+from icocal.daemon.bench import HardwareBench, open_bench, open_simulated
+from icocal.hardware import HardwareError
+from icocal.hardware.sim.process import BenchProcess
+from icocal.samples import SampleBlock
+from icocal.settings import Settings
+from tests.hardware.test_datasheet_drivers import calibrated
+
+SAMPLE_RATE_HZ = 500.0
+
+
+@pytest.fixture
+def realtime() -> Iterator[HardwareBench]:
+    settings = Settings.model_validate({"simulation": {"devices": 4, "realtime": True}})
+    bench = open_simulated(settings)
+    try:
+        yield bench
+    finally:
+        bench.close()
+
+
+def remote_of(bench: HardwareBench) -> AcquisitionProcess:
+    assert bench.acquisition is not None
+    return bench.acquisition
+
+
+def collect(queue: BlockQueue, samples: int, timeout_s: float = 20.0) -> list[SampleBlock]:
+    """Blocks from `queue` until they hold `samples` samples (the signal), or fail."""
+    blocks: list[SampleBlock] = []
+    deadline = time.monotonic() + timeout_s
+    while sum(len(b) for b in blocks) < samples:
+        assert time.monotonic() < deadline, f"only {sum(len(b) for b in blocks)} samples"
+        blocks += queue.drain()
+        time.sleep(0.01)
+    return blocks
+
+
+def test_the_drivers_run_in_a_process_of_their_own(realtime: HardwareBench) -> None:
+    remote = remote_of(realtime)
+    assert remote.alive and remote.pid != os.getpid()
+    comm = Path(f"/proc/{remote.pid}/comm").read_text().strip()
+    assert comm == PROCESS_NAME
+    # Nothing in this process talks to a bus: every device is a mirror of the child's.
+    assert realtime.drivers == {}
+    assert (
+        sorted(realtime.devices)
+        == sorted(realtime.found)
+        == [
+            "i2c-1/0x68",
+            "i2c-1/0x69",
+            "i2c-2/0x68",
+            "i2c-2/0x69",
+        ]
+    )
+    for device in realtime.devices.values():
+        assert device.status == "ok" and device.chip == "MPU-9255"
+        assert device.who_am_i == 0x73 and device.has_magnetometer
+        assert device.fingerprint == realtime.found[device.device_id].fingerprint
+        assert device.config.rate_hz == SAMPLE_RATE_HZ
+
+
+def test_subscribed_blocks_arrive_whole_and_read_gravity(realtime: HardwareBench) -> None:
+    remote = remote_of(realtime)
+    seen_states: list[int] = []
+    remote.start(lambda states: seen_states.append(len(states)))
+    queue = remote.subscribe("i2c-2/0x69")
+    blocks = collect(queue, samples=1000)
+    assert {b.device_id for b in blocks} == {"i2c-2/0x69"}
+    # One stream, no gap: each block starts where the previous one ended.
+    for before, after in itertools.pairwise(blocks):
+        assert after.first_index == before.first_index + len(before)
+        assert not after.discontinuity
+    t = np.concatenate([b.t for b in blocks])
+    np.testing.assert_allclose(np.diff(t), 1.0 / SAMPLE_RATE_HZ, rtol=1e-9)
+    # The fixture is at rest: the truth's calibration turns the mean reading into g.
+    assert isinstance(realtime.sim, BenchProcess)
+    truth = realtime.sim.truth("i2c-2/0x69")
+    raw = np.concatenate([b.accel for b in blocks]).mean(axis=0)
+    g = np.linalg.norm(calibrated(truth.accel_K, truth.accel_b, raw))
+    assert abs(g - realtime.sim.gravity_ms2) < 0.01 * realtime.sim.gravity_ms2
+    # Health and counters come back too, for every device, subscribed or not.
+    assert seen_states and set(seen_states) == {4}
+    counts = {d: h.counters["samples"] for d, h in realtime.devices.items()}
+    assert min(counts.values()) > 0 and counts["i2c-2/0x69"] >= 1000 - 300
+    assert remote.stop() is True and not remote.running
+
+
+def test_an_unsubscribed_device_sends_no_blocks(realtime: HardwareBench) -> None:
+    remote = remote_of(realtime)
+    remote.start()
+    first = remote.subscribe("i2c-1/0x68")
+    second = remote.subscribe("i2c-1/0x68")  # two sessions' views of one device
+    collect(second, samples=200)
+    remote.unsubscribe(second)
+    second.drain()  # what came in before the unsubscription
+    collect(first, samples=200)  # the other subscriber still gets its blocks
+    remote.unsubscribe(first)
+    first.drain()
+    # Another device's next 200 samples are the clock: nothing more reached the two.
+    collect(remote.subscribe("i2c-2/0x68"), samples=200)
+    assert first.drain() == [] and second.drain() == []
+    with pytest.raises(KeyError):
+        remote.subscribe("i2c-9/0x68")
+
+
+def test_a_child_that_dies_leaves_every_device_faulty_with_the_reason(
+    realtime: HardwareBench,
+) -> None:
+    remote = remote_of(realtime)
+    remote.start()
+    assert remote.pid is not None
+    os.kill(remote.pid, signal.SIGKILL)
+    assert remote.ended.wait(10.0)
+    for device in realtime.devices.values():
+        assert device.status == "faulty"
+        assert device.fault_reason == "the acquisition process ended"
+    assert not remote.running
+
+
+def test_a_missing_bus_is_a_clear_error_and_leaves_no_process() -> None:
+    settings = Settings.model_validate({"hardware": {"buses": ["/dev/i2c-250"]}})
+    with pytest.raises(HardwareError, match=r"cannot open i2c-250: /dev/i2c-250 does not exist"):
+        open_bench(settings)
+    assert [p for p in multiprocessing.active_children() if p.name == PROCESS_NAME] == []
+
+
+def test_close_ends_the_child_and_the_bench(realtime: HardwareBench) -> None:
+    remote = remote_of(realtime)
+    remote.start()
+    collect(remote.subscribe("i2c-1/0x69"), samples=100)
+    realtime.close()
+    assert not remote.alive and remote.exitcode == 0
+    assert isinstance(realtime.sim, BenchProcess) and not realtime.sim.alive
+
+
+def nice_values(pid: int) -> set[int]:
+    """The nice value of every thread of `pid` (on Linux each thread has its own)."""
+    values = set()
+    for stat in Path(f"/proc/{pid}/task").glob("*/stat"):
+        values.add(int(stat.read_text().rsplit(")", 1)[1].split()[16]))
+    return values
+
+
+def test_the_bus_threads_and_the_bench_take_the_configured_priority() -> None:
+    # A higher nice value (lower priority) is always allowed, so this runs as any user;
+    # the default, -10, needs LimitNICE= or CAP_SYS_NICE (deploy/systemd/icocal.service).
+    settings = Settings.model_validate(
+        {"hardware": {"acquisition_nice": 7}, "simulation": {"devices": 2, "realtime": True}}
+    )
+    bench = open_simulated(settings)
+    try:
+        remote = remote_of(bench)
+        remote.start()
+        collect(remote.subscribe("i2c-1/0x68"), samples=50)  # the bus threads are running
+        assert remote.pid is not None and len(list(Path(f"/proc/{remote.pid}/task").iterdir())) > 2
+        assert nice_values(remote.pid) == {7}
+        assert isinstance(bench.sim, BenchProcess) and bench.sim.pid is not None
+        assert nice_values(bench.sim.pid) == {7}
+        assert os.getpriority(os.PRIO_PROCESS, 0) != 7  # the daemon's own is untouched
+    finally:
+        bench.close()
