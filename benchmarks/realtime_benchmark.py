@@ -9,8 +9,9 @@ on 8 buses, 500 Hz, chips on the wall clock, every transfer taking its 400 kHz b
 time) while a session collects on all devices and the API is offered 200 GET/s.
 Measured over the window: samples read (icocal_samples_total) against 500 Hz x
 devices x seconds, FIFO overflows (icocal_fifo_overflows_total), the daemon's CPU
-time and, apart, that of the simulated bench's own process (`icocal-sim`: on a real
-bench the chips do that work), request latency. The named baseline, in the same run:
+time and, apart, that of its acquisition process (`icocal-acq`: the buses, drivers and
+bus threads) and of the simulated bench's own process (`icocal-sim`: on a real bench the
+chips do that work), request latency. The named baseline, in the same run:
 the same daemon with paced simulated time (`--speed 1`, no --realtime), where a FIFO
 cannot overflow by construction and the sample rate shows how much the pacing slowed
 time instead.
@@ -19,8 +20,8 @@ Targets: 0 overflows and >= 99 % of the expected samples. On a shared machine th
 figures depend on the load of other jobs: the table prints the load average.
 
 Acquisition only (--acquisition-only): the same 16 devices on the realtime bench process,
-drained by `Acquisition` in this process with nothing else in its interpreter (no API,
-no sessions, no load): what an acquisition process of its own would get on this machine.
+drained by the acquisition process alone (no daemon, no API, no sessions, no load): the
+most the daemon's acquisition can get on this machine.
 
 Soak (--soak S): 8 devices --realtime, back-to-back sessions (hold 1 s) for S
 seconds with 50 GET/s, resident memory of the daemon and its worker processes
@@ -62,7 +63,11 @@ SOAK_SESSION_TIMEOUT_S = 300.0  # a session that cannot finish ends and counts a
 TARGET_SAMPLE_SHARE = 0.99
 SOAK_MEMORY_GROWTH = 0.05
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
+# Settings the daemon under test gets (--acquisition-nice); running_daemon passes no
+# other ICOCAL_* variable through.
+DAEMON_ENV: dict[str, str] = {}
 SIM_PROCESS_NAME = "icocal-sim"  # icocal.hardware.sim.process names its child so
+ACQ_PROCESS_NAME = "icocal-acq"  # and icocal.daemon.acquisition_process its own
 
 
 def _cpu_s(pid: int) -> float:
@@ -104,12 +109,12 @@ class Daemon:
         """CPU seconds of the daemon's own process."""
         return _cpu_s(self.process.pid)
 
-    def sim_cpu_s(self) -> float:
-        """CPU seconds of the simulated bench's process (--realtime), 0 if there is none:
-        on a real bench that work is done by the chips, outside the daemon."""
+    def child_cpu_s(self, name: str) -> float:
+        """CPU seconds of the daemon's process called `name`, 0 if there is none:
+        `icocal-sim` (on a real bench the chips do that work), `icocal-acq`."""
         for pid in self._family():
             with contextlib.suppress(OSError):
-                if Path(f"/proc/{pid}/comm").read_text().strip() == SIM_PROCESS_NAME:
+                if Path(f"/proc/{pid}/comm").read_text().strip() == name:
                     return _cpu_s(pid)
         return 0.0
 
@@ -127,7 +132,9 @@ class Daemon:
 @contextlib.contextmanager
 def daemon(state_dir: Path, devices: int, *, realtime: bool) -> Iterator[Daemon]:
     serve = ["--simulate", str(devices), *(["--realtime"] if realtime else ["--speed", "1"])]
-    with running_daemon(state_dir, serve, ready_timeout_s=120, stop_timeout_s=60) as (url, p):
+    with running_daemon(
+        state_dir, serve, env=DAEMON_ENV, ready_timeout_s=120, stop_timeout_s=60
+    ) as (url, p):
         yield Daemon(url, p)
 
 
@@ -172,6 +179,7 @@ class Window:
     samples: float
     overflows: float
     cpu_share: float  # of one core
+    acq_cpu_share: float  # the acquisition process, of one core
     sim_cpu_share: float  # the simulated bench's own process, of one core
     requests: int
     errors: int
@@ -193,12 +201,14 @@ def measure(seconds: float, *, realtime: bool) -> Window:
         session_id, _ = start_session(d.url, "RT")
         wait_collecting(d.url, session_id)
         samples0, overflows0 = d.metrics()
-        cpu0, sim0, t0 = d.cpu_s(), d.sim_cpu_s(), time.monotonic()
+        cpu0, t0 = d.cpu_s(), time.monotonic()
+        acq0, sim0 = d.child_cpu_s(ACQ_PROCESS_NAME), d.child_cpu_s(SIM_PROCESS_NAME)
         latencies, errors = asyncio.run(offer_load(d.url, ["/v1/devices"], API_RATE, seconds))
         samples1, overflows1 = d.metrics()
         elapsed = time.monotonic() - t0
         cpu = d.cpu_s() - cpu0
-        sim_cpu = d.sim_cpu_s() - sim0
+        acq_cpu = d.child_cpu_s(ACQ_PROCESS_NAME) - acq0
+        sim_cpu = d.child_cpu_s(SIM_PROCESS_NAME) - sim0
         still = session_state(d.url, session_id)
         if still != "collecting":
             print(f"note: the session was {still!r} at the end of the {mode} window")
@@ -208,6 +218,7 @@ def measure(seconds: float, *, realtime: bool) -> Window:
         samples1 - samples0,
         overflows1 - overflows0,
         cpu / elapsed,
+        acq_cpu / elapsed,
         sim_cpu / elapsed,
         len(latencies),
         errors,
@@ -223,14 +234,15 @@ def print_windows(windows: list[Window]) -> None:
     )
     head = (
         f"{'mode':<18}{'s':>6}{'samples':>10}{'of expected':>12}{'FIFO ovf':>9}"
-        f"{'CPU':>7}{'sim CPU':>8}{'req':>7}{'err':>5}{'p99 ms':>8}{'load 1m':>9}"
+        f"{'CPU':>7}{'acq CPU':>8}{'sim CPU':>8}{'req':>7}{'err':>5}{'p99 ms':>8}{'load 1m':>9}"
     )
     print(head)
     print("-" * len(head))
     for w in windows:
         print(
             f"{w.mode:<18}{w.seconds:>6.1f}{w.samples:>10.0f}{w.share:>11.1%} {w.overflows:>9.0f}"
-            f"{w.cpu_share:>6.0%} {w.sim_cpu_share:>7.0%} {w.requests:>7}{w.errors:>5}"
+            f"{w.cpu_share:>6.0%} {w.acq_cpu_share:>7.0%} {w.sim_cpu_share:>7.0%}"
+            f" {w.requests:>7}{w.errors:>5}"
             f"{w.p99_ms:>8.1f}{w.load:>9.1f}"
         )
     by = {w.mode: w for w in windows}
@@ -332,8 +344,7 @@ def soak(seconds: float) -> int:
 
 
 def measure_acquisition_only(seconds: float) -> Window:
-    """`Acquisition` alone against the realtime bench process, in this interpreter."""
-    from icocal.daemon.acquisition import Acquisition  # noqa: PLC0415
+    """The acquisition process alone against the realtime bench process: no daemon."""
     from icocal.daemon.bench import open_bench  # noqa: PLC0415
     from icocal.settings import load_settings  # noqa: PLC0415
 
@@ -342,31 +353,38 @@ def measure_acquisition_only(seconds: float) -> Window:
             state_dir=tmp, simulation={"devices": REALTIME_DEVICES, "realtime": True}
         )
         bench = open_bench(settings)
-        acquisition = Acquisition(bench.drivers.values())
+        acquisition = bench.acquisition
+        assert acquisition is not None and acquisition.pid is not None
+        acq_pid = acquisition.pid
+        sim_pid = getattr(bench.sim, "pid", None)
+        devices = list(bench.devices.values())
+
+        def totals() -> tuple[int, int]:
+            return (
+                sum(d.counters["samples"] for d in devices),
+                sum(d.counters["fifo_overflows"] for d in devices),
+            )
+
         try:
             acquisition.start()
             time.sleep(3.0)  # past start-up, as in `measure`
-            drivers = list(bench.drivers.values())
-            sim_pid = getattr(bench.sim, "pid", None)
-            samples0 = sum(d.samples for d in drivers)
-            overflows0 = sum(d.fifo_overflows for d in drivers)
-            cpu0, sim0 = _cpu_s(os.getpid()), _cpu_s(sim_pid) if sim_pid else 0.0
+            samples0, overflows0 = totals()
+            acq0, sim0 = _cpu_s(acq_pid), _cpu_s(sim_pid) if sim_pid else 0.0
             t0 = time.monotonic()
             time.sleep(seconds)
             elapsed = time.monotonic() - t0
-            samples = sum(d.samples for d in drivers) - samples0
-            overflows = sum(d.fifo_overflows for d in drivers) - overflows0
-            cpu = _cpu_s(os.getpid()) - cpu0
+            samples1, overflows1 = totals()
+            acq_cpu = _cpu_s(acq_pid) - acq0
             sim_cpu = (_cpu_s(sim_pid) if sim_pid else 0.0) - sim0
         finally:
-            acquisition.stop()
             bench.close()
     return Window(
         "acquisition only",
         elapsed,
-        samples,
-        overflows,
-        cpu / elapsed,
+        samples1 - samples0,
+        overflows1 - overflows0,
+        0.0,
+        acq_cpu / elapsed,
         sim_cpu / elapsed,
         0,
         0,
@@ -385,7 +403,15 @@ def main() -> int:
         action="store_true",
         help="also drain the realtime bench with Acquisition alone in this process",
     )
+    parser.add_argument(
+        "--acquisition-nice",
+        type=int,
+        metavar="N",
+        help="hardware.acquisition_nice for the daemon (default: the daemon's, -10)",
+    )
     args = parser.parse_args()
+    if args.acquisition_nice is not None:
+        DAEMON_ENV["ICOCAL_HARDWARE__ACQUISITION_NICE"] = str(args.acquisition_nice)
     print(
         f"icocal {__version__}, {platform.node()}, {platform.machine()}, "
         f"{os.cpu_count()} CPUs, Python {platform.python_version()}, "
