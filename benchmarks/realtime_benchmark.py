@@ -63,6 +63,14 @@ TARGET_SAMPLE_SHARE = 0.99
 SOAK_MEMORY_GROWTH = 0.05
 CLOCK_TICKS = os.sysconf("SC_CLK_TCK")
 SIM_PROCESS_NAME = "icocal-sim"  # icocal.hardware.sim.process names its child so
+# /proc/PID/comm prefix -> role in the soak's memory table (the kernel keeps 15 bytes of
+# the names icocal.daemon.workers gives its processes: icocal-fit-N, icocal-segmenter-ID).
+PROCESS_ROLES = (
+    (SIM_PROCESS_NAME, SIM_PROCESS_NAME),
+    ("icocal-fit", "fit workers"),
+    ("icocal-segment", "segmenters"),
+)
+SOAK_WARM_S = 300.0  # memory growth is taken from the first sample after this
 
 
 def _cpu_s(pid: int) -> float:
@@ -113,15 +121,35 @@ class Daemon:
                     return _cpu_s(pid)
         return 0.0
 
-    def rss_mib(self) -> float:
-        """Resident memory of the daemon and its worker processes."""
-        total = 0
+    def rss_mib(self) -> dict[str, float]:
+        """Resident memory of the daemon and each process below it, MiB, by role
+        (`process_role`): the fit workers and the segmenters are summed per role."""
+        out: dict[str, float] = {}
         for pid in self._family():
             with contextlib.suppress(OSError):
+                role = process_role(pid, daemon_pid=self.process.pid)
                 for line in Path(f"/proc/{pid}/status").read_text().splitlines():
                     if line.startswith("VmRSS:"):
-                        total += int(line.split()[1])
-        return total / 1024.0
+                        out[role] = out.get(role, 0.0) + int(line.split()[1]) / 1024.0
+        return out
+
+
+def process_role(pid: int, *, daemon_pid: int) -> str:
+    """What one process of the daemon's family is: the workers name themselves in
+    /proc/PID/comm (icocal.daemon.workers.child), the fork server and the resource
+    tracker are told by their command line."""
+    if pid == daemon_pid:
+        return "daemon"
+    comm = Path(f"/proc/{pid}/comm").read_text().strip()
+    for prefix, role in PROCESS_ROLES:
+        if comm.startswith(prefix):
+            return role
+    cmdline = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    if "forkserver" in cmdline:
+        return "fork server"
+    if "resource_tracker" in cmdline:
+        return "resource tracker"
+    return f"other ({comm})"
 
 
 @contextlib.contextmanager
@@ -246,6 +274,46 @@ def print_windows(windows: list[Window]) -> None:
         )
 
 
+@dataclass(frozen=True)
+class MemorySample:
+    t_s: float  # since the soak's start
+    sessions_finished: int
+    by_role: dict[str, float]  # MiB (Daemon.rss_mib)
+
+    @property
+    def total_mib(self) -> float:
+        return sum(self.by_role.values())
+
+
+def print_memory_by_process(memory: list[MemorySample]) -> None:
+    """RSS per process role every 5 minutes and at the end, and each role's growth from
+    the first sample after SOAK_WARM_S to the last: which process grows."""
+    if not memory:
+        return
+    order = ["daemon", SIM_PROCESS_NAME, "fit workers", "segmenters", "fork server"]
+    seen = {role for m in memory for role in m.by_role}
+    roles = [r for r in order if r in seen] + sorted(seen - set(order))
+    rows = memory[::10] + ([memory[-1]] if (len(memory) - 1) % 10 else [])
+    width = max(12, *(len(r) + 2 for r in roles))
+    head = f"{'t s':>6}{'sessions':>10}" + "".join(f"{r:>{width}}" for r in roles)
+    print("\nRSS by process, MiB (fit workers and segmenters summed; sessions = finished)")
+    print(head + f"{'total':>10}")
+    print("-" * (len(head) + 10))
+    for m in rows:
+        cells = "".join(f"{m.by_role.get(r, 0.0):>{width}.1f}" for r in roles)
+        print(f"{m.t_s:>6.0f}{m.sessions_finished:>10}{cells}{m.total_mib:>10.1f}")
+    warm = next((m for m in memory if m.t_s >= SOAK_WARM_S), memory[0])
+    last = memory[-1]
+    cells = "".join(
+        f"{last.by_role.get(r, 0.0) - warm.by_role.get(r, 0.0):>+{width}.1f}" for r in roles
+    )
+    label = f"{warm.t_s:.0f}-{last.t_s:.0f}"
+    print(
+        f"{label:>6}{last.sessions_finished - warm.sessions_finished:>10}{cells}"
+        f"{last.total_mib - warm.total_mib:>+10.1f}   (growth, MiB)"
+    )
+
+
 def soak(seconds: float) -> int:
     with (
         tempfile.TemporaryDirectory(prefix="icocal-soak-") as tmp,
@@ -262,7 +330,7 @@ def soak(seconds: float) -> int:
                     )
                 )
 
-        memory: list[tuple[float, float]] = []
+        memory: list[MemorySample] = []
         loader = threading.Thread(target=background_load, daemon=True)
         start = time.monotonic()
         loader.start()
@@ -280,7 +348,7 @@ def soak(seconds: float) -> int:
                 "completed", "failed", "cancelled", "interrupted",
             ):  # fmt: skip
                 if time.monotonic() >= next_sample:
-                    memory.append((time.monotonic() - start, d.rss_mib()))
+                    memory.append(MemorySample(time.monotonic() - start, len(states), d.rss_mib()))
                     next_sample += 30.0
                 time.sleep(0.5)
             states.append(state)
@@ -307,7 +375,8 @@ def soak(seconds: float) -> int:
                 why[failed.group(1) if failed else detail[:120]] += 1
     requests = sum(len(lat) for lat, _ in load_result)
     errors = sum(e for _, e in load_result)
-    warm = [m for t, m in memory if t >= 300.0] or [m for _, m in memory]
+    totals = [(m.t_s, m.total_mib) for m in memory]
+    warm = [m for t, m in totals if t >= SOAK_WARM_S] or [m for _, m in totals]
     growth = (warm[-1] - warm[0]) / warm[0] if warm else float("nan")
     print(f"\nsoak: {SOAK_DEVICES} devices --realtime, {seconds:.0f} s, {SOAK_API_RATE:g} GET/s")
     print(f"{'sessions':<34}{len(states)}")
@@ -321,8 +390,9 @@ def soak(seconds: float) -> int:
     print(f"{'RSS MiB (after 5 min, end)':<34}{warm[0]:.1f}, {warm[-1]:.1f}" if warm else "")
     print(f"{'RSS growth':<34}{growth:.1%}")
     print(
-        f"{'RSS samples (t s, MiB)':<34}" + ", ".join(f"{t:.0f}:{m:.0f}" for t, m in memory[::10])
+        f"{'RSS samples (t s, MiB)':<34}" + ", ".join(f"{t:.0f}:{m:.0f}" for t, m in totals[::10])
     )
+    print_memory_by_process(memory)
     ok = growth < SOAK_MEMORY_GROWTH and errors == 0 and not missing
     ok = ok and states.count("completed") == len(states)
     print(f"targets (growth < 5 %, 0 errors, every session stored): {'met' if ok else 'MISSED'}")

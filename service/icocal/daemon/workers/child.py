@@ -8,6 +8,9 @@ parent fails only that request instead of the whole channel.
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import multiprocessing
 import pickle
 import signal
 import traceback
@@ -16,11 +19,25 @@ from typing import Any
 
 from icocal.daemon.workers.errors import RemoteError
 
+PR_SET_NAME = 15  # linux/prctl.h; the kernel keeps the first 15 bytes of the name
 
-def _ignore_interrupts() -> None:
+
+def _set_up_child() -> None:
     # Ctrl-C in a terminal reaches the whole process group; the parent decides when
     # workers stop, so they must not die half-way through a job on SIGINT.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _name_process(multiprocessing.current_process().name)
+
+
+def _name_process(name: str) -> None:
+    """Best effort: show the worker's name (icocal-fit-N, icocal-segmenter-...) in
+    /proc/PID/comm and ps, so that a benchmark can tell its processes apart (every
+    worker comes from the same fork server, with the same command line)."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c"), use_errno=True)
+        libc.prctl(PR_SET_NAME, name.encode()[:15], 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
 
 
 def _encode_error(exc: BaseException) -> bytes:
@@ -42,7 +59,7 @@ def _encode_result(value: Any) -> tuple[bool, bytes]:
 
 def pool_worker_main(conn: Connection) -> None:
     """Run ``fn(*args, **kwargs)`` for each request until told to stop."""
-    _ignore_interrupts()
+    _set_up_child()
     while True:
         try:
             message = conn.recv()
@@ -60,7 +77,7 @@ def pool_worker_main(conn: Connection) -> None:
 
 def actor_main(conn: Connection, snapshot_every: int) -> None:
     """Host one object: load it from a snapshot, call its methods, snapshot every k calls."""
-    _ignore_interrupts()
+    _set_up_child()
     hosted: Any = None
     calls = 0
     while True:
