@@ -294,23 +294,23 @@ def print_memory_by_process(memory: list[MemorySample]) -> None:
     seen = {role for m in memory for role in m.by_role}
     roles = [r for r in order if r in seen] + sorted(seen - set(order))
     rows = memory[::10] + ([memory[-1]] if (len(memory) - 1) % 10 else [])
-    width = max(12, *(len(r) + 2 for r in roles))
-    head = f"{'t s':>6}{'sessions':>10}" + "".join(f"{r:>{width}}" for r in roles)
+    width = {r: max(8, len(r) + 2) for r in roles}
+    head = f"{'t s':>9}{'sessions':>10}" + "".join(f"{r:>{width[r]}}" for r in roles)
     print("\nRSS by process, MiB (fit workers and segmenters summed; sessions = finished)")
-    print(head + f"{'total':>10}")
-    print("-" * (len(head) + 10))
+    print(head + f"{'total':>9}")
+    print("-" * (len(head) + 9))
     for m in rows:
-        cells = "".join(f"{m.by_role.get(r, 0.0):>{width}.1f}" for r in roles)
-        print(f"{m.t_s:>6.0f}{m.sessions_finished:>10}{cells}{m.total_mib:>10.1f}")
+        cells = "".join(f"{m.by_role.get(r, 0.0):>{width[r]}.1f}" for r in roles)
+        print(f"{m.t_s:>9.0f}{m.sessions_finished:>10}{cells}{m.total_mib:>9.1f}")
     warm = next((m for m in memory if m.t_s >= SOAK_WARM_S), memory[0])
     last = memory[-1]
     cells = "".join(
-        f"{last.by_role.get(r, 0.0) - warm.by_role.get(r, 0.0):>+{width}.1f}" for r in roles
+        f"{last.by_role.get(r, 0.0) - warm.by_role.get(r, 0.0):>+{width[r]}.1f}" for r in roles
     )
     label = f"{warm.t_s:.0f}-{last.t_s:.0f}"
     print(
-        f"{label:>6}{last.sessions_finished - warm.sessions_finished:>10}{cells}"
-        f"{last.total_mib - warm.total_mib:>+10.1f}   (growth, MiB)"
+        f"{label:>9}{last.sessions_finished - warm.sessions_finished:>10}{cells}"
+        f"{last.total_mib - warm.total_mib:>+9.1f}  growth"
     )
 
 
