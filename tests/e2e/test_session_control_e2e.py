@@ -14,13 +14,16 @@ from typing import Any
 import httpx
 import pytest
 
-from icocal.daemon.sessions.lifecycle import CANCEL_WAIT_S
+from icocal.daemon.sessions.events import PoseEvent
+from icocal.daemon.sessions.lifecycle import CANCEL_WAIT_S, FINISHED_SESSIONS_WHOLE
 from icocal.daemon.workers import ProcessActor
 from icocal.store import Registry
 from tests.e2e.harness import (
     LiveDaemon,
+    Sse,
     device_ids,
     live_daemon,
+    read_events,
     session_body,
     wait_for,
     wait_until,
@@ -96,6 +99,56 @@ def test_cancel_frees_the_devices_and_stores_nothing(
     again = _start(client, devices, "AGAIN")
     wait_for(client, again, ("collecting",))
     assert _cancel(client, again)["state"] == "cancelled"
+
+
+def _fewest_poses(daemon: LiveDaemon, session_id: str, devices: list[str]) -> int:
+    logged = daemon.sessions.get(session_id).events.since(0)
+    poses = [e.data.device_id for e in logged if isinstance(e.data, PoseEvent)]
+    return min(poses.count(d) for d in devices)
+
+
+def _without_superseded(events: list[Sse]) -> list[tuple[int, str, Any]]:
+    """The events less every pose or coverage update a later one of the device replaces."""
+    last = {(e.type, e.data["device_id"]): e.id for e in events if e.type in ("pose", "coverage")}
+    return [
+        (e.id, e.type, e.data)
+        for e in events
+        if e.type not in ("pose", "coverage") or last[(e.type, e.data["device_id"])] == e.id
+    ]
+
+
+def test_an_older_finished_session_answers_its_state_and_outcome_as_when_it_ended(
+    daemon: LiveDaemon, client: httpx.Client
+) -> None:
+    # A finished session past the newest FINISHED_SESSIONS_WHOLE keeps only each
+    # device's last pose and coverage update in memory: its GET must answer as when it
+    # had just ended, and its events must still hold every other event, the last update
+    # per device (what the dashboard shows) and the final state, with the same ids.
+    devices = device_ids(client)
+    sessions = []
+    for n in range(FINISHED_SESSIONS_WHOLE + 1):
+        session_id = _start(client, devices, f"OLDER{n}")
+        wait_for(client, session_id, ("collecting",))
+        wait_until(
+            lambda sid=session_id: _fewest_poses(daemon, sid, devices) >= 3, 60.0, "pose events"
+        )
+        _cancel(client, session_id)
+        sessions.append(session_id)
+        if n == 0:
+            at_end = client.get(f"/v1/sessions/{session_id}").json()
+            whole = read_events(client, session_id)
+    oldest = sessions[0]
+    assert client.get(f"/v1/sessions/{oldest}").json() == at_end
+    kept = [(e.id, e.type, e.data) for e in read_events(client, oldest)]
+    assert kept == _without_superseded(whole)
+    assert len(kept) < len(whole)  # the earlier updates of each device are gone
+    assert kept[-1][1:] == ("state", {"state": "cancelled", "reason": "cancelled by a client"})
+    middle = whole[len(whole) // 2].id
+    resumed = read_events(client, oldest, last_event_id=middle)
+    assert [(e.id, e.type, e.data) for e in resumed] == [k for k in kept if k[0] > middle]
+    # The newest keep their whole log.
+    newest = read_events(client, sessions[-1])
+    assert sum(e.type == "pose" for e in newest) >= 3 * len(devices)
 
 
 def test_a_cancel_answers_promptly_when_the_segmenter_process_hangs(

@@ -58,13 +58,25 @@ from icocal.settings import Settings
 from icocal.store import ChipIdentity, Registry, UnitAssignment
 from icocal.vocabulary import Sensor
 
-__all__ = ["Fit", "References", "SessionManager", "SessionRequest"]
+__all__ = [
+    "Fit",
+    "References",
+    "SessionManager",
+    "SessionRequest",
+    "bound_finished_sessions",
+]
 
 log = logging.getLogger(__name__)
 
 # Finished sessions held in memory (with their event logs) for GET and SSE; older
 # ones are answered from the registry (icocal.daemon.sessions.stored).
 FINISHED_SESSIONS_KEPT = 50
+# Of those, the newest few keep their whole event log, so that a client reconnecting
+# just after the end resumes with exactly the events it missed. The others keep only
+# each device's last pose and coverage update (EventLog.drop_superseded): a session
+# logs up to 4 pose events a second per device, 1.3 kB each in memory (tracemalloc),
+# up to 8.6 MiB for 8 devices over a 212 s session.
+FINISHED_SESSIONS_WHOLE = 2
 
 # How long a cancel waits for the session's task to clean up before it records the
 # end itself; well inside a client's usual 10 s request timeout.
@@ -89,6 +101,20 @@ class SessionRequest:
     rebind: frozenset[str] = frozenset()
     requested_by: str | None = None  # who asked (a token name), for the binding history
     mag_reference: Literal["reference", "estimated"] = "reference"
+
+
+def bound_finished_sessions(sessions: dict[str, CalibrationSession]) -> None:
+    """Bound what finished sessions hold in memory, whatever the number of sessions run
+    and however long each ran: the newest FINISHED_SESSIONS_KEPT stay (GET rebuilds
+    older ones from the registry), and all but the newest FINISHED_SESSIONS_WHOLE of
+    them keep only the last of each device's superseded progress updates."""
+    finished = [s for s in sessions.values() if s.state.terminal]
+    finished.sort(key=lambda s: s.finished_at or s.created_at, reverse=True)
+    for session in finished[FINISHED_SESSIONS_KEPT:]:
+        del sessions[session.session_id]
+    for session in finished[FINISHED_SESSIONS_WHOLE:FINISHED_SESSIONS_KEPT]:
+        if session.events.closed:  # a session ended by _finish; closed there
+            session.events.drop_superseded()
 
 
 class SessionManager:
@@ -148,13 +174,6 @@ class SessionManager:
             await asyncio.wait(set(running), timeout=CANCEL_WAIT_S)
         for session in running.values():
             await self._finish(session, SessionState.INTERRUPTED, session.reason)
-
-    def _forget_old_sessions(self) -> None:
-        """Keep only the newest finished sessions in memory; GET rebuilds older ones."""
-        finished = [s for s in self.sessions.values() if s.state.terminal]
-        finished.sort(key=lambda s: s.finished_at or s.created_at)
-        for session in finished[: max(0, len(finished) - FINISHED_SESSIONS_KEPT)]:
-            del self.sessions[session.session_id]
 
     def busy_devices(self) -> dict[str, str]:
         """Device id -> the session it is busy in."""
@@ -451,7 +470,7 @@ class SessionManager:
         except Exception:  # the registry may be closing; the in-memory state still ends
             log.exception("could not record the end of session %s", session.session_id)
         finally:
-            self._forget_old_sessions()
+            bound_finished_sessions(self.sessions)
 
     async def _run(self, session: CalibrationSession) -> None:
         try:

@@ -133,7 +133,8 @@ class EventLog:
     Bounded: past `limit` events the oldest pose and coverage updates go first
     (the next one says the same thing newer); state, face, refused, declared,
     device and result events are kept, so a reader resuming from any id still
-    sees every capture and outcome.
+    sees every capture and outcome. A closed log (its session ended) can drop
+    every pose and coverage update but each device's last one (`drop_superseded`).
     """
 
     TRANSIENT = frozenset({"pose", "coverage"})
@@ -189,6 +190,31 @@ class EventLog:
         self._closed = True
         self._wake()
 
+    def drop_superseded(self) -> None:
+        """Of a closed log, drop every pose or coverage event that a later one of the
+        same type and device supersedes; ids and order of what is kept are unchanged.
+
+        What a reader folds these updates into (the dashboard's view of each device)
+        ends the same, and the log then holds its session's captures and outcomes,
+        not one entry per quarter second of its run. A reader resuming from an id in
+        the middle no longer gets the intermediate updates.
+        """
+        if not self._closed:
+            raise RuntimeError("only a closed event log can drop superseded updates")
+        newest: dict[tuple[str, str], int] = {}
+        for event in self._events:
+            if event.type in self.TRANSIENT:
+                newest[(event.type, _device_of(event))] = event.id
+        self._events = [
+            e
+            for e in self._events
+            if e.type not in self.TRANSIENT or newest[(e.type, _device_of(e))] == e.id
+        ]
+
+    def __len__(self) -> int:
+        """Events held (after trimming), not the number ever appended."""
+        return len(self._events)
+
     def _wake(self) -> None:
         self._changed.set()
         self._changed = asyncio.Event()
@@ -214,6 +240,12 @@ class EventLog:
                     await waiter.wait()
             except TimeoutError:
                 yield None
+
+
+def _device_of(event: SessionEvent) -> str:
+    """The device a pose or coverage event is about (both carry one)."""
+    device_id: str = getattr(event.data, "device_id", "")
+    return device_id
 
 
 @dataclass
