@@ -9,6 +9,7 @@ parent fails only that request instead of the whole channel.
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
 import os
 import pickle
 import signal
@@ -17,9 +18,10 @@ from multiprocessing.connection import Connection
 from typing import Any
 
 from icocal.daemon.workers.errors import RemoteError
+from icocal.process_setup import set_process_name
 
 # Fits and segmentation are batch work: a fit may wait, and a segmenter's blocks queue
-# for 20 s (daemon/acquisition.py). Acquisition may not wait: a FIFO overflows 46 ms
+# for 40 s (daemon/acquisition.py). Acquisition may not wait: a FIFO overflows 42 ms
 # after its last drain. On the realtime bench (2-core VM, 16 devices, 2026-12-18) the
 # FIFO overflows came in bursts on every device while a session's fits ran at the
 # acquisition process's priority; below it, they take only what acquisition leaves.
@@ -32,6 +34,10 @@ def _start_child() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     with contextlib.suppress(OSError):  # raising one's own niceness is always allowed
         os.nice(WORKER_NICENESS)
+    # icocal-fit-N, icocal-segmenter-... in /proc/PID/comm and ps: every worker comes
+    # from the same fork server with the same command line, so a benchmark can tell
+    # them apart only by this.
+    set_process_name(multiprocessing.current_process().name)
 
 
 def _encode_error(exc: BaseException) -> bytes:
