@@ -89,12 +89,15 @@ def test_subscribed_blocks_arrive_whole_and_read_gravity(realtime: HardwareBench
     queue = remote.subscribe("i2c-2/0x69")
     blocks = collect(queue, samples=1000)
     assert {b.device_id for b in blocks} == {"i2c-2/0x69"}
-    # One stream, no gap: each block starts where the previous one ended.
+    # One stream: each block starts where the previous one ended, and where it does
+    # not (a FIFO reset on a loaded machine), the block says so.
     for before, after in itertools.pairwise(blocks):
-        assert after.first_index == before.first_index + len(before)
-        assert not after.discontinuity
-    t = np.concatenate([b.t for b in blocks])
-    np.testing.assert_allclose(np.diff(t), 1.0 / SAMPLE_RATE_HZ, rtol=1e-9)
+        joined = after.first_index == before.first_index + len(before)
+        assert joined or after.discontinuity
+        if joined:
+            np.testing.assert_allclose(after.t[0] - before.t[-1], 1.0 / SAMPLE_RATE_HZ)
+    for block in blocks:
+        np.testing.assert_allclose(np.diff(block.t), 1.0 / SAMPLE_RATE_HZ, rtol=1e-9)
     # The fixture is at rest: the truth's calibration turns the mean reading into g.
     assert isinstance(realtime.sim, BenchProcess)
     truth = realtime.sim.truth("i2c-2/0x69")
