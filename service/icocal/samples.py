@@ -21,7 +21,8 @@ class SampleBlock:
     All vectors are in the accelerometer frame of the chip (the magnetometer is
     already mapped into it by the driver).
 
-    t:        (N,) seconds on the device clock: ``first_index / rate_hz`` onwards.
+    t:        (N,) seconds since the bench's epoch on the host's clock: the first row
+              where the device's sample clock puts it, the rest 1 / rate_hz apart.
     accel:    (N, 3) specific force in m/s^2 (reads +g upwards when still).
     gyro:     (N, 3) angular rate in rad/s.
     temp:     (N,) die temperature in degC.

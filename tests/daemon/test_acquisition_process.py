@@ -94,8 +94,9 @@ def test_subscribed_blocks_arrive_whole_and_read_gravity(realtime: HardwareBench
     for before, after in itertools.pairwise(blocks):
         joined = after.first_index == before.first_index + len(before)
         assert joined or after.discontinuity
-        if joined:
-            np.testing.assert_allclose(after.t[0] - before.t[-1], 1.0 / SAMPLE_RATE_HZ)
+        if joined:  # a period apart, give or take the sample clock's correction
+            step = after.t[0] - before.t[-1]
+            assert abs(step * SAMPLE_RATE_HZ - 1.0) < 0.25, step
     for block in blocks:
         np.testing.assert_allclose(np.diff(block.t), 1.0 / SAMPLE_RATE_HZ, rtol=1e-9)
     # The fixture is at rest: the truth's calibration turns the mean reading into g.

@@ -6,6 +6,7 @@ import numpy as np
 
 from icocal.hardware import Mpu9255
 from icocal.hardware.sim import SimBench
+from icocal.hardware.sim.truth import TruthSpread
 
 
 def _drivers(bench: SimBench, epoch: float | None) -> list[Mpu9255]:
@@ -43,3 +44,33 @@ def test_without_an_epoch_each_device_counts_from_its_own_start() -> None:
     # Each initialisation takes simulated time (reset, PLL, AK8963 set-up): the last
     # device's timeline starts that much later.
     assert np.ptp(times) > 0.3
+
+
+def test_devices_with_fast_and_slow_sample_clocks_stay_on_the_hosts_clock() -> None:
+    # The MPU-9255's sample clock is good to +-1 % (DS 4.15): counting samples at the
+    # nominal rate would put these devices 0.25-0.6 s apart within a minute, and a
+    # shared hold lasts a few seconds; an hour of it lost them their shared holds.
+    bench = SimBench.stepped(
+        3, spread=TruthSpread(rate_error_ppm=8000.0), seed=3, record_truth=True
+    )
+    errors = [bench.chips[d].truth.rate_error_ppm for d in bench.device_ids]
+    assert max(errors) - min(errors) > 5000  # fast and slow chips, well apart
+    epoch = bench.clock.now()
+    drivers = _drivers(bench, epoch)
+    for d in drivers:
+        d.initialise()
+    for d in drivers:
+        d.restart_stream()
+    last: list[float] = [0.0] * len(drivers)
+    for _ in range(3000):  # 60 s of 20 ms polls
+        bench.clock.advance(0.02)
+        for i, d in enumerate(drivers):
+            block = d.read_block()
+            if len(block):
+                last[i] = float(block.t[-1])
+                # Within a block the samples keep the nominal spacing exactly.
+                np.testing.assert_allclose(np.diff(block.t), 1 / 500, rtol=1e-9)
+    for dev, d, t in zip(bench.device_ids, drivers, last, strict=True):
+        true_time = bench.delivered_truth(dev).t[-1] - epoch  # when the chip took it
+        assert d.fifo_overflows == 0
+        assert abs(t - true_time) < 0.005, (dev, t, true_time)

@@ -65,3 +65,25 @@ def test_lost_samples_inside_a_span_drop_it() -> None:
     assert buf.counts.interrupted == 1
     (span,) = buf.kept  # the next span, from capture 2 to 3, is whole again
     np.testing.assert_array_equal(span.gyro[:, 0], np.arange(291, 350))
+
+
+def test_blocks_on_the_hosts_clock_a_little_off_nominal_spacing_still_join() -> None:
+    # The driver puts each block's first sample where the device's sample clock says
+    # on the host's clock: here every block of 10 starts 0.2 periods late (a chip 2 %
+    # slow), and the segmenter merges the blocks that queued up, five at a time, so
+    # one merged block's times stray a whole period from t[0] + i / rate; the span
+    # between the captures is still cut at the right samples and kept whole.
+    buf = TransitionBuffer(max_s=10.0)
+    period = 1.0 / RATE
+    index = np.arange(500, dtype=np.float64)
+    t = index / RATE + 0.2 * period * (index // 10)
+    rows = np.stack([index, -index, 2 * index], axis=1)
+    for start in range(0, 500, 50):
+        buf.add(t[start : start + 50], rows[start : start + 50], RATE, gap=False)
+        if start == 150:
+            buf.close(_capture(1, 0.0, float(t[100])))
+    buf.close(_capture(2, float(t[300]), float(t[300]) + 1.0))
+    (span,) = buf.kept
+    np.testing.assert_array_equal(span.gyro[:, 0], np.arange(101, 300))
+    assert span.t_first == t[101]
+    assert buf.counts.interrupted == 0

@@ -26,6 +26,7 @@ from icocal.hardware.config import ACCEL_FS_SEL, GYRO_FS_SEL, DriverConfig
 from icocal.hardware.decode import decode_frames, frame_bytes
 from icocal.hardware.errors import BusError, HardwareError, UnknownChipError
 from icocal.hardware.mux import MuxPath, device_id
+from icocal.hardware.sample_clock import SampleClock
 from icocal.samples import SampleBlock
 
 T = TypeVar("T")
@@ -94,6 +95,8 @@ class Mpu9255:
         # from its own start put the eighth device's timeline 1.8 s behind the first's,
         # more than a 1 s hold overlaps: one epoch for the bench keeps them together.
         self._epoch = epoch
+        self._origin = 0.0  # timebase time of t = 0: set by the first initialise
+        self._clock = SampleClock(self.config.rate_hz)
         self._last_drain = 0.0
         self._last_frame = 0.0
         self._last_health = 0.0
@@ -254,9 +257,10 @@ class Mpu9255:
             self._skip_lost(now)
         else:  # the first success: count from the bench's epoch, or the first failure
             origin = self._epoch if self._epoch is not None else self._first_failure
-            if origin is not None:
-                self._index = max(0, round((now - origin) * cfg.rate_hz))
-                self._gap = self._first_failure is not None
+            self._origin = origin if origin is not None else now
+            self._index = max(0, round((now - self._origin) * cfg.rate_hz))
+            self._gap = self._first_failure is not None
+            self._clock.anchor(self._index, now - self._origin)
         self._last_drain = self._last_frame = self._last_health = now
         self._initialised = True
 
@@ -273,8 +277,10 @@ class Mpu9255:
         self._last_recover = self._time.now()
 
     def _skip_lost(self, now: float) -> None:
-        """Advance the sample index over the samples that arrived since the last drain."""
-        self._index += max(0, round((now - self._last_drain) * self.config.rate_hz))
+        """Advance the sample index over the samples that arrived since the last drain,
+        and put the next sample at `now` on the sample clock."""
+        self._index += max(0, round((now - self._last_drain) / self._clock.period_s))
+        self._clock.anchor(self._index, now - self._origin)
         self._last_drain = now
         self._gap = True
 
@@ -364,7 +370,11 @@ class Mpu9255:
             return self._empty()
         self._stuck_strikes = 0
         self._last_drain = self._last_frame = now
-        return self._decode(data, frames)
+        block = self._decode(data, frames)
+        # FIFO_COUNT was read just after `now`: every sample before the next index
+        # had been produced by then.
+        self._clock.observe(self._index, now - self._origin)
+        return block
 
     def _decode(self, data: bytes, frames: int) -> SampleBlock:
         cfg = self.config
@@ -376,7 +386,12 @@ class Mpu9255:
             gyro_scale=cfg.gyro_scale,
             mag_scale=mag_scale,
         )
-        t = (self._index + np.arange(frames, dtype=np.float64)) / cfg.rate_hz
+        # The block's first sample where the sample clock puts it on the host's clock,
+        # the rest at the nominal rate: rate_hz is what the samples are integrated at,
+        # as the firmware that uses the calibration will, and a block's samples keep
+        # that spacing exactly for the segmenter. The clock's correction, a few us a
+        # block, shows between blocks.
+        t = self._clock.time_of(self._index) + np.arange(frames, dtype=np.float64) / cfg.rate_hz
         block = SampleBlock(
             device_id=self.device_id,
             t=t,

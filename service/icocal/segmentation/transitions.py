@@ -8,9 +8,9 @@ driver's rate, and hands each span out with the two captures.
 
 Memory bound: samples are held only up to `max_s` after the last capture
 ended (later ones could only belong to a transition too long to use). In
-flight they are the blocks' own float64 arrays (no copy per block): at most
-(max_s x rate + 1) x 24 bytes, plus the rest of the last block (20 s at
-500 Hz: 240 kB). A kept span is copied out as float32 (12 bytes per sample,
+flight they are the blocks' own float64 arrays, times and rates (no copy per
+block): at most (max_s x rate + 1) x 32 bytes, plus the rest of the last block
+(20 s at 500 Hz: 320 kB). A kept span is copied out as float32 (12 bytes per sample,
 exact for the 16-bit counts the driver decodes): one span per capture after
 the first, each within max_s, so at most 19 x 120 kB = 2.3 MB per device,
 typically 19 x 2.5 s of roll and settling (0.29 MB at 500 Hz).
@@ -30,7 +30,8 @@ FloatArray = NDArray[np.float64]
 Float32Array = NDArray[np.float32]
 
 BYTES_PER_SAMPLE = 12  # three float32 rates, in a kept span
-IN_FLIGHT_BYTES_PER_SAMPLE = 24  # three float64 rates, the blocks' own, until the span is cut
+# A float64 time and three float64 rates, the blocks' own, until the span is cut.
+IN_FLIGHT_BYTES_PER_SAMPLE = 32
 
 
 @dataclass(frozen=True, slots=True)
@@ -74,10 +75,12 @@ class TransitionBuffer:
         self.max_s = max_s
         self._rate = 0.0
         self._last: FaceCapture | None = None
-        # (t of the first row, rows, samples were lost right before it). The rows are
-        # the blocks' own arrays (no copy per block: this runs on every feed); a
-        # kept span is copied out as float32.
-        self._chunks: list[tuple[float, FloatArray, bool]] = []
+        # (times, rows, samples were lost right before it): the blocks' own arrays
+        # (no copy per block: this runs on every feed); a kept span is copied out as
+        # float32. The times are the blocks' own too, not t[0] + i / rate: the driver
+        # keeps each device on the host's clock, so a block may start a few us off
+        # where the previous one's spacing would put it, and merged blocks add those up.
+        self._chunks: list[tuple[FloatArray, FloatArray, bool]] = []
         self.kept: list[GyroTransition] = []
         self.too_long = 0
         self.interrupted = 0
@@ -89,7 +92,7 @@ class TransitionBuffer:
     @property
     def buffered_bytes(self) -> int:
         """Bytes of the samples held for the span in progress."""
-        return int(sum(c[1].nbytes for c in self._chunks))
+        return int(sum(c[0].nbytes + c[1].nbytes for c in self._chunks))
 
     def add(self, t: FloatArray, gyro: FloatArray, rate_hz: float, *, gap: bool) -> None:
         """A block's samples; gap: samples were lost right before it."""
@@ -103,13 +106,13 @@ class TransitionBuffer:
             if t[0] > horizon:
                 return
             keep = n if t[n - 1] <= horizon else int(np.searchsorted(t, horizon, side="right"))
-            self._chunks.append((float(t[0]), gyro[:keep], gap))
+            self._chunks.append((t[:keep], gyro[:keep], gap))
             return
-        self._chunks.append((float(t[0]), gyro, gap))
+        self._chunks.append((t, gyro, gap))
         # Before the first capture: the latest max_s seconds, dropped whole chunks at a time.
         t_from = float(t[n - 1]) - self.max_s
         chunks = self._chunks
-        while len(chunks) > 1 and chunks[1][0] <= t_from:
+        while len(chunks) > 1 and chunks[1][0][0] <= t_from:
             del chunks[0]
 
     def close(self, capture: FaceCapture) -> None:
@@ -123,14 +126,13 @@ class TransitionBuffer:
 
     def _trim(self, t_from: float) -> None:
         """Drop the samples before t_from."""
-        period = 1.0 / self._rate
-        out: list[tuple[float, FloatArray, bool]] = []
-        for t0, rows, gap in self._chunks:
-            end = t0 + (rows.shape[0] - 1) * period
-            if end < t_from:
+        slack = 1e-6 / self._rate  # a time equal to t_from, give or take rounding, stays
+        out: list[tuple[FloatArray, FloatArray, bool]] = []
+        for t, rows, gap in self._chunks:
+            if t[-1] < t_from - slack:
                 continue
-            skip = max(0, math.ceil((t_from - t0) / period - 1e-6))
-            out.append((t0 + skip * period, rows[skip:], gap and skip == 0))
+            skip = int(np.searchsorted(t, t_from - slack, side="left"))
+            out.append((t[skip:], rows[skip:], gap and skip == 0))
         self._chunks = out
 
     def _keep_span(self, before: FaceCapture, after: FaceCapture) -> None:
@@ -143,20 +145,19 @@ class TransitionBuffer:
         pieces: list[FloatArray] = []
         expect = math.nan
         t_first = math.nan
-        for t0, rows, gap in self._chunks:
-            n = rows.shape[0]
-            lo = max(0, math.ceil((a - t0) / period))
-            hi = min(n, math.floor((b - t0) / period) + 1)
+        for t, rows, gap in self._chunks:
+            lo = int(np.searchsorted(t, a, side="left"))
+            hi = int(np.searchsorted(t, b, side="right"))
             if hi <= lo:
                 continue
-            start = t0 + lo * period
+            start = float(t[lo])
             if pieces and (gap or abs(start - expect) > 0.5 * period):
                 self.interrupted += 1
                 return
             if not pieces:
                 t_first = start
             pieces.append(rows[lo:hi])
-            expect = t0 + hi * period
+            expect = float(t[hi - 1]) + period
         if not pieces or t_first - a > period or b - expect > 0.5 * period:
             # The buffer does not reach back to the span's start (or on to its end).
             self.interrupted += 1
