@@ -97,9 +97,9 @@ def test_a_late_poll_overflows_the_fifo_on_the_wall_clock(remote: BenchProcess) 
     driver.initialise()
     driver.restart_stream()
     assert len(driver.read_block()) >= 0 and driver.fifo_overflows == 0
-    # No poll while the chip fills its FIFO past the driver's limit: the signal is the
-    # chip's own FIFO count, read without draining it.
-    limit = reg.FIFO_SIZE - driver.config.fifo_margin_frames * driver.frame_bytes
+    # No poll while the chip fills its FIFO past its whole frames (an overflow): the
+    # signal is the chip's own FIFO count, read without draining it.
+    limit = reg.FIFO_SIZE // driver.frame_bytes * driver.frame_bytes
     while True:
         hi, lo = bus.read_i2c_block_data(0x69, reg.FIFO_COUNTH, 2)
         if ((hi & 0x1F) << 8 | lo) > limit:

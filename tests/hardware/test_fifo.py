@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from icocal.hardware import Mpu9255
 from icocal.hardware.sim import SimBench
 
 
@@ -64,3 +65,60 @@ def test_overflow_flag_seen_by_the_health_check(ideal_bench: SimBench) -> None:
     ideal_bench.clock.advance(1.0)
     driver.read_block()
     assert driver.fifo_overflows == 1
+
+
+def test_a_late_poll_that_finds_the_fifo_near_full_keeps_its_frames(ideal_bench: SimBench) -> None:
+    dev = "i2c-1/0x68"
+    driver = ideal_bench.make_driver(dev)
+    driver.initialise()
+    ideal_bench.clock.advance(0.0431)  # 22 frames (484 B): fewer than 2 more still fit
+    bus = ideal_bench.sim_buses["i2c-1"]
+    before = bus.transactions
+    block = driver.read_block()
+    assert len(block) == 22
+    assert driver.fifo_overflows == driver.fifo_resets == 0
+    assert bus.transactions - before == 3  # count, burst, and the overflow flag
+    _matches_truth(ideal_bench, dev, block.accel)
+
+
+class _LateBurst:
+    """The bus, with each FIFO burst starting `delay_s` after it was asked for: the
+    thread was held up between reading FIFO_COUNT and reading the frames."""
+
+    def __init__(self, bench: SimBench, bus_name: str, delay_s: float) -> None:
+        self._bench = bench
+        self._bus = bench.sim_buses[bus_name]
+        self.delay_s = delay_s
+
+    def __getattr__(self, name: str) -> object:
+        return getattr(self._bus, name)
+
+    def i2c_rdwr(self, *messages: object) -> None:
+        self._bench.clock.advance(self.delay_s)
+        self._bus.i2c_rdwr(*messages)
+
+
+def test_an_overflow_between_count_and_burst_keeps_the_counted_frames_and_resets(
+    ideal_bench: SimBench,
+) -> None:
+    dev = "i2c-1/0x68"
+    ref = ideal_bench.refs[dev]
+    late = _LateBurst(ideal_bench, ref.bus_name, 0.0)
+    driver = Mpu9255(late, ref.address, bus_name=ref.bus_name, timebase=ideal_bench.clock)  # type: ignore[arg-type]
+    driver.initialise()
+    ideal_bench.operator.run([1, 2], hold_s=0.3, transition_s=0.5)
+    ideal_bench.clock.advance(0.02)
+    first = driver.read_block()
+    late.delay_s = 0.010  # 5 more frames arrive before the burst: 1 and a part fit
+    ideal_bench.clock.advance(0.0431)  # 22 frames counted: near full
+    kept = driver.read_block()
+    assert len(kept) == 22 and not kept.discontinuity
+    assert driver.fifo_overflows == driver.fifo_resets == 1
+    late.delay_s = 0.0
+    blocks = [first, kept]
+    for _ in range(10):
+        ideal_bench.clock.advance(0.02)
+        blocks.append(driver.read_block())
+    assert blocks[2].discontinuity  # the samples after the counted ones were lost
+    # Every decoded frame is a real, aligned frame: none from the partial one.
+    _matches_truth(ideal_bench, dev, np.concatenate([b.accel for b in blocks if len(b)]))

@@ -44,7 +44,9 @@ class DriverConfig:
     recover_interval_s: float = 2.0  # how often a faulty device is re-initialised
     health_interval_s: float = 1.0  # INT_STATUS and configuration read-back
     stuck_timeout_s: float = 0.5  # no new frame for this long -> FIFO reset
-    fifo_margin_frames: int = 2  # reset when fewer than this many frames still fit
+    # Fewer than this many frames still fit when counted: after the burst, the
+    # overflow flag says whether the FIFO filled up meanwhile.
+    fifo_margin_frames: int = 2
 
     def __post_init__(self) -> None:
         if self.accel_range_g not in ACCEL_LSB_PER_G:

@@ -349,14 +349,11 @@ class Mpu9255:
                 return self._empty()
         hi, lo = self._burst(reg.FIFO_COUNTH, 2)
         count = ((hi & 0x1F) << 8) | lo
-        limit = reg.FIFO_SIZE - self.config.fifo_margin_frames * self._frame
-        if count > limit:
-            # Near full or overflowed: alignment can no longer be trusted (512 is no
-            # multiple of the frame size), so drop everything rather than guess.
-            self.fifo_overflows += 1
-            self._reset_fifo()
-            self._read(reg.INT_STATUS)  # clear the flag this overflow raised
-            return self._empty()
+        if count > (reg.FIFO_SIZE // self._frame) * self._frame:
+            # More than whole frames: the FIFO filled up and took part of a frame (512
+            # is no multiple of the frame size), so alignment is gone; drop everything
+            # rather than guess.
+            return self._overflowed()
         frames = count // self._frame
         if frames == 0:
             self._check_stuck(now)
@@ -374,7 +371,25 @@ class Mpu9255:
         # FIFO_COUNT was read just after `now`: every sample before the next index
         # had been produced by then.
         self._clock.observe(self._index, now - self._origin)
+        if count > reg.FIFO_SIZE - self.config.fifo_margin_frames * self._frame:
+            self._check_overflow_after_count()
         return block
+
+    def _check_overflow_after_count(self) -> None:
+        """The FIFO was near full when counted: did it overflow before the burst?
+
+        The frames counted are whole and in order either way (in stop mode the chip
+        writes nothing over them), so a late poll keeps them; only what came after is
+        lost, and the partial frame an overflow leaves behind needs a reset. The chip's
+        flag tells, cleared by every reset and health check; one more read, in this
+        case only. A read that fails counts as an overflow: a reset is always safe.
+        """
+        try:
+            overflowed = bool(self._read(reg.INT_STATUS) & reg.INT_STATUS_FIFO_OFLOW)
+        except BusError:
+            overflowed = True
+        if overflowed:
+            self._overflowed()
 
     def _decode(self, data: bytes, frames: int) -> SampleBlock:
         cfg = self.config
@@ -409,6 +424,12 @@ class Mpu9255:
         self.samples += frames
         self.mag_overflows += dec.mag_overflows
         return block
+
+    def _overflowed(self) -> SampleBlock:
+        self.fifo_overflows += 1
+        self._reset_fifo()
+        self._read(reg.INT_STATUS)  # clear the flag this overflow raised
+        return self._empty()
 
     def _health_check(self) -> bool:
         """Catch a power-cycled chip (configuration gone) and overflows the count hid."""

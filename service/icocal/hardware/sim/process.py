@@ -32,6 +32,7 @@ import itertools
 import logging
 import pickle
 import signal
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -58,6 +59,10 @@ FloatArray = NDArray[np.float64]
 # How long close() waits for the child to leave on its own before terminating it.
 CLOSE_TIMEOUT_S = 5.0
 PICKLE_PROTOCOL = 5
+# The control pipe's requests run beside the bus thread: a session's script takes the
+# interpreter for about 9 ms, and with the default 5 ms switch interval the bus
+# thread's next transfer waited that long behind it (every bus at once).
+SWITCH_INTERVAL_S = 0.001
 PROCESS_NAME = "icocal-sim"  # /proc/PID/comm of the child, for benchmarks and ps
 
 
@@ -482,6 +487,7 @@ def serve_bench(spec: BenchSpec, control: Connection, bus_conns: list[Connection
     # keeps full collections short, and each one stalls every bus at once.
     gc.collect()
     gc.freeze()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     threading.Thread(target=_serve_buses, args=(handlers,), name="sim-buses", daemon=True).start()
     # Until the daemon closes the control pipe or dies: the bench goes with it.
     _serve(control, _Control(bench, operator).handle)
