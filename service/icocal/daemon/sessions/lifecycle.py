@@ -69,8 +69,11 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 # Finished sessions held in memory (with their event logs) for GET and SSE; older
-# ones are answered from the registry (icocal.daemon.sessions.stored).
-FINISHED_SESSIONS_KEPT = 50
+# ones are answered from the registry (icocal.daemon.sessions.stored). Each holds its
+# face and result events with their quality records: about 1.4 MiB for 8 devices
+# (gc census, 2026-12-18), so the 50 held until then grew the daemon by 49 MiB over
+# the 1-hour soak's 31 sessions; eight keep a morning's sessions at hand, ~12 MiB.
+FINISHED_SESSIONS_KEPT = 8
 # Of those, the newest few keep their whole event log, so that a client reconnecting
 # just after the end resumes with exactly the events it missed. The others keep only
 # each device's last pose and coverage update (EventLog.drop_superseded): a session
