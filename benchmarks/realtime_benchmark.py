@@ -84,6 +84,18 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / CLOCK_TICKS  # utime + stime
 
 
+def scheduling(pid: int) -> str:
+    """How `pid`'s threads are scheduled, e.g. "SCHED_FIFO 10" or "nice -10", each
+    distinct setting once (proc(5): fields 19 nice, 40 rt_priority, 41 policy)."""
+    seen = set()
+    for stat in Path(f"/proc/{pid}/task").glob("*/stat"):
+        with contextlib.suppress(OSError):
+            fields = stat.read_text().rsplit(")", 1)[1].split()  # fields[0] is field 3
+            policy, rt_priority, nice = int(fields[38]), int(fields[37]), int(fields[16])
+            seen.add(f"SCHED_FIFO {rt_priority}" if policy == os.SCHED_FIFO else f"nice {nice}")
+    return ", ".join(sorted(seen)) or "gone"
+
+
 @dataclass
 class Daemon:
     url: str
@@ -126,6 +138,14 @@ class Daemon:
                 if Path(f"/proc/{pid}/comm").read_text().strip() == name:
                     return _cpu_s(pid)
         return 0.0
+
+    def child_scheduling(self, name: str) -> str:
+        """`scheduling` of the daemon's process called `name`."""
+        for pid in self._family():
+            with contextlib.suppress(OSError):
+                if Path(f"/proc/{pid}/comm").read_text().strip() == name:
+                    return scheduling(pid)
+        return "none"
 
     def rss_mib(self) -> dict[str, float]:
         """Resident memory of the daemon and each process below it, MiB, by role
@@ -214,6 +234,7 @@ class Window:
     errors: int
     p99_ms: float
     load: float
+    acq_scheduling: str = ""  # the acquisition and bench processes' (`scheduling`)
 
     @property
     def share(self) -> float:
@@ -238,6 +259,9 @@ def measure(seconds: float, *, realtime: bool) -> Window:
         cpu = d.cpu_s() - cpu0
         acq_cpu = d.child_cpu_s(ACQ_PROCESS_NAME) - acq0
         sim_cpu = d.child_cpu_s(SIM_PROCESS_NAME) - sim0
+        scheduled = ", ".join(
+            f"{name} {d.child_scheduling(name)}" for name in (ACQ_PROCESS_NAME, SIM_PROCESS_NAME)
+        )
         still = session_state(d.url, session_id)
         if still != "collecting":
             print(f"note: the session was {still!r} at the end of the {mode} window")
@@ -253,6 +277,7 @@ def measure(seconds: float, *, realtime: bool) -> Window:
         errors,
         float(np.percentile(np.array(latencies) * 1000.0, 99)) if latencies else float("nan"),
         os.getloadavg()[0],
+        scheduled,
     )
 
 
@@ -274,6 +299,9 @@ def print_windows(windows: list[Window]) -> None:
             f" {w.requests:>7}{w.errors:>5}"
             f"{w.p99_ms:>8.1f}{w.load:>9.1f}"
         )
+    for w in windows:
+        if w.acq_scheduling:
+            print(f"{w.mode}: {w.acq_scheduling}")
     by = {w.mode: w for w in windows}
     rt, base = by.get("realtime"), by.get("paced (baseline)")
     if rt is not None and base is not None:
@@ -480,9 +508,19 @@ def main() -> int:
         metavar="N",
         help="hardware.acquisition_nice for the daemon (default: the daemon's, -10)",
     )
+    parser.add_argument(
+        "--acquisition-realtime-priority",
+        type=int,
+        metavar="P",
+        help="hardware.acquisition_realtime_priority for the daemon, 0 for none "
+        "(default: the daemon's, 10)",
+    )
     args = parser.parse_args()
     if args.acquisition_nice is not None:
         DAEMON_ENV["ICOCAL_HARDWARE__ACQUISITION_NICE"] = str(args.acquisition_nice)
+    if args.acquisition_realtime_priority is not None:
+        priority = str(args.acquisition_realtime_priority)
+        DAEMON_ENV["ICOCAL_HARDWARE__ACQUISITION_REALTIME_PRIORITY"] = priority
     print(
         f"icocal {__version__}, {platform.node()}, {platform.machine()}, "
         f"{os.cpu_count()} CPUs, Python {platform.python_version()}, "

@@ -31,3 +31,44 @@ def set_niceness(niceness: int) -> str | None:
     except OSError as exc:
         return f"{exc.strerror or exc} (nice {os.getpriority(os.PRIO_PROCESS, 0)} kept)"
     return None
+
+
+def set_realtime_priority(priority: int) -> str | None:
+    """Run this process's threads under SCHED_FIFO at `priority` (1-99, sched(7)); 0
+    leaves the policy as it is. None on success, else why it was refused.
+
+    Like the nice value, the policy belongs to each thread and is inherited by the
+    threads started afterwards, so this too comes before any thread starts. A FIFO
+    thread takes a CPU from every ordinary one the moment it wakes, which no nice
+    value gives. Unprivileged it needs RLIMIT_RTPRIO (systemd's LimitRTPRIO=). Not
+    with SCHED_RESET_ON_FORK: the kernel applies it to every clone, so the threads
+    started afterwards would lose both the policy and a negative nice value.
+    """
+    if priority == 0:
+        return None
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except OSError as exc:
+        return f"SCHED_FIFO {priority}: {exc.strerror or exc}"
+    except AttributeError:  # not Linux
+        return f"SCHED_FIFO {priority}: not offered by this system"
+    return None
+
+
+def take_priority(niceness: int, realtime_priority: int) -> list[str]:
+    """Both of the above, nice first (it is what stays when SCHED_FIFO is refused, or
+    0); what was refused, as sentences for the log, empty when all was granted."""
+    refused = []
+    nice_refused = set_niceness(niceness)
+    if nice_refused is not None:
+        refused.append(
+            f"nice {niceness}: {nice_refused} (allow it with LimitNICE={niceness} in the "
+            "systemd unit, or CAP_SYS_NICE)"
+        )
+    rt_refused = set_realtime_priority(realtime_priority)
+    if rt_refused is not None:
+        refused.append(
+            f"{rt_refused} (allow it with LimitRTPRIO={realtime_priority} and "
+            "RestrictRealtime=no in the systemd unit, or CAP_SYS_NICE)"
+        )
+    return refused

@@ -132,6 +132,15 @@ class HardwareSettings(_Section):
     # value it needs CAP_SYS_NICE or RLIMIT_NICE (the systemd unit's LimitNICE=);
     # refused, the process stays at the daemon's value and says so in the log.
     acquisition_nice: int = Field(default=-10, ge=-20, le=19)
+    # SCHED_FIFO priority of the same processes' threads, 1-99 (sched(7)); 0 leaves them
+    # under the ordinary scheduler at the nice value above. A nice value only weighs a
+    # thread's share: on a busy machine a woken bus thread still waits for the running
+    # one's time slice, long enough to overflow a FIFO now and then; a FIFO thread takes
+    # the CPU at once. 10 stays below the kernel's interrupt threads (50), the I2C
+    # controller's among them, which a transfer waits for. It needs RLIMIT_RTPRIO (the
+    # unit's LimitRTPRIO=) or CAP_SYS_NICE; refused, the nice value stays and the log
+    # says so.
+    acquisition_realtime_priority: int = Field(default=10, ge=0, le=99)
 
     @field_validator("mountings")
     @classmethod

@@ -10,9 +10,12 @@ messages the daemon shows.
 from __future__ import annotations
 
 import itertools
+import logging
 import multiprocessing
 import os
 import signal
+import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -160,29 +163,75 @@ def test_close_ends_the_child_and_the_bench(realtime: HardwareBench) -> None:
     assert isinstance(realtime.sim, BenchProcess) and not realtime.sim.alive
 
 
-def nice_values(pid: int) -> set[int]:
-    """The nice value of every thread of `pid` (on Linux each thread has its own)."""
+def thread_scheduling(pid: int) -> set[tuple[int, int, int]]:
+    """(policy, rt_priority, nice) of every thread of `pid`: on Linux each thread has
+    its own (proc(5): /proc/PID/task/TID/stat fields 41, 40 and 19)."""
     values = set()
     for stat in Path(f"/proc/{pid}/task").glob("*/stat"):
-        values.add(int(stat.read_text().rsplit(")", 1)[1].split()[16]))
+        fields = stat.read_text().rsplit(")", 1)[1].split()  # fields[0] is field 3
+        values.add((int(fields[38]), int(fields[37]), int(fields[16])))
     return values
 
 
-def test_the_bus_threads_and_the_bench_take_the_configured_priority() -> None:
+def running_threads(bench: HardwareBench) -> tuple[int, int]:
+    """Start acquisition and wait for its first samples: (acquisition pid, bench pid)."""
+    remote = remote_of(bench)
+    remote.start()
+    collect(remote.subscribe("i2c-1/0x68"), samples=50)  # the bus threads are running
+    assert remote.pid is not None and len(list(Path(f"/proc/{remote.pid}/task").iterdir())) > 2
+    assert isinstance(bench.sim, BenchProcess) and bench.sim.pid is not None
+    return remote.pid, bench.sim.pid
+
+
+def test_the_bus_threads_and_the_bench_take_the_configured_nice_value() -> None:
     # A higher nice value (lower priority) is always allowed, so this runs as any user;
     # the default, -10, needs LimitNICE= or CAP_SYS_NICE (deploy/systemd/icocal.service).
     settings = Settings.model_validate(
-        {"hardware": {"acquisition_nice": 7}, "simulation": {"devices": 2, "realtime": True}}
+        {
+            "hardware": {"acquisition_nice": 7, "acquisition_realtime_priority": 0},
+            "simulation": {"devices": 2, "realtime": True},
+        }
     )
     bench = open_simulated(settings)
     try:
-        remote = remote_of(bench)
-        remote.start()
-        collect(remote.subscribe("i2c-1/0x68"), samples=50)  # the bus threads are running
-        assert remote.pid is not None and len(list(Path(f"/proc/{remote.pid}/task").iterdir())) > 2
-        assert nice_values(remote.pid) == {7}
-        assert isinstance(bench.sim, BenchProcess) and bench.sim.pid is not None
-        assert nice_values(bench.sim.pid) == {7}
+        for pid in running_threads(bench):
+            assert thread_scheduling(pid) == {(os.SCHED_OTHER, 0, 7)}
         assert os.getpriority(os.PRIO_PROCESS, 0) != 7  # the daemon's own is untouched
+    finally:
+        bench.close()
+
+
+def fifo_allowed() -> bool:
+    """Whether a process of this user may take SCHED_FIFO (root, CAP_SYS_NICE or
+    RLIMIT_RTPRIO): asked of a throwaway child, so this process keeps its policy."""
+    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"
+    child = subprocess.run([sys.executable, "-c", probe], check=False, capture_output=True)
+    return child.returncode == 0
+
+
+def test_with_a_realtime_priority_the_bus_threads_and_the_bench_run_first(
+    caplog: pytest.LogCaptureFixture,
+) -> None:
+    settings = Settings.model_validate(
+        {
+            "hardware": {"acquisition_realtime_priority": 3},
+            "simulation": {"devices": 2, "realtime": True},
+        }
+    )
+    with caplog.at_level(logging.WARNING, logger="icocal.daemon.acquisition_process"):
+        bench = open_simulated(settings)
+    try:
+        pids = running_threads(bench)
+        if fifo_allowed():
+            for pid in pids:
+                assert {(policy, rt) for policy, rt, _ in thread_scheduling(pid)} == {
+                    (os.SCHED_FIFO, 3)
+                }
+            assert "SCHED_FIFO" not in caplog.text
+        else:  # refused: the ordinary scheduler stays, and the log says how to allow it
+            for pid in pids:
+                assert {policy for policy, _, _ in thread_scheduling(pid)} == {os.SCHED_OTHER}
+            assert "SCHED_FIFO 3" in caplog.text and "LimitRTPRIO=3" in caplog.text
+        assert os.sched_getscheduler(0) == os.SCHED_OTHER  # the daemon's own is untouched
     finally:
         bench.close()

@@ -51,7 +51,7 @@ from icocal.hardware import (
     Mpu9255,
 )
 from icocal.hardware.bus import Timebase
-from icocal.process_setup import set_niceness, set_process_name
+from icocal.process_setup import set_process_name, take_priority
 from icocal.samples import SampleBlock
 
 log = logging.getLogger(__name__)
@@ -85,6 +85,7 @@ class AcquisitionSpec:
     mux_addresses: tuple[int, ...]
     poll_interval_s: float = DEFAULT_POLL_INTERVAL_S
     niceness: int = 0  # hardware.acquisition_nice
+    realtime_priority: int = 0  # hardware.acquisition_realtime_priority
 
 
 class RemoteDevice:
@@ -186,14 +187,11 @@ class AcquisitionProcess(BlockSource):
         except BaseException:
             self._end()
             raise
-        if refused is not None:
+        for refusal in refused:
             log.warning(
-                "the acquisition process could not take nice %d: %s; its bus threads may "
-                "queue for a CPU behind the API (allow it with LimitNICE=%d in the "
-                "systemd unit, or CAP_SYS_NICE)",
-                spec.niceness,
-                refused,
-                spec.niceness,
+                "the acquisition process could not take its priority, %s; its bus threads "
+                "may queue for a CPU behind the API and let FIFOs overflow",
+                refusal,
             )
         self.found: dict[str, DeviceInfo] = found
         self.devices: dict[str, RemoteDevice] = {s.device_id: RemoteDevice(s) for s in states}
@@ -487,7 +485,8 @@ def serve_acquisition(spec: AcquisitionSpec, control: Connection, data: Connecti
     # Ctrl-C in a terminal reaches the whole process group; the daemon decides when
     # acquisition stops (its shutdown closes the buses in order).
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    refused = set_niceness(spec.niceness)  # before any thread starts: they inherit it
+    # before any thread starts: they inherit both
+    refused = take_priority(spec.niceness, spec.realtime_priority)
     try:
         buses = _open_buses(spec)
     except HardwareError as exc:

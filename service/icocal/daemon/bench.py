@@ -203,6 +203,7 @@ def _open_realtime(
         transition_s=op.transition_s,
         perturbations=op.perturbations,
         niceness=settings.hardware.acquisition_nice,
+        realtime_priority=settings.hardware.acquisition_realtime_priority,
     )
     remote = start_bench_process(spec, worker_context())
     try:
@@ -235,6 +236,7 @@ def _start_acquisition(
         config=_driver_config(settings),
         mux_addresses=tuple(settings.hardware.mux_addresses),
         niceness=settings.hardware.acquisition_nice,
+        realtime_priority=settings.hardware.acquisition_realtime_priority,
     )
     return AcquisitionProcess(spec, worker_context())
 

@@ -52,7 +52,7 @@ from icocal.hardware.sim.clock import RealTimeClock
 from icocal.hardware.sim.faults import Faults
 from icocal.hardware.sim.truth import GroundTruth, TruthSpread
 from icocal.hardware.sim.virtual_operator import SessionScript, VirtualOperator
-from icocal.process_setup import set_niceness, set_process_name
+from icocal.process_setup import set_process_name, take_priority
 
 log = logging.getLogger(__name__)
 FloatArray = NDArray[np.float64]
@@ -81,8 +81,9 @@ class BenchSpec:
     perturbations: bool
     bus_hz: float = FAST_MODE_HZ
     # The chips never wait for a CPU; their stand-in takes the acquisition process's
-    # priority (hardware.acquisition_nice), best effort.
+    # priority (hardware.acquisition_nice and acquisition_realtime_priority), best effort.
     niceness: int = 0
+    realtime_priority: int = 0
 
 
 @dataclass(frozen=True)
@@ -461,7 +462,8 @@ def serve_bench(spec: BenchSpec, control: Connection, bus_conns: list[Connection
     """The child's main: build the bench, serve every bus on a thread, control here."""
     set_process_name(PROCESS_NAME)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the daemon ends the bench, not Ctrl-C
-    set_niceness(spec.niceness)  # refused: the bench runs at the daemon's priority
+    # refused: the bench runs at the daemon's priority (the acquisition process logs it)
+    take_priority(spec.niceness, spec.realtime_priority)
     clock = RealTimeClock(origin=spec.clock_origin)
     bench = SimBench.create(
         spec.devices,
