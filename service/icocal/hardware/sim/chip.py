@@ -7,6 +7,7 @@ since the last transaction in one vectorised step.
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import math
 from dataclasses import dataclass
@@ -63,6 +64,8 @@ class _FrameBatch:
     hi: int  # one past the last tick held
     frames: NDArray[np.uint8]  # (hi - lo, frame size)
     truth: TruthArrays | None
+    scene: tuple[int, int, int, int]  # Environment.version() the frames were computed at
+    t_last: float  # time of the last tick held
 
 
 def _int16(values: FloatArray, full_scale: int = 32767) -> NDArray[np.int64]:
@@ -228,7 +231,6 @@ class SimMpu9255:
             self._epoch,
             self._tick_t0,
             rate,
-            self.env.version(),
             (ak.cntl1, ak.mode_since, ak.base, ak.interface_off) if ak is not None else None,
             (id(f), tuple(f.mag_overflow)),
         )
@@ -240,17 +242,35 @@ class SimMpu9255:
 
         Frames are a pure function of the tick time, the configuration and the scene,
         so a batch of FRAME_LOOKAHEAD ticks is computed at once and served slice by
-        slice; any change of what they depend on (a register write, a new operator
-        script, a fault window) discards the batch. The noise generator is drawn per
-        batch, so the noise values differ from a tick-by-tick run, not their law.
+        slice; any change of what they depend on (a register write, a fault window, a
+        new operator script that starts before the batch ends) discards the batch.
+        The noise generator is drawn per batch, so the noise values differ from a
+        tick-by-tick run, not their law.
         """
         key = self._cache_key(rate)
+        scene = self.env.version()  # read before the frames: a later change shows next call
         cache = self._cache
-        if cache is None or cache.key != key or lo < cache.lo or hi > cache.hi:
+        # The operator's scripts and their perturbations are planned from now on: all
+        # the chips dropping their batches at once stalled every bus (16 frame batches
+        # in one round of answers, 2026-12-18). A batch that ends before the change stays.
+        if (
+            cache is not None
+            and cache.scene != scene
+            and cache.key == key
+            and self.env.changed_from(cache.scene) > cache.t_last
+        ):
+            cache = self._cache = dataclasses.replace(cache, scene=scene)
+        if (
+            cache is None
+            or cache.key != key
+            or cache.scene != scene
+            or lo < cache.lo
+            or hi > cache.hi
+        ):
             top = max(hi, lo + FRAME_LOOKAHEAD)
             t = self._tick_t0 + np.arange(lo, top) / rate
             frames, truth = self._frames(t, self.regs[reg.FIFO_EN], self._slv0())
-            cache = self._cache = _FrameBatch(key, lo, top, frames, truth)
+            cache = self._cache = _FrameBatch(key, lo, top, frames, truth, scene, float(t[-1]))
         a, b = lo - cache.lo, hi - cache.lo
         rows: list[TruthRow] | None = None
         if cache.truth is not None:

@@ -225,6 +225,14 @@ class Motion:
         segments = self._timeline.segments
         return segments[-1].t1 if segments else -math.inf
 
+    def first_start_from(self, count: int) -> float:
+        """When the segments after the first `count` begin (inf if there are none).
+
+        Before that time the motion is what it was with `count` segments: a segment
+        starts where the motion rests, and until then it rests as before."""
+        segments = self._timeline.segments
+        return segments[count].t0 if count < len(segments) else math.inf
+
     def final_pose(self) -> tuple[FloatArray, FloatArray, int | None]:
         return self._final_pose(self._timeline)
 
@@ -284,9 +292,14 @@ class Motion:
             return self._piece(timeline, first, t)
         rot = np.empty((n, 3, 3))
         parts = [np.empty((n, 3)) for _ in range(4)]
-        for i in np.unique(idx):
+        # The few segments a span covers, not np.unique: its first call imports numpy.ma,
+        # 20-40 ms without an answer to any bus (numpy 2 loads it lazily; the daemon's
+        # processes have it from scipy, but a bench in a plain process does not).
+        for i in range(int(idx.min()), int(idx.max()) + 1):
             mask = idx == i
-            st = self._piece(timeline, int(i), t[mask])
+            if not mask.any():
+                continue
+            st = self._piece(timeline, i, t[mask])
             rot[mask] = st.rotation
             for arr, val in zip(parts, (st.omega, st.alpha, st.pivot, st.centre), strict=True):
                 arr[mask] = val

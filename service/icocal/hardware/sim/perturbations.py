@@ -32,13 +32,24 @@ class Perturbations:
             raise ValueError("perturbation durations and frequencies must be > 0")
 
 
+# A bump acts within this many widths of its centre (exp(-12.5) of its peak at the
+# edge, far below one LSB); evaluation and the chips' frame caches both stop there.
+BUMP_REACH_WIDTHS = 5.0
+
+
 @dataclass
 class PerturbationTrack:
-    """All scheduled events, as arrays so that evaluation is vectorised."""
+    """All scheduled events, only ever appended. Each evaluation looks at the events
+    whose time span meets the samples' (found in arrays of the spans, not by a loop
+    over a track that grows with every session)."""
 
     bumps: list[tuple[float, FloatArray, float, float]] = field(default_factory=list)
     vibrations: list[tuple[float, float, FloatArray, float, float]] = field(default_factory=list)
     fields: list[tuple[float, float, FloatArray]] = field(default_factory=list)
+    # kind -> (events covered, their starts, their ends), rebuilt when a kind grows
+    _spans: dict[str, tuple[int, FloatArray, FloatArray]] = field(
+        default_factory=dict, repr=False, compare=False
+    )
 
     def schedule_hold(
         self, t0: float, t1: float, spec: Perturbations, rng: np.random.Generator
@@ -60,6 +71,32 @@ class PerturbationTrack:
             v *= spec.mag_disturbance_ut / np.linalg.norm(v)
             self.fields.append((start, start + length, v))
 
+    def _span_of(self, kind: str, index: int) -> tuple[float, float]:
+        if kind == "bumps":
+            centre, _, _, width = self.bumps[index]
+            return centre - BUMP_REACH_WIDTHS * width, centre + BUMP_REACH_WIDTHS * width
+        if kind == "vibrations":
+            return self.vibrations[index][0], self.vibrations[index][1]
+        return self.fields[index][0], self.fields[index][1]
+
+    def _meeting(self, kind: str, count: int, lo: float, hi: float) -> list[int]:
+        """Indices of the first `count` events of `kind` whose span meets [lo, hi]."""
+        spans = self._spans.get(kind)
+        if spans is None or spans[0] != count:
+            pairs = np.array([self._span_of(kind, i) for i in range(count)]).reshape(-1, 2)
+            spans = self._spans[kind] = (count, pairs[:, 0].copy(), pairs[:, 1].copy())
+        _, starts, ends = spans
+        return np.flatnonzero((starts <= hi) & (ends >= lo)).tolist()
+
+    def first_effect_from(self, bumps: int, vibrations: int, fields: int) -> float:
+        """When the events after the first `bumps`, `vibrations` and `fields` of each kind
+        begin to act (inf if there are none)."""
+        first = math.inf
+        for kind, known in (("bumps", bumps), ("vibrations", vibrations), ("fields", fields)):
+            for i in range(known, len(getattr(self, kind))):
+                first = min(first, self._span_of(kind, i)[0])
+        return first
+
     def evaluate(self, t: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(N, 3) extra specific force (m/s^2) and extra field (uT), both world frame."""
         accel = np.zeros((t.shape[0], 3))
@@ -67,18 +104,17 @@ class PerturbationTrack:
         if t.shape[0] == 0:
             return accel, mag
         lo, hi = float(t[0]), float(t[-1])
-        for centre, d, peak, width in self.bumps:
-            if centre + 5 * width < lo or centre - 5 * width > hi:
-                continue
+        # Counted once: the event loop may append while a bus thread evaluates.
+        bumps, vibrations, fields = self.bumps, self.vibrations, self.fields
+        for i in self._meeting("bumps", len(bumps), lo, hi):
+            centre, d, peak, width = bumps[i]
             accel += np.outer(peak * np.exp(-0.5 * ((t - centre) / width) ** 2), d)
-        for v0, v1, d, amp, hz in self.vibrations:
-            if v1 < lo or v0 > hi:
-                continue
+        for i in self._meeting("vibrations", len(vibrations), lo, hi):
+            v0, v1, d, amp, hz = vibrations[i]
             inside = (t >= v0) & (t < v1)
             accel += np.outer(inside * amp * np.sin(2 * math.pi * hz * (t - v0)), d)
-        for f0, f1, v in self.fields:
-            if f1 < lo or f0 > hi:
-                continue
+        for i in self._meeting("fields", len(fields), lo, hi):
+            f0, f1, v = fields[i]
             ramp = min(0.2, 0.25 * (f1 - f0))
             w = np.clip(np.minimum(t - f0, f1 - t) / ramp, 0.0, 1.0)
             mag += np.outer(0.5 - 0.5 * np.cos(math.pi * w), v)

@@ -32,6 +32,16 @@ class Environment:
         t = self.track
         return (len(self.motion.segments), len(t.bumps), len(t.vibrations), len(t.fields))
 
+    def changed_from(self, version: tuple[int, int, int, int]) -> float:
+        """The earliest time at which the scene differs from the scene at `version`
+        (inf if it does not): an operator's script is planned ahead, so frames computed
+        ahead up to that time still hold."""
+        segments, bumps, vibrations, fields = version
+        return min(
+            self.motion.first_start_from(segments),
+            self.track.first_effect_from(bumps, vibrations, fields),
+        )
+
 
 @dataclass(frozen=True, slots=True)
 class TrueReadings:

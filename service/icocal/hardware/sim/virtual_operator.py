@@ -34,7 +34,11 @@ DANCE_S = 20.0
 # also covers the client's look at the fixture and its declaration.
 AUTO_EXTRA_HOLD_S = 1.5
 TRIGGERED_EXTRA_HOLD_S = 3.5
-START_DELAY_S = 0.5  # from the session's start to the operator's first move
+# From the session's start to the operator's first move, and from its decision to go
+# back to a face or pick the fixture up for the rotation to the move. Besides being
+# human, a move planned this far ahead leaves the chips' frames computed ahead (0.256
+# s, FRAME_LOOKAHEAD) standing; one starting at once discarded all of them together.
+START_DELAY_S = 0.5
 # Triggered mode: how many more holds of simulated time the operator keeps a face down
 # after its own hold without every device capturing it, before it gives up and its
 # script ends. Without a limit a client that stops declaring, or declares for only some
@@ -130,9 +134,10 @@ class SessionScript:
         if self._missing and self._rounds_left > 0:
             self._rounds_left -= 1
             faces, self._missing = self._missing, []
-            self._unjudged = list(self._run(faces, 0.0, 0.0).holds)
+            self._unjudged = list(self._run(faces, 0.0, START_DELAY_S).holds)
         else:
-            self._end = self._run([], self._dance_s, 0.0).t_end
+            delay_s = START_DELAY_S if self._dance_s > 0 else 0.0  # nothing to move
+            self._end = self._run([], self._dance_s, delay_s).t_end
 
     def _place_next(self, delay_s: float) -> None:
         if self._waiting:
