@@ -50,6 +50,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 from api_benchmark import offer_load
+from cpu_stalls import FIFO_FILLING_STALL_S, watching
 from daemon_process import running_daemon
 
 from icocal import __version__
@@ -235,6 +236,11 @@ class Window:
     p99_ms: float
     load: float
     acq_scheduling: str = ""  # the acquisition and bench processes' (`scheduling`)
+    stalls: int = 0  # CPU stalls of FIFO_FILLING_STALL_S or more (cpu_stalls)
+    longest_stall_ms: float = 0.0
+    steal_s: float = 0.0  # all CPUs' steal time over the window
+    overflows_near_stalls: float = 0.0  # within ATTRIBUTION_S after such a stall
+    probe_policy: str = ""
 
     @property
     def share(self) -> float:
@@ -253,8 +259,11 @@ def measure(seconds: float, *, realtime: bool) -> Window:
         samples0, overflows0 = d.metrics()
         cpu0, t0 = d.cpu_s(), time.monotonic()
         acq0, sim0 = d.child_cpu_s(ACQ_PROCESS_NAME), d.child_cpu_s(SIM_PROCESS_NAME)
-        latencies, errors = asyncio.run(offer_load(d.url, ["/v1/devices"], API_RATE, seconds))
+        with watching(lambda: d.metrics()[1]) as (watch, timeline):
+            latencies, errors = asyncio.run(offer_load(d.url, ["/v1/devices"], API_RATE, seconds))
         samples1, overflows1 = d.metrics()
+        long_stalls = watch.long()
+        near_stalls, _ = timeline.split(long_stalls)
         elapsed = time.monotonic() - t0
         cpu = d.cpu_s() - cpu0
         acq_cpu = d.child_cpu_s(ACQ_PROCESS_NAME) - acq0
@@ -278,6 +287,11 @@ def measure(seconds: float, *, realtime: bool) -> Window:
         float(np.percentile(np.array(latencies) * 1000.0, 99)) if latencies else float("nan"),
         os.getloadavg()[0],
         scheduled,
+        len(long_stalls),
+        max((st.gap_s for st in watch.stalls), default=0.0) * 1000.0,
+        watch.steal_s,
+        near_stalls,
+        watch.policy,
     )
 
 
@@ -302,6 +316,13 @@ def print_windows(windows: list[Window]) -> None:
     for w in windows:
         if w.acq_scheduling:
             print(f"{w.mode}: {w.acq_scheduling}")
+        if w.probe_policy:
+            print(
+                f"{w.mode}: {w.stalls} CPU stalls of {FIFO_FILLING_STALL_S * 1000:.0f} ms or more "
+                f"(longest {w.longest_stall_ms:.0f} ms; probes {w.probe_policy}), steal "
+                f"{w.steal_s:.2f} s; {w.overflows_near_stalls:.0f} of {w.overflows:.0f} "
+                "overflows within 1 s after one"
+            )
     by = {w.mode: w for w in windows}
     rt, base = by.get("realtime"), by.get("paced (baseline)")
     if rt is not None and base is not None:

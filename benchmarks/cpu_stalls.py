@@ -1,0 +1,167 @@
+"""CPU stalls during a benchmark window, and which FIFO overflows came with them.
+
+    .venv/bin/python benchmarks/cpu_stalls.py --probe 0    # one probe, pinned to CPU 0
+
+A probe is a process pinned to one CPU at SCHED_FIFO 50 (above the acquisition's 10)
+that sleeps 1 ms at a time and reports every wake-up that came late. On a quiet
+machine it wakes within 1-3 ms; a gap of tens of milliseconds means that CPU ran
+nothing at all for us, which in a virtual machine is the host running another guest
+(the CPU's steal time in /proc/stat grows by as much). No schedule inside the guest
+can drain a FIFO then. The real-time benchmark runs one probe per CPU beside the
+daemon, polls the overflow counter twice a second and counts apart the overflows that
+came within a second of a stall long enough to fill a FIFO between two polls.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+PROBE_PRIORITY = 50  # SCHED_FIFO, above hardware.acquisition_realtime_priority (10)
+PROBE_SLEEP_S = 0.001
+REPORT_GAP_S = 0.008  # wake-ups later than this are reported
+# A FIFO holds 46 ms at 500 Hz and is drained every 20 ms: a CPU gone for 26 ms can
+# overflow one (docs/hardware.md).
+FIFO_FILLING_STALL_S = 0.025
+OVERFLOW_POLL_S = 0.5
+# The acquisition process refreshes the counters every 0.2 s and an overflow is seen at
+# the first drain after the stall: an increment this long after a stall is its doing.
+ATTRIBUTION_S = 1.0
+USER_HZ = os.sysconf("SC_CLK_TCK")
+
+
+@dataclass(frozen=True)
+class Stall:
+    cpu: int
+    end: float  # time.monotonic() of the late wake-up
+    gap_s: float
+
+
+def steal_s(cpus: list[int]) -> float:
+    """Steal time of `cpus` so far, seconds (proc(5): the 8th value of each cpuN line)."""
+    total = 0
+    for line in Path("/proc/stat").read_text().splitlines():
+        name, *values = line.split()
+        if name.startswith("cpu") and name[3:].isdigit() and int(name[3:]) in cpus:
+            total += int(values[7])
+    return total / USER_HZ
+
+
+def probe(cpu: int) -> None:
+    """The probe process's loop: print `monotonic gap_s` for every late wake-up."""
+    os.sched_setaffinity(0, {cpu})
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(PROBE_PRIORITY))
+        print("policy SCHED_FIFO", flush=True)
+    except OSError:
+        print("policy other", flush=True)  # then a gap also counts waits for this CPU
+    last = time.monotonic()
+    while True:
+        time.sleep(PROBE_SLEEP_S)
+        now = time.monotonic()
+        if now - last > REPORT_GAP_S:
+            print(f"{now:.6f} {now - last:.6f}", flush=True)
+        last = now
+
+
+class StallWatch:
+    """One probe per CPU for the duration of a `with` block; `stalls` afterwards."""
+
+    def __init__(self) -> None:
+        self.cpus = sorted(os.sched_getaffinity(0))
+        self.stalls: list[Stall] = []
+        self.steal_s = 0.0
+        self.policy = "none"
+        self._probes: list[subprocess.Popen[str]] = []
+
+    def __enter__(self) -> StallWatch:
+        self._steal0 = steal_s(self.cpus)
+        for cpu in self.cpus:
+            self._probes.append(
+                subprocess.Popen(
+                    [sys.executable, __file__, "--probe", str(cpu)],
+                    stdout=subprocess.PIPE,
+                    text=True,
+                )
+            )
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.steal_s = steal_s(self.cpus) - self._steal0
+        policies = set()
+        for cpu, process in zip(self.cpus, self._probes, strict=True):
+            process.terminate()
+            out, _ = process.communicate(timeout=10)
+            lines = out.splitlines()
+            if lines and lines[0].startswith("policy"):
+                policies.add(lines.pop(0).split()[1])
+            for line in lines:
+                end, gap = line.split()
+                self.stalls.append(Stall(cpu, float(end), float(gap)))
+        self.policy = ", ".join(sorted(policies)) or "none"
+
+    def long(self, at_least_s: float = FIFO_FILLING_STALL_S) -> list[Stall]:
+        return [s for s in self.stalls if s.gap_s >= at_least_s]
+
+
+class OverflowTimeline:
+    """The overflow counter every OVERFLOW_POLL_S, from a thread, inside a `with`."""
+
+    def __init__(self, read: Callable[[], float]) -> None:
+        self._read = read
+        self.points: list[tuple[float, float]] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            with contextlib.suppress(Exception):  # a slow answer is one point fewer
+                self.points.append((time.monotonic(), self._read()))
+            self._stop.wait(OVERFLOW_POLL_S)
+
+    def __enter__(self) -> OverflowTimeline:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        with contextlib.suppress(Exception):
+            self.points.append((time.monotonic(), self._read()))
+
+    def split(self, stalls: list[Stall]) -> tuple[float, float]:
+        """(overflows within ATTRIBUTION_S after a stall, the others)."""
+        near = other = 0.0
+        for (t0, n0), (t1, n1) in zip(self.points, self.points[1:], strict=False):
+            if n1 <= n0:
+                continue
+            if any(t0 - ATTRIBUTION_S <= s.end <= t1 for s in stalls):
+                near += n1 - n0
+            else:
+                other += n1 - n0
+        return near, other
+
+
+@contextlib.contextmanager
+def watching(read_overflows: Callable[[], float]) -> Iterator[tuple[StallWatch, OverflowTimeline]]:
+    with StallWatch() as watch, OverflowTimeline(read_overflows) as timeline:
+        yield watch, timeline
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--probe", type=int, metavar="CPU", required=True)
+    probe(parser.parse_args().probe)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
