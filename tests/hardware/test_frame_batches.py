@@ -50,14 +50,16 @@ def _run(delay_s: float) -> tuple[np.ndarray, bool]:
 def test_a_script_shows_in_the_fifo_from_its_start_whatever_was_computed_ahead(
     delay_s: float, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    ahead_s = chip_module.FRAME_LOOKAHEAD / 500.0
+    ahead_s = (chip_module.FRAME_LOOKAHEAD + chip_module.FRAME_LOOKAHEAD_SPREAD) / 500.0
     batched, kept = _run(delay_s)
     monkeypatch.setattr(chip_module, "FRAME_LOOKAHEAD", 1)  # every drain computes its own
+    monkeypatch.setattr(chip_module, "FRAME_LOOKAHEAD_SPREAD", 0)
     alone, _ = _run(delay_s)
     np.testing.assert_array_equal(batched, alone)
     # and the script moved the fixture: the frames are not the resting ones throughout
     assert np.ptp(batched[:, 0]) > 1.0
     # a batch that ends before the script's first move is kept, one that ends after is not
+    # (0.1 s is inside the shortest batch, 0.5 s past the longest)
     assert kept == (delay_s > ahead_s)
 
 
@@ -89,3 +91,24 @@ def test_the_scene_says_from_when_it_changed() -> None:
                                 start_delay_s=0.7)  # fmt: skip
     assert env.changed_from(before) == pytest.approx(script.t_start)
     assert env.changed_from(env.version()) == math.inf
+
+
+def test_chips_started_together_compute_their_batches_in_different_drains() -> None:
+    # Sixteen chips drained in the same 20 ms cycles: with batches of one length they
+    # all recomputed in the same cycle, every 0.256 s, and one thread answers them all.
+    bench = SimBench.stepped(16, seed=7)
+    drivers = bench.make_drivers()
+    for driver in drivers:
+        driver.initialise()
+        driver.restart_stream()
+    recomputed: list[int] = []
+    batches: dict[str, object] = dict.fromkeys(bench.chips)
+    for _ in range(round(3.0 / POLL_S)):
+        bench.clock.advance(POLL_S)
+        for driver in drivers:
+            driver.read_block()
+        now = {dev: chip._cache for dev, chip in bench.chips.items()}
+        recomputed.append(sum(now[dev] is not batches[dev] for dev in now))
+        batches = now
+    # after the first batch, which every chip needs at once
+    assert max(recomputed[20:]) <= 6, recomputed
