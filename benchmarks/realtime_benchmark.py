@@ -247,14 +247,14 @@ class Window:
         return self.samples / (REALTIME_DEVICES * RATE_HZ * self.seconds)
 
 
-def measure(seconds: float, *, realtime: bool) -> Window:
+def measure(seconds: float, *, realtime: bool, hold_s: float | None = None) -> Window:
     mode = "realtime" if realtime else "paced (baseline)"
     with (
         tempfile.TemporaryDirectory(prefix="icocal-rt-") as tmp,
         daemon(Path(tmp), REALTIME_DEVICES, realtime=realtime) as d,
     ):
         time.sleep(3.0)  # past start-up: the first drains after initialisation
-        session_id, _ = start_session(d.url, "RT")
+        session_id, _ = start_session(d.url, "RT", hold_s=hold_s)
         wait_collecting(d.url, session_id)
         samples0, overflows0 = d.metrics()
         cpu0, t0 = d.cpu_s(), time.monotonic()
@@ -530,6 +530,13 @@ def main() -> int:
         help="hardware.acquisition_nice for the daemon (default: the daemon's, -10)",
     )
     parser.add_argument(
+        "--hold",
+        type=float,
+        metavar="S",
+        help="the session's hold time (default: the daemon's, 3 s); 1 s brings the "
+        "magnetometer rotation, after the 20 faces, inside a 120 s window",
+    )
+    parser.add_argument(
         "--acquisition-realtime-priority",
         type=int,
         metavar="P",
@@ -549,11 +556,11 @@ def main() -> int:
     )
     if args.soak is not None:
         return soak(args.soak)
-    windows = [measure(args.seconds, realtime=True)]
+    windows = [measure(args.seconds, realtime=True, hold_s=args.hold)]
     if args.acquisition_only:
         windows.append(measure_acquisition_only(args.seconds))
     if not args.no_baseline:
-        windows.append(measure(args.seconds, realtime=False))
+        windows.append(measure(args.seconds, realtime=False, hold_s=args.hold))
     print_windows(windows)
     return 0
 
