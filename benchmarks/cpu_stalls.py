@@ -63,8 +63,9 @@ def probe(cpu: int) -> None:
         print("policy SCHED_FIFO", flush=True)
     except OSError:
         print("policy other", flush=True)  # then a gap also counts waits for this CPU
+    parent = os.getppid()
     last = time.monotonic()
-    while True:
+    while os.getppid() == parent:  # a FIFO probe must not outlive a killed benchmark
         time.sleep(PROBE_SLEEP_S)
         now = time.monotonic()
         if now - last > REPORT_GAP_S:
@@ -81,32 +82,39 @@ class StallWatch:
         self.steal_s = 0.0
         self.policy = "none"
         self._probes: list[subprocess.Popen[str]] = []
+        self._readers: list[threading.Thread] = []
+        self._policies: set[str] = set()
+
+    def _read(self, cpu: int, process: subprocess.Popen[str]) -> None:
+        # Read as the probe writes: a full pipe would block it, and it would stop timing.
+        assert process.stdout is not None
+        for line in process.stdout:
+            if line.startswith("policy"):
+                self._policies.add(line.split()[1])
+                continue
+            end, gap = line.split()
+            self.stalls.append(Stall(cpu, float(end), float(gap)))
 
     def __enter__(self) -> StallWatch:
         self._steal0 = steal_s(self.cpus)
         for cpu in self.cpus:
-            self._probes.append(
-                subprocess.Popen(
-                    [sys.executable, __file__, "--probe", str(cpu)],
-                    stdout=subprocess.PIPE,
-                    text=True,
-                )
+            process = subprocess.Popen(
+                [sys.executable, __file__, "--probe", str(cpu)], stdout=subprocess.PIPE, text=True
             )
+            self._probes.append(process)
+            reader = threading.Thread(target=self._read, args=(cpu, process), daemon=True)
+            reader.start()
+            self._readers.append(reader)
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.steal_s = steal_s(self.cpus) - self._steal0
-        policies = set()
-        for cpu, process in zip(self.cpus, self._probes, strict=True):
+        for process in self._probes:
             process.terminate()
-            out, _ = process.communicate(timeout=10)
-            lines = out.splitlines()
-            if lines and lines[0].startswith("policy"):
-                policies.add(lines.pop(0).split()[1])
-            for line in lines:
-                end, gap = line.split()
-                self.stalls.append(Stall(cpu, float(end), float(gap)))
-        self.policy = ", ".join(sorted(policies)) or "none"
+            process.wait(timeout=10)
+        for reader in self._readers:
+            reader.join(timeout=10)
+        self.policy = ", ".join(sorted(self._policies)) or "none"
 
     def long(self, at_least_s: float = FIFO_FILLING_STALL_S) -> list[Stall]:
         return [s for s in self.stalls if s.gap_s >= at_least_s]

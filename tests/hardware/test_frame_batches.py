@@ -23,44 +23,50 @@ POLL_S = 0.02
 BUMPY = Perturbations(bumps_per_hold=3.0, vibration_ms2=0.2, mag_disturbances_per_hold=1.0)
 
 
-def _run(delay_s: float) -> tuple[np.ndarray, bool]:
-    """Accel of every frame delivered over 1 s, a script planned, and 3 s more; and
-    whether the batch held when the script was planned was still held after it."""
+def _run(delay_s: float) -> tuple[list[np.ndarray], bool, bool]:
+    """Accel, gyro and mag of every frame delivered over 1 s, a script planned, and 3 s
+    more; whether the batch held when the script was planned was still held after it;
+    whether that batch ended before the script's first move."""
     bench = SimBench.stepped(1, seed=5, spread=TruthSpread.ideal(), noise=False)
     driver = bench.make_driver(DEVICE)
     driver.initialise()
-    accel = []
+    blocks = []
     for _ in range(round(1.0 / POLL_S)):
         bench.clock.advance(POLL_S)
-        accel.append(driver.read_block().accel)
+        blocks.append(driver.read_block())
     chip = bench.chips[DEVICE]
-    held = chip._cache.frames if chip._cache is not None else None
-    bench.operator.run([2], hold_s=1.0, transition_s=1.0, perturbations=BUMPY,
-                       start_delay_s=delay_s)  # fmt: skip
+    held = chip._cache
+    assert held is not None
+    script = bench.operator.run([2], hold_s=1.0, transition_s=1.0, perturbations=BUMPY,
+                                start_delay_s=delay_s)  # fmt: skip
     bench.clock.advance(0.001)
-    accel.append(driver.read_block().accel)
-    kept = chip._cache is not None and chip._cache.frames is held
+    blocks.append(driver.read_block())
+    kept = chip._cache is not None and chip._cache.frames is held.frames
     for _ in range(round(3.0 / POLL_S)):
         bench.clock.advance(POLL_S)
-        accel.append(driver.read_block().accel)
-    return np.concatenate(accel), kept
+        blocks.append(driver.read_block())
+    readings = [
+        np.concatenate([getattr(b, name) for b in blocks]) for name in ("accel", "gyro", "mag")
+    ]
+    return readings, kept, held.t_last < script.t_start
 
 
 @pytest.mark.parametrize("delay_s", [0.1, 0.5])
 def test_a_script_shows_in_the_fifo_from_its_start_whatever_was_computed_ahead(
     delay_s: float, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    ahead_s = (chip_module.FRAME_LOOKAHEAD + chip_module.FRAME_LOOKAHEAD_SPREAD) / 500.0
-    batched, kept = _run(delay_s)
+    batched, kept, ended_before = _run(delay_s)
     monkeypatch.setattr(chip_module, "FRAME_LOOKAHEAD", 1)  # every drain computes its own
     monkeypatch.setattr(chip_module, "FRAME_LOOKAHEAD_SPREAD", 0)
-    alone, _ = _run(delay_s)
-    np.testing.assert_array_equal(batched, alone)
+    alone, _, _ = _run(delay_s)
+    for got, want in zip(batched, alone, strict=True):
+        np.testing.assert_array_equal(got, want)
     # and the script moved the fixture: the frames are not the resting ones throughout
-    assert np.ptp(batched[:, 0]) > 1.0
+    assert np.ptp(batched[0][:, 0]) > 1.0
     # a batch that ends before the script's first move is kept, one that ends after is not
-    # (0.1 s is inside the shortest batch, 0.5 s past the longest)
-    assert kept == (delay_s > ahead_s)
+    assert kept == ended_before
+    # 0.1 s is inside the shortest batch (0.256 s), 0.5 s past the longest (0.382 s)
+    assert ended_before == (delay_s == 0.5)
 
 
 def test_perturbations_found_by_their_spans_sum_to_all_of_them() -> None:
@@ -73,11 +79,9 @@ def test_perturbations_found_by_their_spans_sum_to_all_of_them() -> None:
     t = np.arange(0.0, 240.0, 1.0 / 500.0)
     whole_accel, whole_field = track.evaluate(t)
     windows = [track.evaluate(t[i : i + 128]) for i in range(0, len(t), 128)]
-    # A bump stops acting BUMP_REACH_WIDTHS from its centre (exp(-12.5) of its 3 m/s^2
-    # peak, 1e-5 m/s^2); one window missing an event would be off by up to its peak.
-    reach = BUMPY.bump_peak_ms2 * math.exp(-0.5 * BUMP_REACH_WIDTHS**2)
-    np.testing.assert_allclose(np.concatenate([w[0] for w in windows]), whole_accel, atol=reach)
-    np.testing.assert_allclose(np.concatenate([w[1] for w in windows]), whole_field, atol=1e-12)
+    # A sample's value must not depend on the samples it is evaluated with.
+    np.testing.assert_array_equal(np.concatenate([w[0] for w in windows]), whole_accel)
+    np.testing.assert_array_equal(np.concatenate([w[1] for w in windows]), whole_field)
     assert np.abs(whole_accel).max() > 1.0 and np.abs(whole_field).max() > 10.0
 
 
@@ -112,3 +116,14 @@ def test_chips_started_together_compute_their_batches_in_different_drains() -> N
         batches = now
     # after the first batch, which every chip needs at once
     assert max(recomputed[20:]) <= 6, recomputed
+
+
+def test_a_bump_changes_the_scene_from_where_its_reach_begins() -> None:
+    # A bump near a hold's start acts a little before the hold: frames computed ahead
+    # up to there must go, though the hold itself starts later.
+    track = PerturbationTrack()
+    track.schedule_hold(10.0, 10.5, Perturbations(bumps_per_hold=20.0), np.random.default_rng(3))
+    reach = [centre - BUMP_REACH_WIDTHS * width for centre, _, _, width in track.bumps]
+    assert min(reach) < 10.0
+    assert track.first_effect_from(0, 0, 0) == min(reach)
+    assert track.first_effect_from(len(track.bumps), 0, 0) == math.inf

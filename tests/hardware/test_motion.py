@@ -118,3 +118,19 @@ def test_a_motion_read_while_another_thread_appends_never_sees_a_later_segment()
         sys.setswitchinterval(interval)
     assert done.is_set() and len(motion.segments) == count
     assert wrong == []
+
+
+def test_before_a_script_planned_ahead_the_fixture_rests_on_its_face() -> None:
+    # The operator plans its first move 0.5 s ahead; until then the fixture lies where
+    # it was, for the face as for the motion, not on the face the script ends on.
+    bench = SimBench.stepped(1)
+    bench.operator.run([2], hold_s=1.0, transition_s=1.0)
+    bench.clock.advance(5.0)
+    script = bench.operator.run([7, 12], hold_s=1.0, transition_s=1.0, start_delay_s=0.5)
+    wait = script.t_start - 0.25
+    assert bench.operator.face(wait) == 2
+    motion = bench.env.motion
+    np.testing.assert_allclose(
+        motion.evaluate(np.array([wait])).rotation[0], motion.evaluate(np.array([4.0])).rotation[0]
+    )
+    assert bench.operator.face(script.holds[-1].t0 + 0.5) == 12

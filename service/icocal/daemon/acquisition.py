@@ -29,6 +29,8 @@ log = logging.getLogger(__name__)
 # API's p99 at 215-588 ms; 20 ms at 31-36 % and 29-33 %, with p99 15-16 ms and 0 FIFO
 # overflows in 60 s.
 DEFAULT_POLL_INTERVAL_S = 0.020
+# The least a bus thread waits between two rounds of drains, however late it is.
+MIN_WAIT_S = 0.001
 # A subscriber that stops reading keeps at most this many blocks (about 40 s at 20 ms);
 # older blocks are dropped and the next one is flagged as a discontinuity.
 MAX_QUEUED_BLOCKS = 2000
@@ -132,10 +134,12 @@ class BusOwner(threading.Thread):
                 continue
             next_due += self._interval
             delay = next_due - time.monotonic()
-            if delay > 0:
-                self._acq.stopping.wait(delay)
-            else:
+            if delay <= 0:
                 next_due = time.monotonic()  # late: do not try to catch up in a burst
+            # Even late, a short wait: under SCHED_FIFO a bus thread that never slept
+            # would keep every ordinary thread off its CPU (on a bus whose transfers
+            # poll instead of sleeping, say).
+            self._acq.stopping.wait(max(delay, MIN_WAIT_S))
 
 
 class Acquisition(BlockSource):

@@ -247,7 +247,8 @@ class SimMpu9255:
         """Frame bytes (and truth rows) of ticks lo..hi-1, computed ahead in one batch.
 
         Frames are a pure function of the tick time, the configuration and the scene,
-        so a batch of FRAME_LOOKAHEAD ticks is computed at once and served slice by
+        so a batch of FRAME_LOOKAHEAD ticks (or up to FRAME_LOOKAHEAD_SPREAD more,
+        by chip and batch) is computed at once and served slice by
         slice; any change of what they depend on (a register write, a fault window, a
         new operator script that starts before the batch ends) discards the batch.
         The noise generator is drawn per batch, so the noise values differ from a

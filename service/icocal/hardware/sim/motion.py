@@ -239,14 +239,18 @@ class Motion:
     def _final_pose(self, timeline: _Timeline) -> tuple[FloatArray, FloatArray, int | None]:
         if not timeline.segments:
             return self._initial.rotation, self._initial.centre, self._initial.face
-        last = timeline.segments[-1]
-        rot, centre = last.end()
+        return self._pose_after(timeline, len(timeline.segments) - 1)
+
+    def _pose_after(self, timeline: _Timeline, i: int) -> tuple[FloatArray, FloatArray, int | None]:
+        """Where segment i leaves the fixture: its end pose and the face it rests on."""
+        seg = timeline.segments[i]
+        rot, centre = seg.end()
         face = (
-            last.face
-            if isinstance(last, Hold)
-            else last.face_to
-            if isinstance(last, Turn)
-            else self._face_at(timeline, last.t0)
+            seg.face
+            if isinstance(seg, Hold)
+            else seg.face_to
+            if isinstance(seg, Turn)
+            else self._face_at(timeline, seg.t0)
         )
         return rot, centre, face
 
@@ -271,7 +275,14 @@ class Motion:
         if i < 0:
             return self._initial
         seg = timeline.segments[i]
-        return seg if t < seg.t1 else self._tail(timeline)
+        if t < seg.t1:
+            return seg
+        if i == len(timeline.segments) - 1:
+            return self._tail(timeline)
+        # between two segments (a script planned to start later): at rest where this
+        # one left the fixture, as `evaluate` has it
+        rot, centre, face = self._pose_after(timeline, i)
+        return Hold(seg.t1, timeline.segments[i + 1].t0, rot, centre, face)
 
     def face_at(self, t: float) -> int | None:
         """The face the fixture rests on at t, None while it moves."""

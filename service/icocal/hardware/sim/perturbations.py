@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,8 +34,12 @@ class Perturbations:
 
 
 # A bump acts within this many widths of its centre (exp(-12.5) of its peak at the
-# edge, far below one LSB); evaluation and the chips' frame caches both stop there.
+# edge, far below one LSB) and not at all beyond, so that a sample's value does not
+# depend on which other samples it is evaluated with (the chips' frame batches).
 BUMP_REACH_WIDTHS = 5.0
+
+EventKind = Literal["bumps", "vibrations", "fields"]
+EVENT_KINDS: tuple[EventKind, ...] = ("bumps", "vibrations", "fields")
 
 
 @dataclass
@@ -46,9 +51,9 @@ class PerturbationTrack:
     bumps: list[tuple[float, FloatArray, float, float]] = field(default_factory=list)
     vibrations: list[tuple[float, float, FloatArray, float, float]] = field(default_factory=list)
     fields: list[tuple[float, float, FloatArray]] = field(default_factory=list)
-    # kind -> (events covered, their starts, their ends), rebuilt when a kind grows
-    _spans: dict[str, tuple[int, FloatArray, FloatArray]] = field(
-        default_factory=dict, repr=False, compare=False
+    # kind -> (events covered, their starts, their ends), extended when a kind grows
+    _spans: dict[EventKind, tuple[int, FloatArray, FloatArray]] = field(
+        default_factory=dict, init=False, repr=False, compare=False
     )
 
     def schedule_hold(
@@ -71,7 +76,12 @@ class PerturbationTrack:
             v *= spec.mag_disturbance_ut / np.linalg.norm(v)
             self.fields.append((start, start + length, v))
 
-    def _span_of(self, kind: str, index: int) -> tuple[float, float]:
+    def _count(self, kind: EventKind) -> int:
+        if kind == "bumps":
+            return len(self.bumps)
+        return len(self.vibrations) if kind == "vibrations" else len(self.fields)
+
+    def _span_of(self, kind: EventKind, index: int) -> tuple[float, float]:
         if kind == "bumps":
             centre, _, _, width = self.bumps[index]
             return centre - BUMP_REACH_WIDTHS * width, centre + BUMP_REACH_WIDTHS * width
@@ -79,21 +89,23 @@ class PerturbationTrack:
             return self.vibrations[index][0], self.vibrations[index][1]
         return self.fields[index][0], self.fields[index][1]
 
-    def _meeting(self, kind: str, count: int, lo: float, hi: float) -> list[int]:
+    def _meeting(self, kind: EventKind, count: int, lo: float, hi: float) -> list[int]:
         """Indices of the first `count` events of `kind` whose span meets [lo, hi]."""
-        spans = self._spans.get(kind)
-        if spans is None or spans[0] != count:
-            pairs = np.array([self._span_of(kind, i) for i in range(count)]).reshape(-1, 2)
-            spans = self._spans[kind] = (count, pairs[:, 0].copy(), pairs[:, 1].copy())
-        _, starts, ends = spans
-        return np.flatnonzero((starts <= hi) & (ends >= lo)).tolist()
+        known, starts, ends = self._spans.get(kind, (0, np.zeros(0), np.zeros(0)))
+        if known < count:  # only the events added since are read
+            pairs = np.array([self._span_of(kind, i) for i in range(known, count)])
+            starts = np.concatenate([starts, pairs[:, 0]])
+            ends = np.concatenate([ends, pairs[:, 1]])
+            self._spans[kind] = (count, starts, ends)  # one assignment: whole or not at all
+        meet = (starts[:count] <= hi) & (ends[:count] >= lo)
+        return [int(i) for i in np.flatnonzero(meet)]
 
     def first_effect_from(self, bumps: int, vibrations: int, fields: int) -> float:
         """When the events after the first `bumps`, `vibrations` and `fields` of each kind
         begin to act (inf if there are none)."""
         first = math.inf
-        for kind, known in (("bumps", bumps), ("vibrations", vibrations), ("fields", fields)):
-            for i in range(known, len(getattr(self, kind))):
+        for kind, known in zip(EVENT_KINDS, (bumps, vibrations, fields), strict=True):
+            for i in range(known, self._count(kind)):
                 first = min(first, self._span_of(kind, i)[0])
         return first
 
@@ -108,7 +120,9 @@ class PerturbationTrack:
         bumps, vibrations, fields = self.bumps, self.vibrations, self.fields
         for i in self._meeting("bumps", len(bumps), lo, hi):
             centre, d, peak, width = bumps[i]
-            accel += np.outer(peak * np.exp(-0.5 * ((t - centre) / width) ** 2), d)
+            pulse = peak * np.exp(-0.5 * ((t - centre) / width) ** 2)
+            pulse[np.abs(t - centre) > BUMP_REACH_WIDTHS * width] = 0.0
+            accel += np.outer(pulse, d)
         for i in self._meeting("vibrations", len(vibrations), lo, hi):
             v0, v1, d, amp, hz = vibrations[i]
             inside = (t >= v0) & (t < v1)

@@ -36,8 +36,10 @@ AUTO_EXTRA_HOLD_S = 1.5
 TRIGGERED_EXTRA_HOLD_S = 3.5
 # From the session's start to the operator's first move, and from its decision to go
 # back to a face or pick the fixture up for the rotation to the move. Besides being
-# human, a move planned this far ahead leaves the chips' frames computed ahead (0.256
-# s, FRAME_LOOKAHEAD) standing; one starting at once discarded all of them together.
+# human, a move planned this far ahead leaves the chips' frames computed ahead standing
+# (at most 191 ticks, 0.38 s at 500 Hz: FRAME_LOOKAHEAD and its spread); one starting
+# at once discarded all of them together. In triggered mode the next face waits for a
+# capture, which comes while the current face's hold still has seconds to run.
 START_DELAY_S = 0.5
 # Triggered mode: how many more holds of simulated time the operator keeps a face down
 # after its own hold without every device capturing it, before it gives up and its
