@@ -8,8 +8,9 @@ machine it wakes within 1-3 ms; a gap of tens of milliseconds means that CPU ran
 nothing at all for us, which in a virtual machine is the host running another guest
 (the CPU's steal time in /proc/stat grows by as much). No schedule inside the guest
 can drain a FIFO then. The real-time benchmark runs one probe per CPU beside the
-daemon, polls the overflow counter twice a second and counts apart the overflows that
-came within a second of a stall long enough to fill a FIFO between two polls.
+daemon, polls the overflow counter and the CPUs' steal time twice a second, and counts
+apart the overflows that came within a second of a stall long enough to fill a FIFO
+between two polls, or of a burst of steal time that adds up to one.
 """
 
 from __future__ import annotations
@@ -45,14 +46,26 @@ class Stall:
     gap_s: float
 
 
-def steal_s(cpus: list[int]) -> float:
-    """Steal time of `cpus` so far, seconds (proc(5): the 8th value of each cpuN line)."""
-    total = 0
+# Steal of this much on one CPU within an overflow's second also counts as the host's:
+# under load the host takes the vCPUs in many 8-17 ms pieces rather than one long one
+# (2026-12-18, 6 s of steal in 75 s while tests ran beside a soak). Quiet, the VM had
+# about 5 ms of steal a second.
+STEAL_BURST_S = 0.03
+
+
+def steal_by_cpu() -> dict[int, float]:
+    """Each CPU's steal time so far, seconds (proc(5): the 8th value of a cpuN line)."""
+    out = {}
     for line in Path("/proc/stat").read_text().splitlines():
         name, *values = line.split()
-        if name.startswith("cpu") and name[3:].isdigit() and int(name[3:]) in cpus:
-            total += int(values[7])
-    return total / USER_HZ
+        if name.startswith("cpu") and name[3:].isdigit():
+            out[int(name[3:])] = int(values[7]) / USER_HZ
+    return out
+
+
+def steal_s(cpus: list[int]) -> float:
+    """Steal time of `cpus` so far, seconds."""
+    return sum(v for cpu, v in steal_by_cpu().items() if cpu in cpus)
 
 
 def probe(cpu: int) -> None:
@@ -126,11 +139,13 @@ class OverflowTimeline:
     def __init__(self, read: Callable[[], float]) -> None:
         self._read = read
         self.points: list[tuple[float, float]] = []
+        self.steal: list[tuple[float, dict[int, float]]] = []  # (time, steal_by_cpu)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
 
     def _run(self) -> None:
         while not self._stop.is_set():
+            self.steal.append((time.monotonic(), steal_by_cpu()))
             with contextlib.suppress(Exception):  # a slow answer is one point fewer
                 self.points.append((time.monotonic(), self._read()))
             self._stop.wait(OVERFLOW_POLL_S)
@@ -145,13 +160,22 @@ class OverflowTimeline:
         with contextlib.suppress(Exception):
             self.points.append((time.monotonic(), self._read()))
 
+    def _stolen(self, t0: float, t1: float) -> bool:
+        """Whether one CPU lost STEAL_BURST_S or more to the host between t0 and t1."""
+        inside = [by_cpu for t, by_cpu in self.steal if t0 <= t <= t1]
+        if len(inside) < 2:
+            return False
+        first, last = inside[0], inside[-1]
+        return any(last[cpu] - first.get(cpu, last[cpu]) >= STEAL_BURST_S for cpu in last)
+
     def split(self, stalls: list[Stall]) -> tuple[float, float]:
-        """(overflows within ATTRIBUTION_S after a stall, the others)."""
+        """(overflows within ATTRIBUTION_S after a stall or a burst of steal, the others)."""
         near = other = 0.0
         for (t0, n0), (t1, n1) in zip(self.points, self.points[1:], strict=False):
             if n1 <= n0:
                 continue
-            if any(t0 - ATTRIBUTION_S <= s.end <= t1 for s in stalls):
+            after_stall = any(t0 - ATTRIBUTION_S <= s.end <= t1 for s in stalls)
+            if after_stall or self._stolen(t0 - ATTRIBUTION_S, t1):
                 near += n1 - n0
             else:
                 other += n1 - n0

@@ -321,7 +321,7 @@ def print_windows(windows: list[Window]) -> None:
                 f"{w.mode}: {w.stalls} CPU stalls of {FIFO_FILLING_STALL_S * 1000:.0f} ms or more "
                 f"(longest {w.longest_stall_ms:.0f} ms; probes {w.probe_policy}), steal "
                 f"{w.steal_s:.2f} s; {w.overflows_near_stalls:.0f} of {w.overflows:.0f} "
-                "overflows within 1 s after one"
+                "overflows within 1 s after one or after 30 ms of steal on one CPU"
             )
     by = {w.mode: w for w in windows}
     rt, base = by.get("realtime"), by.get("paced (baseline)")
