@@ -440,6 +440,15 @@ def soak(seconds: float) -> int:
     totals = [(m.t_s, m.total_mib) for m in memory]
     warm = [m for t, m in totals if t >= SOAK_WARM_S] or [m for _, m in totals]
     growth = (warm[-1] - warm[0]) / warm[0] if warm else float("nan")
+    # The end points move with the phase a session is in at that moment (segmenters
+    # come and go: 0-90 MiB in the 1-hour soak of 2026-12-18); a least-squares line
+    # through every warm sample gives the trend.
+    warm_t = [t for t, _ in totals if t >= SOAK_WARM_S] or [t for t, _ in totals]
+    trend = float("nan")
+    if len(warm) >= 3:
+        slope, start_mib = np.polyfit(warm_t, warm, 1)
+        first = slope * warm_t[0] + start_mib
+        trend = slope * (warm_t[-1] - warm_t[0]) / first
     print(f"\nsoak: {SOAK_DEVICES} devices --realtime, {seconds:.0f} s, {SOAK_API_RATE:g} GET/s")
     print(f"{'sessions':<34}{len(states)}")
     print(f"{'completed':<34}{states.count('completed')}")
@@ -450,7 +459,8 @@ def soak(seconds: float) -> int:
     print(f"{'API requests / errors':<34}{requests} / {errors}")
     print(f"{'FIFO overflows':<34}{overflows:.0f}")
     print(f"{'RSS MiB (after 5 min, end)':<34}{warm[0]:.1f}, {warm[-1]:.1f}" if warm else "")
-    print(f"{'RSS growth':<34}{growth:.1%}")
+    print(f"{'RSS growth (first to last sample)':<34}{growth:.1%}")
+    print(f"{'RSS trend (least squares)':<34}{trend:+.1%}")
     print(
         f"{'RSS samples (t s, MiB)':<34}" + ", ".join(f"{t:.0f}:{m:.0f}" for t, m in totals[::10])
     )
