@@ -57,7 +57,6 @@ def test_a_script_shows_in_the_fifo_from_its_start_whatever_was_computed_ahead(
 ) -> None:
     batched, kept, ended_before = _run(delay_s)
     monkeypatch.setattr(chip_module, "FRAME_LOOKAHEAD", 1)  # every drain computes its own
-    monkeypatch.setattr(chip_module, "FRAME_LOOKAHEAD_SPREAD", 0)
     alone, _, _ = _run(delay_s)
     for got, want in zip(batched, alone, strict=True):
         np.testing.assert_array_equal(got, want)
@@ -65,7 +64,7 @@ def test_a_script_shows_in_the_fifo_from_its_start_whatever_was_computed_ahead(
     assert np.ptp(batched[0][:, 0]) > 1.0
     # a batch that ends before the script's first move is kept, one that ends after is not
     assert kept == ended_before
-    # 0.1 s is inside the shortest batch (0.256 s), 0.5 s past the longest (0.382 s)
+    # 0.1 s is inside a batch (0.256 s), 0.5 s past it
     assert ended_before == (delay_s == 0.5)
 
 
@@ -95,27 +94,6 @@ def test_the_scene_says_from_when_it_changed() -> None:
                                 start_delay_s=0.7)  # fmt: skip
     assert env.changed_from(before) == pytest.approx(script.t_start)
     assert env.changed_from(env.version()) == math.inf
-
-
-def test_chips_started_together_compute_their_batches_in_different_drains() -> None:
-    # Sixteen chips drained in the same 20 ms cycles: with batches of one length they
-    # all recomputed in the same cycle, every 0.256 s, and one thread answers them all.
-    bench = SimBench.stepped(16, seed=7)
-    drivers = bench.make_drivers()
-    for driver in drivers:
-        driver.initialise()
-        driver.restart_stream()
-    recomputed: list[int] = []
-    batches: dict[str, object] = dict.fromkeys(bench.chips)
-    for _ in range(round(3.0 / POLL_S)):
-        bench.clock.advance(POLL_S)
-        for driver in drivers:
-            driver.read_block()
-        now = {dev: chip._cache for dev, chip in bench.chips.items()}
-        recomputed.append(sum(now[dev] is not batches[dev] for dev in now))
-        batches = now
-    # after the first batch, which every chip needs at once
-    assert max(recomputed[20:]) <= 6, recomputed
 
 
 def test_a_bump_changes_the_scene_from_where_its_reach_begins() -> None:

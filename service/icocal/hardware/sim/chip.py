@@ -10,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import errno
 import math
-import zlib
 from dataclasses import dataclass
 
 import numpy as np
@@ -45,10 +44,6 @@ _GYRO_FS = [250, 500, 1000, 2000]
 # Ticks computed per batch: 128 ticks is 0.256 s at 500 Hz, about 12 drains at 20 ms.
 # Larger batches save little more and waste more when a script or a write discards them.
 FRAME_LOOKAHEAD = 128
-# Each batch is longer by up to half that again, varied by chip and by batch: chips
-# started together otherwise computed their batches in the same drain cycle, every
-# 0.256 s, 16 at once (30-50 ms of one thread's work during a turn, 2026-12-18).
-FRAME_LOOKAHEAD_SPREAD = FRAME_LOOKAHEAD // 2
 TruthRow = tuple[float, FloatArray, FloatArray, FloatArray, bool]
 # t, accel, gyro, mag (nan where the frame has no measurement), fresh
 TruthArrays = tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]
@@ -94,7 +89,6 @@ class SimMpu9255:
     ) -> None:
         self.device_id = device_id
         self.who_am_i = who_am_i
-        self._batch_salt = zlib.crc32(device_id.encode())  # FRAME_LOOKAHEAD_SPREAD
         self.truth = truth
         self.env = env
         self.faults = Faults()
@@ -247,8 +241,7 @@ class SimMpu9255:
         """Frame bytes (and truth rows) of ticks lo..hi-1, computed ahead in one batch.
 
         Frames are a pure function of the tick time, the configuration and the scene,
-        so a batch of FRAME_LOOKAHEAD ticks (or up to FRAME_LOOKAHEAD_SPREAD more,
-        by chip and batch) is computed at once and served slice by
+        so a batch of FRAME_LOOKAHEAD ticks is computed at once and served slice by
         slice; any change of what they depend on (a register write, a fault window, a
         new operator script that starts before the batch ends) discards the batch.
         The noise generator is drawn per batch, so the noise values differ from a
@@ -274,8 +267,7 @@ class SimMpu9255:
             or lo < cache.lo
             or hi > cache.hi
         ):
-            spread = (lo * 40503 + self._batch_salt) % max(1, FRAME_LOOKAHEAD_SPREAD)
-            top = max(hi, lo + FRAME_LOOKAHEAD + spread)
+            top = max(hi, lo + FRAME_LOOKAHEAD)
             t = self._tick_t0 + np.arange(lo, top) / rate
             frames, truth = self._frames(t, self.regs[reg.FIFO_EN], self._slv0())
             cache = self._cache = _FrameBatch(key, lo, top, frames, truth, scene, float(t[-1]))

@@ -37,7 +37,7 @@ TRIGGERED_EXTRA_HOLD_S = 3.5
 # From the session's start to the operator's first move, and from its decision to go
 # back to a face or pick the fixture up for the rotation to the move. Besides being
 # human, a move planned this far ahead leaves the chips' frames computed ahead standing
-# (at most 191 ticks, 0.38 s at 500 Hz: FRAME_LOOKAHEAD and its spread); one starting
+# (FRAME_LOOKAHEAD, 128 ticks: 0.256 s at 500 Hz); one starting
 # at once discarded all of them together. In triggered mode the next face waits for a
 # capture, which comes while the current face's hold still has seconds to run.
 START_DELAY_S = 0.5
