@@ -247,7 +247,9 @@ class Window:
         return self.samples / (REALTIME_DEVICES * RATE_HZ * self.seconds)
 
 
-def measure(seconds: float, *, realtime: bool, hold_s: float | None = None) -> Window:
+def measure(
+    seconds: float, *, realtime: bool, hold_s: float | None = None, watch_cpus: bool = False
+) -> Window:
     mode = "realtime" if realtime else "paced (baseline)"
     with (
         tempfile.TemporaryDirectory(prefix="icocal-rt-") as tmp,
@@ -259,11 +261,14 @@ def measure(seconds: float, *, realtime: bool, hold_s: float | None = None) -> W
         samples0, overflows0 = d.metrics()
         cpu0, t0 = d.cpu_s(), time.monotonic()
         acq0, sim0 = d.child_cpu_s(ACQ_PROCESS_NAME), d.child_cpu_s(SIM_PROCESS_NAME)
-        with watching(lambda: d.metrics()[1]) as (watch, timeline):
+        # The probes cost 5-10 points of every process's CPU on 2 CPUs (2026-12-18), so
+        # they run only when asked for: they explain a window, they are not part of it.
+        watched = watching(lambda: d.metrics()[1]) if watch_cpus else None
+        with watched or contextlib.nullcontext() as probes:
             latencies, errors = asyncio.run(offer_load(d.url, ["/v1/devices"], API_RATE, seconds))
         samples1, overflows1 = d.metrics()
-        long_stalls = watch.long()
-        near_stalls, _ = timeline.split(long_stalls)
+        long_stalls = probes[0].long() if probes is not None else []
+        near_stalls = probes[1].split(long_stalls)[0] if probes is not None else 0.0
         elapsed = time.monotonic() - t0
         cpu = d.cpu_s() - cpu0
         acq_cpu = d.child_cpu_s(ACQ_PROCESS_NAME) - acq0
@@ -288,10 +293,10 @@ def measure(seconds: float, *, realtime: bool, hold_s: float | None = None) -> W
         os.getloadavg()[0],
         scheduled,
         len(long_stalls),
-        max((st.gap_s for st in watch.stalls), default=0.0) * 1000.0,
-        watch.steal_s,
+        max((st.gap_s for st in probes[0].stalls), default=0.0) * 1000.0 if probes else 0.0,
+        probes[0].steal_s if probes is not None else 0.0,
         near_stalls,
-        watch.policy,
+        probes[0].policy if probes is not None else "",
     )
 
 
@@ -540,6 +545,12 @@ def main() -> int:
         help="hardware.acquisition_nice for the daemon (default: the daemon's, -10)",
     )
     parser.add_argument(
+        "--watch-cpus",
+        action="store_true",
+        help="run a SCHED_FIFO probe on every CPU (cpu_stalls.py) and count apart the "
+        "overflows that came with a CPU stall or the host's steal; costs some CPU",
+    )
+    parser.add_argument(
         "--hold",
         type=float,
         metavar="S",
@@ -566,7 +577,7 @@ def main() -> int:
     )
     if args.soak is not None:
         return soak(args.soak)
-    windows = [measure(args.seconds, realtime=True, hold_s=args.hold)]
+    windows = [measure(args.seconds, realtime=True, hold_s=args.hold, watch_cpus=args.watch_cpus)]
     if args.acquisition_only:
         windows.append(measure_acquisition_only(args.seconds))
     if not args.no_baseline:
