@@ -204,3 +204,31 @@ def test_a_constant_channel_has_zero_variance_not_a_negative_one() -> None:
     result = stats.result()
     assert result.var[0] >= 0.0
     assert np.isfinite(result.std_error).all()
+
+
+def test_a_backlog_fed_as_one_keeps_the_same_transitions_as_feeding_one_by_one() -> None:
+    # A segmenter that fell behind (a loaded machine) gets its queued blocks at once:
+    # here all of them after its first capture, three holds spanning more than
+    # transition_max_s. Every span between captures must still be kept, sample for
+    # sample.
+    builder = StreamBuilder(seed=58)
+    builder.rest(1, 2.0)
+    for face in (2, 3, 4):
+        builder.roll_to(face, 1.5).rest(face, 2.0)
+    blocks = list(builder.build().blocks(10))
+    config = SegmenterConfig(hold_s=1.0, transition_max_s=4.0)
+    one = FaceSegmenter(config)
+    backlog = FaceSegmenter(config)
+    for b in blocks:
+        one.feed(b)
+    k = 0
+    while not backlog.captures:
+        backlog.feed(blocks[k])
+        k += 1
+    backlog.feed_many(blocks[k:])
+    assert sorted(one.captures) == sorted(backlog.captures) == [1, 2, 3, 4]
+    assert len(one.transitions()) == len(backlog.transitions()) == 3
+    for a, b in zip(one.transitions(), backlog.transitions(), strict=True):
+        assert (a.before.face, a.after.face, a.t_first) == (b.before.face, b.after.face, b.t_first)
+        np.testing.assert_array_equal(a.gyro, b.gyro)
+    assert backlog.transition_counts == one.transition_counts

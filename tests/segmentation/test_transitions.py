@@ -38,6 +38,10 @@ def test_the_span_runs_from_after_one_capture_to_before_the_next() -> None:
     assert buf.counts.too_long == buf.counts.interrupted == 0
 
 
+# How far the stillness verdicts lag the newest sample in these tests (half a window).
+LAG = 25
+
+
 def test_a_span_longer_than_the_bound_is_counted_and_never_held_in_memory() -> None:
     buf = TransitionBuffer(max_s=1.0)
     _feed(buf, 0, 101)
@@ -45,12 +49,42 @@ def test_a_span_longer_than_the_bound_is_counted_and_never_held_in_memory() -> N
     peak = 0
     for start in range(101, 600, 50):
         _feed(buf, start, 50)
+        buf.judged_until((start + 50 - LAG) / RATE)
         peak = max(peak, buf.buffered_bytes)
-    # The bound, plus the rest of the block that crossed it (blocks of 50 here).
-    assert peak <= (1.0 * RATE + 50) * IN_FLIGHT_BYTES_PER_SAMPLE
+    # The bound, plus the samples not yet judged (they may follow a capture to come).
+    assert peak <= (1.0 * RATE + 1 + LAG) * IN_FLIGHT_BYTES_PER_SAMPLE
     assert peak >= 1.0 * RATE * IN_FLIGHT_BYTES_PER_SAMPLE  # it was filled up to the bound
     buf.close(_capture(2, 4.0, 5.0))
     assert buf.kept == [] and buf.counts.too_long == 1
+
+
+def test_before_the_first_capture_only_the_samples_not_yet_judged_are_held() -> None:
+    buf = TransitionBuffer(max_s=1.0)
+    for start in range(0, 1000, 50):
+        _feed(buf, start, 50)
+        buf.judged_until((start + 50 - LAG) / RATE)
+        assert buf.buffered_bytes <= LAG * IN_FLIGHT_BYTES_PER_SAMPLE
+
+
+def test_a_backlog_with_several_captures_in_one_block_keeps_every_span() -> None:
+    # A segmenter that fell behind feeds its queued blocks as one: three captures
+    # close after all of it arrived, the later ones more than max_s after the first
+    # ended. Each span is still whole; only then are the samples let go.
+    buf = TransitionBuffer(max_s=3.0)
+    _feed(buf, 0, 101)
+    buf.close(_capture(1, 0.0, 1.0))
+    buf.judged_until(1.0)
+    _feed(buf, 101, 900)  # samples 101..1000, up to 10 s
+    for face, start in ((2, 3.0), (3, 5.5), (4, 8.0)):
+        buf.close(_capture(face, start, start + 0.5))
+    buf.judged_until(9.75)
+    assert buf.counts.too_long == buf.counts.interrupted == 0
+    assert [(s.before.face, s.after.face) for s in buf.kept] == [(1, 2), (2, 3), (3, 4)]
+    for span, (first, end) in zip(buf.kept, ((101, 300), (351, 550), (601, 800)), strict=True):
+        np.testing.assert_array_equal(span.gyro[:, 0], np.arange(first, end))
+    # Capture 4 ended at 8.5: its span's bound (11.5 s) is beyond every sample, so
+    # all of them after 8.5 s stay; nothing before it does.
+    assert buf.buffered_bytes == (1001 - 851) * IN_FLIGHT_BYTES_PER_SAMPLE
 
 
 def test_lost_samples_inside_a_span_drop_it() -> None:

@@ -283,6 +283,8 @@ class FaceSegmenter:
             events.append(
                 FaceCaptured(self._dev(), capture.t_end, capture, len(self._pose.captured_faces))
             )
+        if len(block):
+            self._transitions.judged_until(self._released_t)
         # No current or future hold can use magnetometer chunks older than this.
         hold_now = self._pose.hold
         self._mag.prune(hold_now.t_start if hold_now is not None else self._released_t)

@@ -6,14 +6,18 @@ must reproduce it (icocal.calibration.gyro_rotation). This buffer keeps the
 raw rates from the end of one capture to the start of the next, at the
 driver's rate, and hands each span out with the two captures.
 
-Memory bound: samples are held only up to `max_s` after the last capture
-ended (later ones could only belong to a transition too long to use). In
-flight they are the blocks' own float64 arrays, times and rates (no copy per
-block): at most (max_s x rate + 1) x 32 bytes, plus the rest of the last block
-(20 s at 500 Hz: 320 kB). A kept span is copied out as float32 (12 bytes per sample,
-exact for the 16-bit counts the driver decodes): one span per capture after
-the first, each within max_s, so at most 19 x 120 kB = 2.3 MB per device,
-typically 19 x 2.5 s of roll and settling (0.29 MB at 500 Hz).
+Memory bound: once the stillness verdicts have reached a time (`judged_until`),
+a sample can still serve only the span in progress, if it lies within `max_s`
+after the last capture ended (later ones could only belong to a transition too
+long to use), or a span after a capture not yet made, if it is newer than that
+time (such a capture ends on a sample still to be judged). In flight they are
+the blocks' own float64 arrays, times and rates (no copy per block): at most
+(max_s x rate + 1) x 32 bytes (20 s at 500 Hz: 320 kB), plus the samples not
+yet judged (half a stillness window and the last block). A kept span is copied
+out as float32 (12 bytes per sample, exact for the 16-bit counts the driver
+decodes): one span per capture after the first, each within max_s, so at most
+19 x 120 kB = 2.3 MB per device, typically 19 x 2.5 s of roll and settling
+(0.29 MB at 500 Hz).
 """
 
 from __future__ import annotations
@@ -65,10 +69,11 @@ class TransitionBuffer:
     """Collects the rates after each capture; `close` cuts the span to the next one.
 
     Samples reach the buffer as blocks arrive, ahead of the stillness verdicts
-    (the detector lags by half a window), so a capture is closed after some of
-    the samples that follow it are already here: the buffer keeps what lies
-    after the latest capture's end, and before the first capture the latest
-    max_s seconds.
+    (the detector lags by half a window, and a segmenter that fell behind feeds a
+    backlog of blocks as one, with several holds in it), so a capture is closed
+    after some of the samples that follow it are already here, possibly with the
+    next captures' too. The buffer keeps what lies after the latest capture's end;
+    `judged_until` then lets go of what no span can use any more.
     """
 
     def __init__(self, max_s: float) -> None:
@@ -97,23 +102,34 @@ class TransitionBuffer:
     def add(self, t: FloatArray, gyro: FloatArray, rate_hz: float, *, gap: bool) -> None:
         """A block's samples; gap: samples were lost right before it."""
         self._rate = rate_hz
-        n = t.shape[0]
-        if n == 0:
+        if t.shape[0]:
+            # Whole, even beyond the span's bound: a hold inside this block may end
+            # the span before the block's later samples are judged.
+            self._chunks.append((t, gyro, gap))
+
+    def judged_until(self, t_judged: float) -> None:
+        """Every capture still to close ends after t_judged: drop the samples that lie
+        beyond the current span's bound and at or before t_judged."""
+        if self._rate <= 0:
             return
-        if self._last is not None:
-            # Later samples could only serve a transition longer than max_s.
-            horizon = self._last.t_end + self.max_s + 1.0 / rate_hz
-            if t[0] > horizon:
-                return
-            keep = n if t[n - 1] <= horizon else int(np.searchsorted(t, horizon, side="right"))
-            self._chunks.append((t[:keep], gyro[:keep], gap))
+        # Before the first capture no span is in progress, so nothing is within a bound.
+        bound = -math.inf if self._last is None else self._last.t_end + self.max_s + 1 / self._rate
+        if bound >= t_judged:
             return
-        self._chunks.append((t, gyro, gap))
-        # Before the first capture: the latest max_s seconds, dropped whole chunks at a time.
-        t_from = float(t[n - 1]) - self.max_s
-        chunks = self._chunks
-        while len(chunks) > 1 and chunks[1][0][0] <= t_from:
-            del chunks[0]
+        out: list[tuple[FloatArray, FloatArray, bool]] = []
+        for t, rows, gap in self._chunks:
+            lo = int(np.searchsorted(t, bound, side="right"))  # t[:lo] within the bound
+            hi = int(np.searchsorted(t, t_judged, side="right"))  # t[hi:] not yet judged
+            if hi <= lo:
+                out.append((t, rows, gap))
+                continue
+            if lo > 0:
+                out.append((t[:lo], rows[:lo], gap))
+            if hi < t.shape[0]:
+                # Only a span starting after t_judged can use these, and it starts in
+                # them, so what came before (here dropped, not lost) no longer matters.
+                out.append((t[hi:], rows[hi:], False))
+        self._chunks = out
 
     def close(self, capture: FaceCapture) -> None:
         """`capture` has finished: keep the span since the previous one, start anew."""
