@@ -122,7 +122,7 @@ def test_the_operator_and_the_truth_answer_through_the_control_pipe(
     assert remote.operator.face() == 1 and remote.operator.done
     session = remote.operator.session_started(hold_s=1.0, triggered=True, magnetometer=False)
     assert not remote.operator.done  # the first face is being placed
-    session.faces_captured(frozenset())
+    session.faces_captured({}, 0.0)
     assert not session.finished
     with pytest.raises(KeyError):
         remote.truth("i2c-9/0x68")

@@ -55,11 +55,14 @@ class OperatorSession(Protocol):
 
     @property
     def finished(self) -> bool:
-        """True once the operator is done and the devices had their grace to finish."""
+        """True once the operator is done and the devices had their grace to finish,
+        in the samples the session has seen."""
         ...
 
-    def faces_captured(self, faces: frozenset[int]) -> None:
-        """The faces every device still collecting has captured so far (each poll)."""
+    def faces_captured(self, captures: Mapping[int, float], seen_until: float) -> None:
+        """The faces every device still collecting has captured from its samples up to
+        seen_until (s, the bench's clock), each with when its last capture ended, after
+        each poll."""
         ...
 
 

@@ -101,6 +101,8 @@ class SessionCollection:
         self.registry = registry
         self.bench = bench
         self.acquisition = acquisition
+        # Each device's newest sample time handed to its segmenter (bench clock).
+        self._seen_until: dict[str, float] = {}
 
     async def run(
         self,
@@ -142,7 +144,7 @@ class SessionCollection:
                     await asyncio.sleep(POLL_INTERVAL_S)
                     await self._poll(actor)
                     if operator is not None:
-                        operator.faces_captured(self._captured_by_all())
+                        operator.faces_captured(self._captured_by_all(), self._seen_by_all())
                 await self._poll(actor)
                 inputs = {}
                 for dev, run in session.devices.items():
@@ -185,11 +187,22 @@ class SessionCollection:
             magnetometer="mag" in spec.sensors,
         )
 
-    def _captured_by_all(self) -> frozenset[int]:
+    def _captured_by_all(self) -> dict[int, float]:
+        """The faces every device still collecting has captured, each with when the
+        last of them ended its capture (s, bench clock)."""
         collecting = [r for r in self.session.devices.values() if r.state is DeviceState.COLLECTING]
         if not collecting:
-            return frozenset()
-        return frozenset(set.intersection(*(set(r.faces) for r in collecting)))
+            return {}
+        faces = set.intersection(*(set(r.faces) for r in collecting))
+        return {f: max(float(r.faces[f]["t_end"]) for r in collecting) for f in sorted(faces)}
+
+    def _seen_by_all(self) -> float:
+        """The time up to which every device still collecting has had its samples
+        segmented (-inf before each has had some)."""
+        collecting = [r for r in self.session.devices.values() if r.state is DeviceState.COLLECTING]
+        return min(
+            (self._seen_until.get(r.device_id, -math.inf) for r in collecting), default=-math.inf
+        )
 
     def _collection_over(self, operator: OperatorSession | None) -> bool:
         runs = self.session.devices.values()
@@ -233,7 +246,11 @@ class SessionCollection:
                     DeviceEvent(device_id=dev, state=run.state, reason=run.reason)
                 )
                 continue
-            blocks[dev] = run.queue.drain()
+            blocks[dev] = drained = run.queue.drain()
+            for block in reversed(drained):
+                if len(block):
+                    self._seen_until[dev] = float(block.t[-1])
+                    break
         if not blocks:
             return
         progress = await actor.call(SessionTracker.feed, blocks)

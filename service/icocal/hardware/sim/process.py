@@ -35,7 +35,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from multiprocessing.connection import Connection, wait
 from multiprocessing.context import BaseContext
@@ -219,8 +219,8 @@ class RemoteSession:
     def finished(self) -> bool:
         return bool(self._control.call("finished", self._token))
 
-    def faces_captured(self, faces: frozenset[int]) -> None:
-        self._control.call("faces_captured", self._token, faces)
+    def faces_captured(self, captures: Mapping[int, float], seen_until: float) -> None:
+        self._control.call("faces_captured", self._token, dict(captures), seen_until)
 
 
 class RemoteOperator:
@@ -441,7 +441,7 @@ class _Control:
         if op == "finished":
             return self.sessions[args[0]].finished
         if op == "faces_captured":
-            self.sessions[args[0]].faces_captured(args[1])
+            self.sessions[args[0]].faces_captured(args[1], args[2])
             return None
         if op == "face":
             return bench.operator.face()

@@ -6,18 +6,21 @@ so no session code imports the simulator. In auto mode the operator runs one scr
 every face; then, like a person watching the session's progress, it goes back to the
 faces not every device captured (a bump or a magnetic disturbance can spoil a hold), at
 most `REVISIT_ROUNDS` times. It tells which faces those are as a person at the bench
-would, by whether the count of captured faces went up after each hold: the session's
-face numbers come from the mounting it found, which in auto mode may differ from the
-fixture's own by a symmetry of the icosahedron, so they cannot be compared with the
-operator's, and ends with the hand-held rotation when the magnetometer
-is calibrated. In triggered mode it places one face at a time and turns to the next only
-once every device has captured it, as a person who declares each face and waits for the
-capture would: a client's declaration never races a script. Like that person it does not
-wait forever: a face nobody captures within `FACE_PATIENCE_HOLDS` more holds ends its script.
+would, by when the session says each capture was made: a hold during which no capture
+was made is one to do again. The session's face numbers come from the mounting it
+found, which in auto mode may differ from the fixture's own by a symmetry of the
+icosahedron, so they cannot be compared with the operator's. It ends with the hand-held
+rotation when the magnetometer is calibrated. In triggered mode it places one face at a
+time and turns to the next only once every device has captured it, as a person who
+declares each face and waits for the capture would: a client's declaration never races
+a script. Like that person it does not wait forever: a face nobody captures within
+`FACE_PATIENCE_HOLDS` more holds ends its script.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping
 from typing import Literal
 
 from icocal.hardware.bus import Timebase
@@ -25,8 +28,16 @@ from icocal.hardware.sim.operator import Operator, Script, ScriptHold
 from icocal.hardware.sim.perturbations import Perturbations
 
 # After the operator's last motion, devices get this much simulated time to finish
-# their last hold before the session fails them as incomplete.
+# their last hold before the session fails them as incomplete. It is counted in the
+# samples the session has seen (`faces_captured`' seen_until), not on the bench's
+# clock: a session that falls behind on a loaded machine still judges every sample
+# up to it, as a person watching a slow screen waits for it to catch up.
 GRACE_S = 3.0
+# If the session's samples stop coming without its devices failing (a device whose
+# reads all fail is failed by the session), the bench's own clock ends the grace, or
+# judges a pass, this much later instead. Generous: a loaded 2-core machine running
+# the e2e tests' 20x bench was seen 45 s of bench time behind.
+STALLED_GRACE_S = 300.0
 # The hand-held rotation for the magnetometer that ends a session's faces.
 DANCE_S = 20.0
 # The operator holds each face a little longer than the session's hold time, so that
@@ -50,10 +61,11 @@ START_DELAY_S = 0.5
 # time to see the face, declare it and have it captured.
 FACE_PATIENCE_HOLDS = 6.0
 # Auto mode: how many times the operator goes back over the faces that were not
-# captured by every device. A hold is judged one transition after it ends: no new face
-# can be captured while the fixture turns, and a capture made during the hold (its
-# session hold time ends 1.5 s before the operator's) has had the extra hold plus the
-# turn, 3 s at the defaults, to be reported.
+# captured by every device. A pass is judged once the session has seen the samples
+# to one transition after its last hold: a capture made during a hold (its session
+# hold time ends 1.5 s before the operator's) has had the extra hold plus the turn,
+# 3 s at the defaults, to be reported. A capture belongs to the hold it ended in, or
+# to the turn after it (the stillness verdicts lag the samples a little).
 REVISIT_ROUNDS = 3
 # What a real hand adds to each hold: an occasional bump, a little vibration, now
 # and then a magnetic disturbance (a phone, a screwdriver).
@@ -88,55 +100,64 @@ class SessionScript:
         self._give_up_at = 0.0  # triggered mode: when the operator abandons `_current`
         self._waiting = faces if triggered else []
         self._triggered = triggered
-        # Auto mode: the holds of the current pass not yet judged, the faces whose hold
-        # added no capture, and the captures seen after the last judged hold.
+        # The time up to which the session has seen every device's samples.
+        self._seen_until = -math.inf
+        # Auto mode: the holds of the current pass, judged once it is over.
         self._rounds_left = REVISIT_ROUNDS
-        self._unjudged: list[ScriptHold] = []
-        self._missing: list[int] = []
-        self._seen: frozenset[int] = frozenset()
+        self._pass: tuple[ScriptHold, ...] = ()
         if triggered:
             self._place_next(START_DELAY_S)
         else:
-            self._unjudged = list(self._run(faces, 0.0, START_DELAY_S).holds)
+            self._pass = self._run(faces, 0.0, START_DELAY_S).holds
 
     @property
     def finished(self) -> bool:
-        """True once the operator's last motion, and the grace after it, are over."""
-        return self._end is not None and self._clock.now() > self._end + GRACE_S
+        """True once the operator's last motion, and the grace after it, are over in
+        the samples the session has seen (see `faces_captured`)."""
+        if self._end is None:
+            return False
+        end = self._end + GRACE_S
+        return self._seen_until > end or self._clock.now() > end + STALLED_GRACE_S
 
-    def faces_captured(self, faces: frozenset[int]) -> None:
-        """The faces every device still collecting has captured so far (after every poll)."""
+    def faces_captured(self, captures: Mapping[int, float], seen_until: float) -> None:
+        """The faces every device still collecting has captured from its samples up to
+        `seen_until` (s, bench clock), each with when its capture ended (the latest
+        device's), after every poll of the session. The operator judges by what the
+        session has seen, not by its own clock, which runs ahead of the session when
+        the machine is loaded."""
+        self._seen_until = max(self._seen_until, seen_until)
         if not self._triggered:
-            self._revisit(faces)
+            self._revisit(captures)
             return
         if self._current is None:
             return
-        if self._current in faces:
+        if self._current in captures:
             self._place_next(0.0)
-        elif self._clock.now() > self._give_up_at:
+        elif self._seen_until > self._give_up_at:
             # Nobody is capturing this face: the operator stops here, the fixture stays
             # on it, and once the grace is over the session ends incomplete.
             self._current = None
             self._waiting = []
-            self._end = self._clock.now()
+            self._end = self._seen_until
 
-    def _revisit(self, captured: frozenset[int]) -> None:
-        """Auto mode: judge each hold once its capture had time to be reported; once a
-        pass is over, the faces whose hold added nothing again, else the end."""
+    def _revisit(self, captures: Mapping[int, float]) -> None:
+        """Auto mode: once a pass is over and its captures had time to be reported, the
+        faces of the holds during which none was made again, else the end."""
         if self._end is not None:
             return
-        now = self._clock.now()
-        while self._unjudged and now >= self._unjudged[0].t1 + self._transition_s:
-            hold = self._unjudged.pop(0)
-            if captured <= self._seen:  # nothing new since the previous hold
-                self._missing.append(hold.face)
-            self._seen = captured
-        if self._unjudged:
-            return
-        if self._missing and self._rounds_left > 0:
+        if self._pass:
+            due = self._pass[-1].t1 + self._transition_s
+            if self._seen_until < due and self._clock.now() < due + STALLED_GRACE_S:
+                return
+        times = sorted(captures.values())
+        missing = [
+            hold.face
+            for hold in self._pass
+            if not any(hold.t0 <= t < hold.t1 + self._transition_s for t in times)
+        ]
+        if missing and self._rounds_left > 0:
             self._rounds_left -= 1
-            faces, self._missing = self._missing, []
-            self._unjudged = list(self._run(faces, 0.0, START_DELAY_S).holds)
+            self._pass = self._run(missing, 0.0, START_DELAY_S).holds
         else:
             delay_s = START_DELAY_S if self._dance_s > 0 else 0.0  # nothing to move
             self._end = self._run([], self._dance_s, delay_s).t_end
