@@ -37,6 +37,19 @@ MAX_QUEUED_BLOCKS = 2000
 # On a paced clock every bus thread meets the others once per cycle; one that has
 # not arrived after this long is stuck, and waiting on would freeze simulated time.
 BARRIER_TIMEOUT_S = 10.0
+# On a paced clock simulated time also waits for its readers: while a reader that is
+# still draining has more than this many blocks of one device queued (10 s of bench
+# time at 20 ms per cycle), the next cycle waits, instead of the queue growing to
+# MAX_QUEUED_BLOCKS and losing samples. A session reads every 0.1 s of wall time (2 s
+# at the e2e tests' 20x), so only a machine that cannot keep up meets the limit: a
+# loaded 2-core VM running the e2e tests was seen 45 s of bench time behind, and the
+# holds whose samples were lost had to be done again.
+PACED_BACKLOG_BLOCKS = 500
+# A reader that has drained nothing for this long (wall time) holds time back no more:
+# one that stopped reading must not freeze simulated time. Also the longest one cycle
+# waits, well inside BARRIER_TIMEOUT_S.
+PACED_READER_IDLE_S = 2.0
+PACED_BACKLOG_POLL_S = 0.002
 
 
 class BlockQueue:
@@ -48,6 +61,10 @@ class BlockQueue:
         self._maxlen = maxlen
         self._lock = threading.Lock()
         self._lost_since_drain = False
+        self.last_drain = time.monotonic()  # when the reader last drained (or subscribed)
+
+    def __len__(self) -> int:
+        return len(self._blocks)
 
     def put(self, block: SampleBlock) -> None:
         with self._lock:
@@ -61,6 +78,7 @@ class BlockQueue:
             blocks = list(self._blocks)
             self._blocks.clear()
             lost, self._lost_since_drain = self._lost_since_drain, False
+            self.last_drain = time.monotonic()
         if lost and blocks:
             first = blocks[0]
             blocks[0] = SampleBlock(
@@ -152,8 +170,12 @@ class Acquisition(BlockSource):
         poll_interval_s: float = DEFAULT_POLL_INTERVAL_S,
         paced_clock: PacedClock | None = None,
         on_block: Callable[[Mpu9255, SampleBlock], None] | None = None,
+        paced_backlog_blocks: int = PACED_BACKLOG_BLOCKS,
+        paced_reader_idle_s: float = PACED_READER_IDLE_S,
     ) -> None:
         self.drivers = {d.device_id: d for d in drivers}
+        self.paced_backlog_blocks = paced_backlog_blocks
+        self.paced_reader_idle_s = paced_reader_idle_s
         self.poll_interval_s = poll_interval_s
         self.stopping = threading.Event()
         self._paced = paced_clock
@@ -199,7 +221,19 @@ class Acquisition(BlockSource):
     def _advance_clock(self) -> None:
         # Runs in exactly one bus thread per cycle, after every bus was drained.
         assert self._paced is not None
+        give_up = time.monotonic() + self.paced_reader_idle_s
+        while self._reader_behind() and time.monotonic() < give_up:
+            if self.stopping.wait(PACED_BACKLOG_POLL_S):
+                break
         self._paced.tick()
+
+    def _reader_behind(self) -> bool:
+        """A reader still draining has more than paced_backlog_blocks queued."""
+        idle_since = time.monotonic() - self.paced_reader_idle_s
+        limit = self.paced_backlog_blocks
+        with self._lock:
+            queues = [q for qs in self._subscribers.values() for q in qs]
+        return any(len(q) > limit and q.last_drain > idle_since for q in queues)
 
     def stop(self, timeout_s: float = 5.0) -> bool:
         """Stop every bus thread; False if one is still inside a bus transfer after
