@@ -50,7 +50,7 @@ from pathlib import Path
 import httpx
 import numpy as np
 from api_benchmark import offer_load
-from cpu_stalls import FIFO_FILLING_STALL_S, watching
+from cpu_stalls import FIFO_FILLING_STALL_S, OverflowTimeline, steal_s, watching
 from daemon_process import running_daemon
 
 from icocal import __version__
@@ -405,24 +405,33 @@ def soak(seconds: float) -> int:
         serials: list[str] = []
         next_sample = start
         overflows0 = d.metrics()[1]
-        n = 0
-        while time.monotonic() - start < seconds:
-            session_id, assigned = start_session(
-                d.url, f"SOAK{n:04d}", hold_s=1.0, timeout_s=SOAK_SESSION_TIMEOUT_S
-            )
-            n += 1
-            while (state := session_state(d.url, session_id)) not in (
-                "completed", "failed", "cancelled", "interrupted",
-            ):  # fmt: skip
-                if time.monotonic() >= next_sample:
-                    memory.append(MemorySample(time.monotonic() - start, len(states), d.rss_mib()))
-                    next_sample += 30.0
-                time.sleep(0.5)
-            states.append(state)
-            print(f"{time.monotonic() - start:7.0f} s  session {n}: {state}", flush=True)
-            serials.extend(assigned.values())
-        stop.set()
-        loader.join()
+        # The overflow counter and each CPU's steal every 0.5 s (no probes: they cost
+        # CPU), to count apart the overflows that came with a burst of the host's steal.
+        timeline = OverflowTimeline(lambda: d.metrics()[1])
+        cpus = sorted(os.sched_getaffinity(0))
+        steal0 = steal_s(cpus)
+        with timeline:
+            n = 0
+            while time.monotonic() - start < seconds:
+                session_id, assigned = start_session(
+                    d.url, f"SOAK{n:04d}", hold_s=1.0, timeout_s=SOAK_SESSION_TIMEOUT_S
+                )
+                n += 1
+                while (state := session_state(d.url, session_id)) not in (
+                    "completed", "failed", "cancelled", "interrupted",
+                ):  # fmt: skip
+                    if time.monotonic() >= next_sample:
+                        now = time.monotonic() - start
+                        memory.append(MemorySample(now, len(states), d.rss_mib()))
+                        next_sample += 30.0
+                    time.sleep(0.5)
+                states.append(state)
+                print(f"{time.monotonic() - start:7.0f} s  session {n}: {state}", flush=True)
+                serials.extend(assigned.values())
+            stop.set()
+            loader.join()
+        stolen = steal_s(cpus) - steal0
+        with_steal = timeline.split([])[0]
         overflows = d.metrics()[1] - overflows0
         # Stored: the unit's history holds the session's calibrations. Served: the fetch
         # answers 200 (a stored calibration whose verdict failed answers 409 instead).
@@ -463,6 +472,7 @@ def soak(seconds: float) -> int:
         print(f"{'  refused because':<34}{count} x {reason}")
     print(f"{'API requests / errors':<34}{requests} / {errors}")
     print(f"{'FIFO overflows':<34}{overflows:.0f}")
+    print(f"{'  of them with the host steal':<34}{with_steal:.0f} (steal {stolen:.1f} s, all CPUs)")
     print(f"{'RSS MiB (after 5 min, end)':<34}{warm[0]:.1f}, {warm[-1]:.1f}" if warm else "")
     print(f"{'RSS growth (first to last sample)':<34}{growth:.1%}")
     print(f"{'RSS trend (least squares)':<34}{trend:+.1%}")
