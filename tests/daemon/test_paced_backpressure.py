@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 from collections.abc import Iterator
@@ -64,7 +65,7 @@ def test_a_slow_reader_holds_simulated_time_back_and_loses_nothing(bench: Hardwa
     assert max(map(len, drained)) == BACKLOG + 1
     # Only the stream's first block follows a gap (the start); none was dropped.
     assert [i for i, b in enumerate(blocks) if b.discontinuity] == [0]
-    for before, after in zip(blocks, blocks[1:], strict=False):
+    for before, after in itertools.pairwise(blocks):
         assert after.first_index == before.first_index + len(before)
 
 
