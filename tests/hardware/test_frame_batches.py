@@ -23,22 +23,34 @@ POLL_S = 0.02
 BUMPY = Perturbations(bumps_per_hold=3.0, vibration_ms2=0.2, mag_disturbances_per_hold=1.0)
 
 
-def _run(delay_s: float) -> tuple[list[np.ndarray], bool, bool]:
-    """Accel, gyro and mag of every frame delivered over 1 s, a script planned, and 3 s
-    more; whether the batch held when the script was planned was still held after it;
-    whether that batch ended before the script's first move."""
+Timing = tuple[int, float]  # polls before the script is planned, its start delay
+
+
+def _run(start: str, timing: Timing | None = None) -> tuple[list[np.ndarray], bool, bool, Timing]:
+    """Accel, gyro and mag of every frame delivered over 1 s or so, a script planned to
+    start `inside` the batch then held or `after` it, and 3 s more; whether the batch
+    held when the script was planned was still held after it; whether that batch ended
+    before the script's first move; and the timing, to run the same again."""
     bench = SimBench.stepped(1, seed=5, spread=TruthSpread.ideal(), noise=False)
     driver = bench.make_driver(DEVICE)
     driver.initialise()
+    chip = bench.chips[DEVICE]
     blocks = []
-    for _ in range(round(1.0 / POLL_S)):
+    polls = 0
+    while timing is None or polls < timing[0]:
         bench.clock.advance(POLL_S)
         blocks.append(driver.read_block())
-    chip = bench.chips[DEVICE]
+        polls += 1
+        held = chip._cache
+        assert held is not None
+        # past 1 s, at a moment when the batch held has a while to run
+        if timing is None and polls >= 1.0 / POLL_S and held.t_last - bench.clock.now() > 0.05:
+            left_s = held.t_last - bench.clock.now()
+            timing = polls, left_s / 2 if start == "inside" else left_s + 0.2
     held = chip._cache
     assert held is not None
     script = bench.operator.run([2], hold_s=1.0, transition_s=1.0, perturbations=BUMPY,
-                                start_delay_s=delay_s)  # fmt: skip
+                                start_delay_s=timing[1])  # fmt: skip
     bench.clock.advance(0.001)
     blocks.append(driver.read_block())
     kept = chip._cache is not None and chip._cache.frames is held.frames
@@ -48,24 +60,23 @@ def _run(delay_s: float) -> tuple[list[np.ndarray], bool, bool]:
     readings = [
         np.concatenate([getattr(b, name) for b in blocks]) for name in ("accel", "gyro", "mag")
     ]
-    return readings, kept, held.t_last < script.t_start
+    return readings, kept, held.t_last < script.t_start, timing
 
 
-@pytest.mark.parametrize("delay_s", [0.1, 0.5])
+@pytest.mark.parametrize("start", ["inside", "after"])
 def test_a_script_shows_in_the_fifo_from_its_start_whatever_was_computed_ahead(
-    delay_s: float, monkeypatch: pytest.MonkeyPatch
+    start: str, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    batched, kept, ended_before = _run(delay_s)
+    batched, kept, ended_before, timing = _run(start)
     monkeypatch.setattr(chip_module, "FRAME_LOOKAHEAD", 1)  # every drain computes its own
-    alone, _, _ = _run(delay_s)
+    alone, _, _, _ = _run(start, timing)
     for got, want in zip(batched, alone, strict=True):
         np.testing.assert_array_equal(got, want)
     # and the script moved the fixture: the frames are not the resting ones throughout
     assert np.ptp(batched[0][:, 0]) > 1.0
     # a batch that ends before the script's first move is kept, one that ends after is not
     assert kept == ended_before
-    # 0.1 s is inside a batch (0.256 s), 0.5 s past it
-    assert ended_before == (delay_s == 0.5)
+    assert ended_before == (start == "after")
 
 
 def test_perturbations_found_by_their_spans_sum_to_all_of_them() -> None:
@@ -105,3 +116,29 @@ def test_a_bump_changes_the_scene_from_where_its_reach_begins() -> None:
     assert min(reach) < 10.0
     assert track.first_effect_from(0, 0, 0) == min(reach)
     assert track.first_effect_from(len(track.bumps), 0, 0) == math.inf
+
+
+def test_chips_drained_together_do_not_recompute_their_batches_together() -> None:
+    # 16 chips drained in the same 20 ms rounds, as the bus threads drain them: each
+    # round of answers should meet a batch or two, not every chip's at once.
+    bench = SimBench.stepped(16, seed=3)
+    drivers = bench.make_drivers()
+    for d in drivers:
+        d.initialise()
+    chips = [bench.chips[d.device_id] for d in drivers]
+    rounds = round(6.0 / POLL_S)
+    computed_per_round = []
+    for _ in range(rounds):
+        before = [chip._cache for chip in chips]
+        bench.clock.advance(POLL_S)
+        for d in drivers:
+            d.read_block()
+        computed_per_round.append(
+            sum(chip._cache is not held for chip, held in zip(chips, before, strict=True))
+        )
+    assert all(d.samples >= 0.95 * 500 * 6.0 for d in drivers)  # every chip delivered
+    steady = computed_per_round[round(1.0 / POLL_S) :]  # past the first batches
+    assert max(steady) <= 3, computed_per_round
+    # and a batch still holds FRAME_LOOKAHEAD ticks on average (0.256 s at 500 Hz)
+    per_chip_s = len(steady) * POLL_S / (sum(steady) / len(chips))
+    assert per_chip_s == pytest.approx(chip_module.FRAME_LOOKAHEAD / 500.0, rel=0.15)

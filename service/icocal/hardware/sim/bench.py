@@ -15,7 +15,7 @@ from icocal.hardware.config import DriverConfig
 from icocal.hardware.mpu9255 import Mpu9255
 from icocal.hardware.mux import MuxPath, device_id
 from icocal.hardware.sim.bus import SimMux, SimulatedBus
-from icocal.hardware.sim.chip import SimMpu9255
+from icocal.hardware.sim.chip import BATCH_PHASE_STEP, SimMpu9255
 from icocal.hardware.sim.clock import RealTimeClock, SimClock, SteppedClock
 from icocal.hardware.sim.faults import Faults
 from icocal.hardware.sim.motion import Motion
@@ -127,7 +127,14 @@ class SimBench:
                 variant = who_am_i[i]
             truth = random_truth(dev_id, truth_rng, spread or TruthSpread())
             chip = SimMpu9255(
-                dev_id, variant, truth, env, device_seeds[i], noise=noise, record=record_truth
+                dev_id,
+                variant,
+                truth,
+                env,
+                device_seeds[i],
+                noise=noise,
+                record=record_truth,
+                batch_phase=i * BATCH_PHASE_STEP,
             )
             mux = bus.muxes.get(0x70, SimMux(0x70)) if path is not None else None
             bus.attach(address, chip, mux, path.channel if path is not None else 0)

@@ -44,6 +44,13 @@ _GYRO_FS = [250, 500, 1000, 2000]
 # Ticks computed per batch: 128 ticks is 0.256 s at 500 Hz, about 12 drains at 20 ms.
 # Larger batches save little more and waste more when a script or a write discards them.
 FRAME_LOOKAHEAD = 128
+# Each chip ends its batches on a grid of simulated time, FRAME_LOOKAHEAD ticks apart,
+# offset by this fraction of a batch per chip (the golden ratio's, so that any number
+# of chips spread evenly). Drained in the same rounds, chips whose batches ended
+# together recomputed in one round of answers: 7 batches (8 ms of the bench process's
+# one answering thread) within 11 ms, every 0.24 s, with 16 devices on the realtime
+# bench (2026-12-18), and every bus behind them waited that out.
+BATCH_PHASE_STEP = 0.6180339887498949
 TruthRow = tuple[float, FloatArray, FloatArray, FloatArray, bool]
 # t, accel, gyro, mag (nan where the frame has no measurement), fresh
 TruthArrays = tuple[FloatArray, FloatArray, FloatArray, FloatArray, NDArray[np.bool_]]
@@ -86,8 +93,10 @@ class SimMpu9255:
         *,
         noise: bool = True,
         record: bool = False,
+        batch_phase: float = 0.0,
     ) -> None:
         self.device_id = device_id
+        self.batch_phase = batch_phase % 1.0  # where on its grid this chip's batches end
         self.who_am_i = who_am_i
         self.truth = truth
         self.env = env
@@ -241,9 +250,10 @@ class SimMpu9255:
         """Frame bytes (and truth rows) of ticks lo..hi-1, computed ahead in one batch.
 
         Frames are a pure function of the tick time, the configuration and the scene,
-        so a batch of FRAME_LOOKAHEAD ticks is computed at once and served slice by
-        slice; any change of what they depend on (a register write, a fault window, a
-        new operator script that starts before the batch ends) discards the batch.
+        so a batch of about FRAME_LOOKAHEAD ticks (`_batch_end`) is computed at once
+        and served slice by slice; any change of what they depend on (a register
+        write, a fault window, a new operator script that starts before the batch
+        ends) discards the batch.
         The noise generator is drawn per batch, so the noise values differ from a
         tick-by-tick run, not their law.
         """
@@ -267,7 +277,7 @@ class SimMpu9255:
             or lo < cache.lo
             or hi > cache.hi
         ):
-            top = max(hi, lo + FRAME_LOOKAHEAD)
+            top = self._batch_end(lo, hi, rate)
             t = self._tick_t0 + np.arange(lo, top) / rate
             frames, truth = self._frames(t, self.regs[reg.FIFO_EN], self._slv0())
             cache = self._cache = _FrameBatch(key, lo, top, frames, truth, scene, float(t[-1]))
@@ -277,6 +287,18 @@ class SimMpu9255:
             tt, acc, gyr, mag, fresh = cache.truth
             rows = [(float(tt[i]), acc[i], gyr[i], mag[i], bool(fresh[i])) for i in range(a, b)]
         return cache.frames[a:b], rows
+
+    def _batch_end(self, lo: int, hi: int, rate: float) -> int:
+        """Where a batch that starts at tick lo ends: at the first point of this chip's
+        grid at least half a batch on, and never before hi. The grid is one of
+        simulated time (a batch's length apart, offset by `batch_phase`): tick indices
+        count from each chip's own start, and chips set up 0.45 s apart had ended up
+        on one grid there."""
+        n = FRAME_LOOKAHEAD
+        grid = self.batch_phase * n - self._tick_t0 * rate  # a grid point, in ticks
+        end = lo + max(1, n // 2)
+        end += math.ceil((grid - end) % n)
+        return max(hi, end)
 
     def _advance_ak(self, t_last: float) -> None:
         if self.ak is not None and self._slv0() is not None:

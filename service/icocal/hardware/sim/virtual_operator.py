@@ -48,7 +48,7 @@ TRIGGERED_EXTRA_HOLD_S = 3.5
 # From the session's start to the operator's first move, and from its decision to go
 # back to a face or pick the fixture up for the rotation to the move. Besides being
 # human, a move planned this far ahead leaves the chips' frames computed ahead standing
-# (FRAME_LOOKAHEAD, 128 ticks: 0.256 s at 500 Hz); one starting
+# (FRAME_LOOKAHEAD, 128 ticks: 0.256 s at 500 Hz, at most 1.5 times that); one starting
 # at once discarded all of them together. In triggered mode the next face waits for a
 # capture, which comes while the current face's hold still has seconds to run.
 START_DELAY_S = 0.5
