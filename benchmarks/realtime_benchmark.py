@@ -263,12 +263,20 @@ def measure(
         acq0, sim0 = d.child_cpu_s(ACQ_PROCESS_NAME), d.child_cpu_s(SIM_PROCESS_NAME)
         # The probes cost 5-10 points of every process's CPU on 2 CPUs (2026-12-18), so
         # they run only when asked for: they explain a window, they are not part of it.
+        # Without probes the overflow counter and each CPU's steal are still polled
+        # (cheap, as in the soak), so that every window says how much the host took.
         watched = watching(lambda: d.metrics()[1]) if watch_cpus else None
-        with watched or contextlib.nullcontext() as probes:
+        timeline = OverflowTimeline(lambda: d.metrics()[1]) if not watch_cpus else None
+        cpus = sorted(os.sched_getaffinity(0))
+        steal0 = steal_s(cpus)
+        with watched or contextlib.nullcontext() as probes, timeline or contextlib.nullcontext():
             latencies, errors = asyncio.run(offer_load(d.url, ["/v1/devices"], API_RATE, seconds))
         samples1, overflows1 = d.metrics()
+        stolen = steal_s(cpus) - steal0
         long_stalls = probes[0].long() if probes is not None else []
         near_stalls = probes[1].split(long_stalls)[0] if probes is not None else 0.0
+        if timeline is not None:
+            near_stalls = timeline.split([])[0]
         elapsed = time.monotonic() - t0
         cpu = d.cpu_s() - cpu0
         acq_cpu = d.child_cpu_s(ACQ_PROCESS_NAME) - acq0
@@ -294,7 +302,7 @@ def measure(
         scheduled,
         len(long_stalls),
         max((st.gap_s for st in probes[0].stalls), default=0.0) * 1000.0 if probes else 0.0,
-        probes[0].steal_s if probes is not None else 0.0,
+        stolen,
         near_stalls,
         probes[0].policy if probes is not None else "",
     )
@@ -327,6 +335,11 @@ def print_windows(windows: list[Window]) -> None:
                 f"(longest {w.longest_stall_ms:.0f} ms; probes {w.probe_policy}), steal "
                 f"{w.steal_s:.2f} s; {w.overflows_near_stalls:.0f} of {w.overflows:.0f} "
                 "overflows within 1 s after one or after 30 ms of steal on one CPU"
+            )
+        elif w.mode == "realtime":
+            print(
+                f"{w.mode}: steal {w.steal_s:.2f} s (all CPUs); {w.overflows_near_stalls:.0f} of "
+                f"{w.overflows:.0f} overflows within 1 s after 30 ms of steal on one CPU"
             )
     by = {w.mode: w for w in windows}
     rt, base = by.get("realtime"), by.get("paced (baseline)")
