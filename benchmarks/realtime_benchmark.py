@@ -8,7 +8,9 @@ Real-time run (issue 14, part 2): `icocal serve --simulate 16 --realtime` (16 de
 on 8 buses, 500 Hz, chips on the wall clock, every transfer taking its 400 kHz bus
 time) while a session collects on all devices and the API is offered 200 GET/s.
 Measured over the window: samples read (icocal_samples_total) against 500 Hz x
-devices x seconds, FIFO overflows (icocal_fifo_overflows_total), the daemon's CPU
+devices x seconds, FIFO overflows (icocal_fifo_overflows_total), drains that found a
+FIFO at least 3/4 full (icocal_fifo_near_full_total: how close the schedule ran), the
+host's steal time and the overflows within a second of a burst of it, the daemon's CPU
 time and, apart, that of its acquisition process (`icocal-acq`: the buses, drivers and
 bus threads) and of the simulated bench's own process (`icocal-sim`: on a real bench the
 chips do that work), request latency. The named baseline, in the same run:
@@ -104,12 +106,21 @@ class Daemon:
 
     def metrics(self) -> tuple[float, float]:
         """(samples, FIFO overflows) summed over all devices."""
+        samples, overflows, _ = self.fifo_metrics()
+        return samples, overflows
+
+    def fifo_metrics(self) -> tuple[float, float, float]:
+        """(samples, FIFO overflows, drains that found a FIFO near full), all devices."""
         text = httpx.get(f"{self.url}/metrics", timeout=30).text
 
         def total(name: str) -> float:
             return sum(float(v) for v in re.findall(rf"^{name}\{{[^}}]*\}} (\S+)$", text, re.M))
 
-        return total("icocal_samples_total"), total("icocal_fifo_overflows_total")
+        return (
+            total("icocal_samples_total"),
+            total("icocal_fifo_overflows_total"),
+            total("icocal_fifo_near_full_total"),
+        )
 
     def _family(self) -> list[int]:
         """The daemon and every process below it (the workers and the simulated bench
@@ -228,6 +239,7 @@ class Window:
     seconds: float
     samples: float
     overflows: float
+    near_full: float  # drains that found a FIFO at least 3/4 full (late, nothing lost)
     cpu_share: float  # of one core
     acq_cpu_share: float  # the acquisition process, of one core
     sim_cpu_share: float  # the simulated bench's own process, of one core
@@ -258,7 +270,7 @@ def measure(
         time.sleep(3.0)  # past start-up: the first drains after initialisation
         session_id, _ = start_session(d.url, "RT", hold_s=hold_s)
         wait_collecting(d.url, session_id)
-        samples0, overflows0 = d.metrics()
+        samples0, overflows0, near_full0 = d.fifo_metrics()
         cpu0, t0 = d.cpu_s(), time.monotonic()
         acq0, sim0 = d.child_cpu_s(ACQ_PROCESS_NAME), d.child_cpu_s(SIM_PROCESS_NAME)
         # The probes cost 5-10 points of every process's CPU on 2 CPUs (2026-12-18), so
@@ -271,7 +283,7 @@ def measure(
         steal0 = steal_s(cpus)
         with watched or contextlib.nullcontext() as probes, timeline or contextlib.nullcontext():
             latencies, errors = asyncio.run(offer_load(d.url, ["/v1/devices"], API_RATE, seconds))
-        samples1, overflows1 = d.metrics()
+        samples1, overflows1, near_full1 = d.fifo_metrics()
         stolen = steal_s(cpus) - steal0
         long_stalls = probes[0].long() if probes is not None else []
         near_stalls = probes[1].split(long_stalls)[0] if probes is not None else 0.0
@@ -292,6 +304,7 @@ def measure(
         elapsed,
         samples1 - samples0,
         overflows1 - overflows0,
+        near_full1 - near_full0,
         cpu / elapsed,
         acq_cpu / elapsed,
         sim_cpu / elapsed,
@@ -314,7 +327,7 @@ def print_windows(windows: list[Window]) -> None:
         f"a session collecting, {API_RATE:g} GET /v1/devices per s offered"
     )
     head = (
-        f"{'mode':<18}{'s':>6}{'samples':>10}{'of expected':>12}{'FIFO ovf':>9}"
+        f"{'mode':<18}{'s':>6}{'samples':>10}{'of expected':>12}{'FIFO ovf':>9}{'3/4 full':>9}"
         f"{'CPU':>7}{'acq CPU':>8}{'sim CPU':>8}{'req':>7}{'err':>5}{'p99 ms':>8}{'load 1m':>9}"
     )
     print(head)
@@ -322,6 +335,7 @@ def print_windows(windows: list[Window]) -> None:
     for w in windows:
         print(
             f"{w.mode:<18}{w.seconds:>6.1f}{w.samples:>10.0f}{w.share:>11.1%} {w.overflows:>9.0f}"
+            f"{w.near_full:>9.0f}"
             f"{w.cpu_share:>6.0%} {w.acq_cpu_share:>7.0%} {w.sim_cpu_share:>7.0%}"
             f" {w.requests:>7}{w.errors:>5}"
             f"{w.p99_ms:>8.1f}{w.load:>9.1f}"
@@ -517,21 +531,22 @@ def measure_acquisition_only(seconds: float) -> Window:
         sim_pid = getattr(bench.sim, "pid", None)
         devices = list(bench.devices.values())
 
-        def totals() -> tuple[int, int]:
+        def totals() -> tuple[int, int, int]:
             return (
                 sum(d.counters["samples"] for d in devices),
                 sum(d.counters["fifo_overflows"] for d in devices),
+                sum(d.counters["fifo_near_full"] for d in devices),
             )
 
         try:
             acquisition.start()
             time.sleep(3.0)  # past start-up, as in `measure`
-            samples0, overflows0 = totals()
+            samples0, overflows0, near_full0 = totals()
             acq0, sim0 = _cpu_s(acq_pid), _cpu_s(sim_pid) if sim_pid else 0.0
             t0 = time.monotonic()
             time.sleep(seconds)
             elapsed = time.monotonic() - t0
-            samples1, overflows1 = totals()
+            samples1, overflows1, near_full1 = totals()
             acq_cpu = _cpu_s(acq_pid) - acq0
             sim_cpu = (_cpu_s(sim_pid) if sim_pid else 0.0) - sim0
         finally:
@@ -541,6 +556,7 @@ def measure_acquisition_only(seconds: float) -> Window:
         elapsed,
         samples1 - samples0,
         overflows1 - overflows0,
+        near_full1 - near_full0,
         0.0,
         acq_cpu / elapsed,
         sim_cpu / elapsed,

@@ -115,6 +115,7 @@ def test_metrics_are_per_app_and_follow_the_runtime() -> None:
     metrics.record_samples("imu-0", 500)
     metrics.record_samples("imu-0", 250)
     metrics.record_fifo_overflow("imu-1")
+    metrics.record_fifo_near_full("imu-1", 4)
     metrics.record_i2c_error("/dev/i2c-1", 3)
     metrics.observe_fit("accel", 0.2)
     metrics.set_sessions({"collecting": 2, "completed": 5})
@@ -125,6 +126,7 @@ def test_metrics_are_per_app_and_follow_the_runtime() -> None:
     text = response.text
     assert metric_value(text, 'icocal_samples_total{device="imu-0"}') == 750
     assert metric_value(text, 'icocal_fifo_overflows_total{device="imu-1"}') == 1
+    assert metric_value(text, 'icocal_fifo_near_full_total{device="imu-1"}') == 4
     assert metric_value(text, 'icocal_i2c_errors_total{bus="/dev/i2c-1"}') == 3
     assert metric_value(text, 'icocal_fit_duration_seconds_count{sensor="accel"}') == 1
     assert metric_value(text, 'icocal_fit_duration_seconds_bucket{le="0.25",sensor="accel"}') == 1

@@ -122,3 +122,25 @@ def test_an_overflow_between_count_and_burst_keeps_the_counted_frames_and_resets
     assert blocks[2].discontinuity  # the samples after the counted ones were lost
     # Every decoded frame is a real, aligned frame: none from the partial one.
     _matches_truth(ideal_bench, dev, np.concatenate([b.accel for b in blocks if len(b)]))
+
+
+def test_a_late_poll_counts_as_near_full_before_it_costs_samples(ideal_bench: SimBench) -> None:
+    # 23 frames of 22 bytes fit (46 ms at 500 Hz); near full is 18 or more.
+    driver = ideal_bench.make_driver("i2c-1/0x68")
+    driver.initialise()
+    ideal_bench.clock.advance(0.02)
+    driver.read_block()  # the first drain after set-up
+    seen = []
+    for late_s in (0.020, 0.040, 0.020, 0.034, 0.038, 0.060, 0.020):
+        ideal_bench.clock.advance(late_s)
+        block = driver.read_block()
+        seen.append((late_s, len(block), driver.fifo_near_full, driver.fifo_overflows))
+    # every drain but the overflowed one keeps all its frames (10, 20, 17, 19 ...)
+    for late_s, frames, _, _ in seen[:5] + seen[6:]:
+        assert abs(frames - late_s * 500) <= 1
+    # 40 and 38 ms late: near full, nothing lost; 34 ms (17 frames) is not; 60 ms
+    # overflowed, which counts as an overflow alone
+    assert [k for _, _, k, _ in seen] == [0, 1, 1, 1, 2, 2, 2]
+    assert [o for _, _, _, o in seen] == [0, 0, 0, 0, 0, 1, 1]
+    assert seen[5][1] == 0
+    assert driver.counters["fifo_near_full"] == 2

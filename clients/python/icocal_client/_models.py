@@ -72,6 +72,7 @@ class DeviceCounters(_Response):
     retries: int
     mag_overflows: int
     reinitialisations: int
+    fifo_near_full: int
 
 
 class Device(_Response):

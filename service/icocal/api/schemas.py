@@ -44,6 +44,7 @@ class DeviceCounters(BaseModel):
     retries: int
     mag_overflows: int
     reinitialisations: int
+    fifo_near_full: int
 
 
 class DeviceOut(BaseModel):

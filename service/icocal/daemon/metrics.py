@@ -24,6 +24,12 @@ class Metrics:
         self.fifo_overflows = Counter(
             "icocal_fifo_overflows", "FIFO overflows (samples lost)", ["device"], registry=r
         )
+        self.fifo_near_full = Counter(
+            "icocal_fifo_near_full",
+            "Drains that found the FIFO at least 3/4 full (late polls, no samples lost)",
+            ["device"],
+            registry=r,
+        )
         self.i2c_errors = Counter("icocal_i2c_errors", "Failed I2C transfers", ["bus"], registry=r)
         self.fit_duration = Histogram(
             "icocal_fit_duration_seconds",
@@ -46,6 +52,9 @@ class Metrics:
 
     def record_fifo_overflow(self, device: str, count: int = 1) -> None:
         self.fifo_overflows.labels(device=device).inc(count)
+
+    def record_fifo_near_full(self, device: str, count: int = 1) -> None:
+        self.fifo_near_full.labels(device=device).inc(count)
 
     def record_i2c_error(self, bus: str, count: int = 1) -> None:
         self.i2c_errors.labels(bus=bus).inc(count)

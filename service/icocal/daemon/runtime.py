@@ -214,6 +214,8 @@ async def open_acquisition(runtime: Runtime) -> AsyncIterator[BlockSource]:
             metrics.record_samples(device.device_id, delta["samples"])
         if delta["fifo_overflows"]:
             metrics.record_fifo_overflow(device.device_id, delta["fifo_overflows"])
+        if delta["fifo_near_full"]:
+            metrics.record_fifo_near_full(device.device_id, delta["fifo_near_full"])
         if delta["i2c_errors"]:
             metrics.record_i2c_error(device.bus_name, delta["i2c_errors"])
 

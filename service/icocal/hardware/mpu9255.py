@@ -41,6 +41,10 @@ SMBUS_BLOCK_MAX = 32  # smbus2 I2C_SMBUS_BLOCK_MAX
 # last, which marks the device faulty.
 STUCK_REINIT_STRIKE = 2
 STUCK_FAULT_STRIKE = 4
+# A drain that finds the FIFO at least this full counts as near full: at 500 Hz with
+# the magnetometer (23 frames, 46 ms) a poll due every 20 ms came 15 ms late or more.
+# Overflows only say that a schedule failed; this says how close it runs (design choice).
+NEAR_FULL_SHARE = 0.75
 
 
 class Mpu9255:
@@ -84,6 +88,7 @@ class Mpu9255:
         self.retries = 0
         self.mag_overflows = 0
         self.reinitialisations = 0
+        self.fifo_near_full = 0
         # stream state
         self._index = 0
         # When the very first initialise() failed: the sample clock counts from then, so a
@@ -133,6 +138,7 @@ class Mpu9255:
             "retries": self.retries,
             "mag_overflows": self.mag_overflows,
             "reinitialisations": self.reinitialisations,
+            "fifo_near_full": self.fifo_near_full,
         }
 
     def identify(self) -> int:
@@ -358,6 +364,8 @@ class Mpu9255:
         if frames == 0:
             self._check_stuck(now)
             return self._empty()
+        if frames >= NEAR_FULL_SHARE * (reg.FIFO_SIZE // self._frame):
+            self.fifo_near_full += 1
         try:
             # No retry here: a transfer that broke off may already have taken bytes out
             # of the FIFO, so a second attempt would start mid-frame.

@@ -18,6 +18,7 @@ function Counters({ counters }) {
   const names = [
     ["samples", "samples"],
     ["fifo_overflows", "FIFO overflows"],
+    ["fifo_near_full", "FIFO near full"],
     ["i2c_errors", "I2C errors"],
     ["retries", "retries"],
     ["reinitialisations", "re-inits"],
