@@ -182,6 +182,41 @@ class OverflowTimeline:
         return near, other
 
 
+def spin(cpu: int) -> None:
+    """A keep-awake process's loop: busy on one CPU at SCHED_IDLE, below every thread
+    that wants that CPU, so the CPU is never idle and its vCPU never halts."""
+    os.sched_setaffinity(0, {cpu})
+    os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+    parent = os.getppid()
+    while os.getppid() == parent:  # ends with the benchmark, even a killed one
+        for _ in range(100_000):
+            pass
+
+
+@contextlib.contextmanager
+def cpus_kept_awake() -> Iterator[None]:
+    """One SCHED_IDLE spinner per CPU for the duration of a `with` block.
+
+    In a virtual machine an idle vCPU halts and the host may run something else on it;
+    the wake-up that a timer or another CPU's message needs then waits for the host,
+    and steal time does not always show it. On the 2-CPU VM of 2026-12-18 the real-time
+    window lost samples in 6 of 11 runs without spinners and in none of 10 with these or
+    the probes (docs/hardware.md). A SCHED_IDLE thread runs only when nothing else
+    wants the CPU, so the daemon's processes lose nothing to them; on a Raspberry Pi,
+    whose idle cores wake at once, they are not needed.
+    """
+    spinners = [
+        subprocess.Popen([sys.executable, __file__, "--spin", str(cpu)])
+        for cpu in sorted(os.sched_getaffinity(0))
+    ]
+    try:
+        yield
+    finally:
+        for process in spinners:
+            process.terminate()
+            process.wait(timeout=10)
+
+
 @contextlib.contextmanager
 def watching(read_overflows: Callable[[], float]) -> Iterator[tuple[StallWatch, OverflowTimeline]]:
     with StallWatch() as watch, OverflowTimeline(read_overflows) as timeline:
@@ -190,8 +225,14 @@ def watching(read_overflows: Callable[[], float]) -> Iterator[tuple[StallWatch, 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--probe", type=int, metavar="CPU", required=True)
-    probe(parser.parse_args().probe)
+    role = parser.add_mutually_exclusive_group(required=True)
+    role.add_argument("--probe", type=int, metavar="CPU", help="time wake-ups on CPU")
+    role.add_argument("--spin", type=int, metavar="CPU", help="keep CPU busy at SCHED_IDLE")
+    args = parser.parse_args()
+    if args.spin is not None:
+        spin(args.spin)
+    else:
+        probe(args.probe)
     return 0
 
 

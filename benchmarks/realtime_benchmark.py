@@ -19,7 +19,10 @@ cannot overflow by construction and the sample rate shows how much the pacing sl
 time instead.
 
 Targets: 0 overflows and >= 99 % of the expected samples. On a shared machine the
-figures depend on the load of other jobs: the table prints the load average.
+figures depend on the load of other jobs: the table prints the load average. In a
+virtual machine an idle vCPU halts, and the host can be slow to wake it: --keep-cpus-awake
+runs a SCHED_IDLE spinner per CPU, which takes nothing from the daemon and keeps the
+vCPUs from halting (cpu_stalls.cpus_kept_awake).
 
 Acquisition only (--acquisition-only): the same 16 devices on the realtime bench process,
 drained by the acquisition process alone (no daemon, no API, no sessions, no load): the
@@ -52,7 +55,13 @@ from pathlib import Path
 import httpx
 import numpy as np
 from api_benchmark import offer_load
-from cpu_stalls import FIFO_FILLING_STALL_S, OverflowTimeline, steal_s, watching
+from cpu_stalls import (
+    FIFO_FILLING_STALL_S,
+    OverflowTimeline,
+    cpus_kept_awake,
+    steal_s,
+    watching,
+)
 from daemon_process import running_daemon
 
 from icocal import __version__
@@ -590,6 +599,12 @@ def main() -> int:
         "overflows that came with a CPU stall or the host's steal; costs some CPU",
     )
     parser.add_argument(
+        "--keep-cpus-awake",
+        action="store_true",
+        help="run a SCHED_IDLE spinner on every CPU for the whole run (cpu_stalls.py), so "
+        "that no vCPU of a virtual machine halts and waits for the host to wake it",
+    )
+    parser.add_argument(
         "--hold",
         type=float,
         metavar="S",
@@ -614,6 +629,14 @@ def main() -> int:
         f"{os.cpu_count()} CPUs, Python {platform.python_version()}, "
         f"{datetime.now(UTC):%Y-%m-%d %H:%M} UTC, load average {os.getloadavg()[0]:.1f}"
     )
+    awake = cpus_kept_awake() if args.keep_cpus_awake else contextlib.nullcontext()
+    with awake:
+        return run(args)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.keep_cpus_awake:
+        print("every CPU kept awake by a SCHED_IDLE spinner (--keep-cpus-awake)")
     if args.soak is not None:
         return soak(args.soak)
     windows = [measure(args.seconds, realtime=True, hold_s=args.hold, watch_cpus=args.watch_cpus)]
