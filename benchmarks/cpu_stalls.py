@@ -200,8 +200,8 @@ def cpus_kept_awake() -> Iterator[None]:
     In a virtual machine an idle vCPU halts and the host may run something else on it;
     the wake-up that a timer or another CPU's message needs then waits for the host,
     and steal time does not always show it. On the 2-CPU VM of 2026-12-18 the real-time
-    window lost samples in 6 of 11 runs without spinners and in none of 10 with these or
-    the probes (docs/hardware.md). A SCHED_IDLE thread runs only when nothing else
+    window had overflows in 8 of 21 runs without spinners, and in none of 16 with these
+    or the probes (docs/hardware.md). A SCHED_IDLE thread runs only when nothing else
     wants the CPU, so the daemon's processes lose nothing to them; on a Raspberry Pi,
     whose idle cores wake at once, they are not needed.
     """
